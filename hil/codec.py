@@ -1,0 +1,141 @@
+"""Frame codec compiled once from the contract: strict encode, E2E on send, checks on receive.
+
+Little-endian, non-multiplexed messages (all control frames) are packed with
+plain integer arithmetic, which is several times faster than the generic
+cantools path; other messages fall back to cantools. A test checks both paths
+agree bit for bit with cantools for every message.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections import Counter
+from collections.abc import Mapping
+
+from .contract import Contract, MessageSpec
+from .e2e import E2EChecker, E2EStatus, e2e_crc
+
+
+class Reject(enum.Enum):
+    """Why a received frame was dropped."""
+
+    UNKNOWN_ID = "unknown_id"
+    WRONG_DLC = "wrong_dlc"
+    WRONGCRC = "wrongcrc"
+    REPEATED = "repeated"
+    WRONGSEQUENCE = "wrongsequence"
+    OUT_OF_RANGE = "out_of_range"
+    REMOTE_OR_ERROR = "remote_or_error"
+
+
+_E2E_REJECT = {
+    E2EStatus.WRONGCRC: Reject.WRONGCRC,
+    E2EStatus.REPEATED: Reject.REPEATED,
+    E2EStatus.WRONGSEQUENCE: Reject.WRONGSEQUENCE,
+}
+
+
+class EncodeError(ValueError):
+    """A value does not fit its signal (strict encoding)."""
+
+
+class _Packer:
+    """Integer packing of one little-endian message; E2E header handled by the caller."""
+
+    __slots__ = ("spec", "fields", "length")
+
+    def __init__(self, spec: MessageSpec) -> None:
+        self.spec = spec
+        self.length = spec.length
+        self.fields = tuple(
+            (s.name, s.start, (1 << s.length) - 1, s.length, s.signed, s.scale, s.offset, s.minimum, s.maximum)
+            for s in spec.app_signals
+        )
+
+    def pack(self, values: Mapping[str, float]) -> int:
+        word = 0
+        for name, start, mask, _length, _signed, scale, offset, lo, hi in self.fields:
+            phys = values[name]
+            if not lo - 1e-9 * abs(lo) - 1e-12 <= phys <= hi + 1e-9 * abs(hi) + 1e-12:
+                raise EncodeError(f"{self.spec.name}.{name} = {phys!r} outside [{lo}, {hi}]")
+            raw = round((phys - offset) / scale)
+            word |= (raw & mask) << start
+        return word
+
+    def unpack(self, word: int) -> dict[str, float]:
+        out = {}
+        for name, start, mask, length, signed, scale, offset, _lo, _hi in self.fields:
+            raw = (word >> start) & mask
+            if signed and raw >> (length - 1):
+                raw -= 1 << length
+            out[name] = raw * scale + offset
+        return out
+
+
+class Codec:
+    """Encodes and decodes the contract's frames and keeps the rejection counts."""
+
+    def __init__(self, contract: Contract) -> None:
+        self.contract = contract
+        self._packers = {m.name: _Packer(m) for m in contract.messages.values() if m.fast}
+        self._tx_counter: dict[str, int] = {}
+        self._checkers = {
+            m.frame_id: E2EChecker(m.e2e_data_id) for m in contract.messages.values() if m.e2e_data_id is not None
+        }
+        self.rejects: Counter[Reject] = Counter()
+
+    # -- send ---------------------------------------------------------------
+    def encode(self, name: str, values: Mapping[str, float]) -> bytes:
+        """Strictly encode `values` (physical) into the payload of `name`, applying E2E."""
+        spec = self.contract.messages[name]
+        packer = self._packers.get(name)
+        if packer is None:
+            try:
+                data = bytearray(spec.message.encode(dict(values), scaling=True, strict=True, padding=False))
+            except Exception as exc:
+                raise EncodeError(f"{name}: {exc}") from None
+        else:
+            data = bytearray(packer.pack(values).to_bytes(spec.length, "little"))
+        if spec.e2e_data_id is not None:
+            counter = self._tx_counter.get(name, 0)
+            self._tx_counter[name] = (counter + 1) & 0x0F
+            data[1] = (data[1] & 0xF0) | counter
+            data[0] = e2e_crc(spec.e2e_data_id, data)
+        return bytes(data)
+
+    # -- receive ------------------------------------------------------------
+    def decode(self, frame_id: int, data: bytes | bytearray, expected: frozenset[int] | None = None):
+        """Return (spec, values) for a valid frame, or (spec_or_None, Reject) after counting it."""
+        spec = self.contract.by_id.get(frame_id)
+        if spec is None or (expected is not None and frame_id not in expected):
+            return self._reject(spec, Reject.UNKNOWN_ID)
+        if len(data) != spec.length:
+            return self._reject(spec, Reject.WRONG_DLC)
+        checker = self._checkers.get(frame_id)
+        if checker is not None:
+            status = checker.check(data)
+            if status is not E2EStatus.OK:
+                return self._reject(spec, _E2E_REJECT[status])
+        packer = self._packers.get(spec.name)
+        if packer is not None:
+            values = packer.unpack(int.from_bytes(data, "little"))
+            for s in packer.spec.app_signals:
+                v = values[s.name]
+                if v < s.minimum - 1e-9 or v > s.maximum + 1e-9:
+                    return self._reject(spec, Reject.OUT_OF_RANGE)
+        else:
+            try:
+                values = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+            except Exception:
+                return self._reject(spec, Reject.OUT_OF_RANGE)
+        return spec, values
+
+    def _reject(self, spec: MessageSpec | None, kind: Reject):
+        self.rejects[kind] += 1
+        return spec, kind
+
+    def resync(self, frame_id: int) -> None:
+        """Accept any counter on the next frame (after a timeout, as AUTOSAR does)."""
+        checker = self._checkers.get(frame_id)
+        if checker is not None:
+            checker.resync()

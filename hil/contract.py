@@ -1,0 +1,161 @@
+"""The CAN contract as loaded from the DBC: one place for IDs, scaling, cycle times and E2E.
+
+Everything here is read from the database (`GenMsgCycleTime`, `RxTimeoutMs`,
+`E2EDataId`, `FailSafeValue`); no ID or cycle time is written in code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cantools
+from cantools.database.can import Database, Message
+
+DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "dct.dbc"
+#: Nodes that the plant process plays (the whole rest bus around the TCU).
+PLANT_ECUS = frozenset({"MECH", "ECM", "ESC", "HIL"})
+TCU_ECUS = frozenset({"TCU"})
+
+
+class ContractError(Exception):
+    """The DBC is missing, unreadable or breaks a rule of the contract."""
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    fail_safe: float | None
+    initial: float
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    name: str
+    frame_id: int
+    is_extended: bool
+    length: int
+    cycle_ms: int
+    timeout_ms: int
+    e2e_data_id: int | None
+    senders: tuple[str, ...]
+    receivers: frozenset[str]
+    signals: tuple[SignalSpec, ...]
+    fast: bool  # all little-endian, not multiplexed: packed by the fast codec
+    message: Message = field(repr=False, compare=False)
+
+    @property
+    def crc_signal(self) -> str | None:
+        return f"{self.name}_CRC" if self.e2e_data_id is not None else None
+
+    @property
+    def counter_signal(self) -> str | None:
+        return f"{self.name}_Counter" if self.e2e_data_id is not None else None
+
+    @property
+    def app_signals(self) -> tuple[SignalSpec, ...]:
+        """Signals other than the E2E header."""
+        skip = {self.crc_signal, self.counter_signal}
+        return tuple(s for s in self.signals if s.name not in skip)
+
+
+def _attr(obj, name: str, default=None):
+    attrs = obj.dbc.attributes if obj.dbc is not None else {}
+    return attrs[name].value if name in attrs else default
+
+
+def _signal_spec(sig) -> SignalSpec:
+    fail_safe = _attr(sig, "FailSafeValue")
+    initial_raw = sig.raw_initial if sig.raw_initial is not None else 0
+    minimum = sig.minimum if sig.minimum is not None else -float("inf")
+    maximum = sig.maximum if sig.maximum is not None else float("inf")
+    initial = initial_raw * sig.scale + sig.offset
+    if fail_safe is None:
+        fail_safe_value = None
+    else:
+        fail_safe_value = float(fail_safe)
+    return SignalSpec(
+        name=sig.name,
+        start=sig.start,
+        length=sig.length,
+        signed=sig.is_signed,
+        scale=float(sig.scale),
+        offset=float(sig.offset),
+        minimum=float(minimum),
+        maximum=float(maximum),
+        fail_safe=fail_safe_value,
+        initial=min(max(initial, minimum), maximum),
+    )
+
+
+def _message_spec(msg: Message) -> MessageSpec:
+    if not msg.cycle_time:
+        raise ContractError(f"message {msg.name} has no GenMsgCycleTime")
+    data_id = _attr(msg, "E2EDataId", 0) or None
+    timeout = _attr(msg, "RxTimeoutMs", 0) or 0
+    receivers = frozenset(r for s in msg.signals for r in s.receivers if r != "Vector__XXX")
+    signals = tuple(_signal_spec(s) for s in msg.signals)
+    fast = not msg.is_multiplexed() and all(s.byte_order == "little_endian" for s in msg.signals)
+    spec = MessageSpec(
+        name=msg.name,
+        frame_id=msg.frame_id,
+        is_extended=msg.is_extended_frame,
+        length=msg.length,
+        cycle_ms=int(msg.cycle_time),
+        timeout_ms=int(timeout),
+        e2e_data_id=data_id,
+        senders=tuple(msg.senders),
+        receivers=receivers,
+        signals=signals,
+        fast=fast,
+        message=msg,
+    )
+    if data_id is not None:
+        names = {s.name for s in signals}
+        if spec.crc_signal not in names or spec.counter_signal not in names:
+            raise ContractError(f"message {msg.name} has E2EDataId but no {spec.crc_signal}/{spec.counter_signal}")
+    return spec
+
+
+class Contract:
+    """The loaded DBC with the project's attributes resolved."""
+
+    def __init__(self, db: Database, path: Path | None = None) -> None:
+        self.db = db
+        self.path = path
+        self.messages = {m.name: _message_spec(m) for m in db.messages}
+        self.by_id = {m.frame_id: m for m in self.messages.values()}
+        self.bitrate = int(db.dbc.attributes["Baudrate"].value) if db.dbc and "Baudrate" in db.dbc.attributes else 500_000
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "Contract":
+        path = Path(path) if path else DEFAULT_DBC
+        if not path.is_file():
+            raise ContractError(f"DBC file not found: {path}")
+        try:
+            db = cantools.database.load_file(str(path), strict=True)
+        except Exception as exc:  # cantools raises several types for a bad file
+            raise ContractError(f"cannot load DBC {path}: {exc}") from None
+        if not isinstance(db, Database):
+            raise ContractError(f"{path} is not a CAN database")
+        return cls(db, path)
+
+    def sent_by(self, ecus: frozenset[str]) -> list[MessageSpec]:
+        return [m for m in self.messages.values() if ecus.intersection(m.senders)]
+
+    def received_by(self, ecus: frozenset[str]) -> list[MessageSpec]:
+        return [m for m in self.messages.values() if ecus & m.receivers and not ecus.intersection(m.senders)]
+
+    def signal(self, name: str) -> tuple[MessageSpec, SignalSpec]:
+        for msg in self.messages.values():
+            for sig in msg.signals:
+                if sig.name == name:
+                    return msg, sig
+        raise KeyError(name)

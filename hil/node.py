@@ -1,0 +1,206 @@
+"""A node: the adapter between a CAN bus and a pure model.
+
+Each tick: drain received frames -> decode and check (E2E, DLC, range) -> apply
+timeouts (fail-safe values) -> `model.step` -> encode and send the frames that
+are due by their DBC cycle time. Time is the integer step counter times the
+step size, in simulated time, in both runners.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import can
+
+from .codec import Codec, Reject
+from .contract import Contract, MessageSpec
+
+
+class Model(Protocol):
+    """What a node drives: a pure function of time and decoded inputs."""
+
+    def step(self, t: float, inputs: Mapping[str, float], stale: frozenset[str]) -> Mapping[str, float]:
+        """Advance to time t (s); `stale` names the received messages currently timed out."""
+        ...
+
+
+@dataclass
+class NodeStats:
+    steps: int = 0
+    frames_rx: int = 0
+    frames_tx: int = 0
+    ignored: int = 0  # frames of the contract meant for other nodes
+    timeouts: int = 0  # fresh -> timed out transitions
+    overruns: int = 0
+    worst_lateness_us: float = 0.0
+    clamped: int = 0  # transmitted values clipped to their signal range
+    send_errors: int = 0
+    timeout_events: list[tuple[float, str]] = field(default_factory=list)
+
+
+_HEALTH = "HIL_Health"
+_HEALTH_PAGES = 4
+_SATURATE = 0xFFFF
+
+
+class Node:
+    def __init__(
+        self,
+        name: str,
+        contract: Contract,
+        ecus: frozenset[str],
+        model: Model,
+        bus: can.BusABC,
+        dt_us: int = 1000,
+        scenario_id: int = 0,
+    ) -> None:
+        self.name = name
+        self.contract = contract
+        self.model = model
+        self.bus = bus
+        self.dt_us = dt_us
+        self.scenario_id = scenario_id
+        self.codec = Codec(contract)
+        self.stats = NodeStats()
+        self.rx = {m.frame_id: m for m in contract.received_by(ecus)}
+        self.inputs: dict[str, float] = {}
+        for m in self.rx.values():
+            for s in m.app_signals:
+                self.inputs[s.name] = s.fail_safe if s.fail_safe is not None else s.initial
+        self._last_rx_us: dict[str, int] = {}
+        self._stale: set[str] = {m.name for m in self.rx.values() if m.timeout_ms}
+        self.stale = frozenset(self._stale)
+        self._tx: list[tuple[MessageSpec, int, int]] = []
+        for i, m in enumerate(sorted(contract.sent_by(ecus), key=lambda m: m.frame_id)):
+            period = max(1, m.cycle_ms * 1000 // dt_us)
+            self._tx.append((m, period, i % period))  # stagger phases to spread bus load
+        self._tx_values: dict[str, float] = {s.name: s.initial for m, _, _ in self._tx for s in m.app_signals}
+        self._health_page = 0
+        self.outputs: Mapping[str, float] = {}
+
+    # -- receive ------------------------------------------------------------
+    def _on_frame(self, msg: can.Message, t_us: int) -> None:
+        self.stats.frames_rx += 1
+        if msg.is_error_frame or msg.is_remote_frame:
+            self.codec.rejects[Reject.REMOTE_OR_ERROR] += 1
+            return
+        spec = self.rx.get(msg.arbitration_id)
+        if spec is None or msg.is_extended_id != spec.is_extended:
+            if msg.arbitration_id in self.contract.by_id and not msg.is_extended_id:
+                self.stats.ignored += 1
+            else:
+                self.codec.rejects[Reject.UNKNOWN_ID] += 1
+            return
+        spec, result = self.codec.decode(msg.arbitration_id, msg.data)
+        if isinstance(result, Reject):
+            return  # counted by the codec; the last valid values are held
+        self.inputs.update(result)
+        self._last_rx_us[spec.name] = t_us
+        if spec.name in self._stale:
+            self._stale.discard(spec.name)
+            self.stale = frozenset(self._stale)
+
+    def _check_timeouts(self, t_us: int) -> None:
+        changed = False
+        for spec in self.rx.values():
+            if not spec.timeout_ms or spec.name in self._stale:
+                continue
+            last = self._last_rx_us.get(spec.name)
+            if last is not None and t_us - last > spec.timeout_ms * 1000:
+                self._stale.add(spec.name)
+                changed = True
+                self.stats.timeouts += 1
+                self.stats.timeout_events.append((t_us / 1e6, spec.name))
+                self.codec.resync(spec.frame_id)
+                for s in spec.app_signals:
+                    self.inputs[s.name] = s.fail_safe if s.fail_safe is not None else s.initial
+        if changed:
+            self.stale = frozenset(self._stale)
+
+    # -- send ---------------------------------------------------------------
+    def _health_values(self) -> dict[str, float]:
+        page = self._health_page
+        self._health_page = (page + 1) % _HEALTH_PAGES
+        rej = self.codec.rejects
+        sat = lambda v: min(int(v), _SATURATE)  # noqa: E731
+        values: dict[str, float] = {"HealthPage": page}
+        if page == 0:
+            values.update(StepCounter=self.stats.steps & 0xFFFFFFFF, StepSize=self.dt_us, ScenarioId=self.scenario_id)
+        elif page == 1:
+            flags = 0
+            for bit, name in enumerate(("TCU_ClutchCmd", "TCU_GearCmd", "TCU_EngineReq", "TCU_ValveCfg")):
+                if name in self._stale:
+                    flags |= 1 << bit
+            values.update(
+                Overruns=sat(self.stats.overruns),
+                WorstLateness=min(round(self.stats.worst_lateness_us / 10) * 10, 655350),
+                Timeouts=sat(self.stats.timeouts),
+                FaultFlags=flags,
+            )
+        elif page == 2:
+            values.update(
+                RejCrc=sat(rej[Reject.WRONGCRC]),
+                RejSequence=sat(rej[Reject.WRONGSEQUENCE]),
+                RejRepeated=sat(rej[Reject.REPEATED]),
+            )
+        else:
+            values.update(
+                RejDlc=sat(rej[Reject.WRONG_DLC]),
+                RejUnknown=sat(rej[Reject.UNKNOWN_ID] + rej[Reject.REMOTE_OR_ERROR] + rej[Reject.OUT_OF_RANGE]),
+                Clamped=sat(self.stats.clamped),
+            )
+        return values
+
+    def _send_due(self, k: int, outputs: Mapping[str, float]) -> None:
+        tx_values = self._tx_values
+        for spec, period, phase in self._tx:
+            if k % period != phase:
+                continue
+            if spec.name == _HEALTH:
+                values = self._health_values()
+            else:
+                for s in spec.app_signals:
+                    v = outputs.get(s.name)
+                    if v is None or v != v:  # missing or NaN: hold the last sent value
+                        continue
+                    if v < s.minimum:
+                        v = s.minimum
+                        self.stats.clamped += 1
+                    elif v > s.maximum:
+                        v = s.maximum
+                        self.stats.clamped += 1
+                    tx_values[s.name] = v
+                values = tx_values
+            data = self.codec.encode(spec.name, values)
+            msg = can.Message(
+                timestamp=k * self.dt_us / 1e6,
+                arbitration_id=spec.frame_id,
+                is_extended_id=spec.is_extended,
+                data=data,
+                check=False,
+            )
+            try:
+                self.bus.send(msg)
+                self.stats.frames_tx += 1
+            except can.CanError:
+                self.stats.send_errors += 1  # a full TX queue drops this frame; the next cycle retries
+
+    # -- the tick -----------------------------------------------------------
+    def tick(self, k: int) -> None:
+        t_us = k * self.dt_us
+        recv = self.bus.recv
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                break
+            self._on_frame(msg, t_us)
+        self._check_timeouts(t_us)
+        self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale)
+        self._send_due(k, self.outputs)
+        self.stats.steps = k + 1
+
+    @property
+    def rejects(self) -> dict[str, int]:
+        return {kind.value: self.codec.rejects[kind] for kind in Reject}

@@ -1,0 +1,126 @@
+"""The two runners: virtual time (one process, deterministic) and real time (one node, fixed step)."""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import signal
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from .node import Node
+from .virtual_bus import VirtualCanHub
+
+
+class Terminated(Exception):
+    """Raised in the main thread by SIGTERM so that `finally` blocks flush traces."""
+
+
+def install_sigterm() -> None:
+    def _handler(signum, frame):
+        raise Terminated(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGTERM, _handler)
+
+
+def run_virtual(
+    nodes: Sequence[Node],
+    hub: VirtualCanHub,
+    n_steps: int,
+    dt_us: int = 1000,
+    on_step: Callable[[int], bool] | None = None,
+) -> int:
+    """Run all nodes on one hub for n_steps; returns the steps done. `on_step(k)` may stop early (True)."""
+    dt_ns = dt_us * 1000
+    for k in range(n_steps):
+        hub.advance(k * dt_ns)
+        for node in nodes:
+            node.tick(k)
+        if on_step is not None and on_step(k):
+            return k + 1
+    return n_steps
+
+
+@dataclass
+class RealtimeOptions:
+    speed: float = 1.0  # simulated seconds per wall second
+    spin_us: int = 0  # busy-wait this long before each deadline instead of sleeping
+    fifo_priority: int = 0  # >0: SCHED_FIFO with this priority
+    mlockall: bool = False
+    timer_slack_ns: int = 0  # >0: PR_SET_TIMERSLACK
+
+
+def apply_realtime_options(opts: RealtimeOptions) -> list[str]:
+    """Try the OS real-time knobs; returns one note per knob that could not be applied."""
+    notes = []
+    if opts.fifo_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.fifo_priority))
+        except (PermissionError, OSError, AttributeError) as exc:
+            notes.append(f"SCHED_FIFO not applied ({exc}); needs root or CAP_SYS_NICE")
+    libc = None
+    if opts.mlockall or opts.timer_slack_ns > 0:
+        name = ctypes.util.find_library("c")
+        libc = ctypes.CDLL(name, use_errno=True) if name else None
+    if opts.mlockall:
+        mcl_current, mcl_future = 1, 2
+        if libc is None or libc.mlockall(mcl_current | mcl_future) != 0:
+            err = ctypes.get_errno() if libc else 0
+            notes.append(f"mlockall not applied (errno {err}); needs root or a higher RLIMIT_MEMLOCK")
+    if opts.timer_slack_ns > 0:
+        pr_set_timerslack = 29
+        if libc is None or libc.prctl(pr_set_timerslack, opts.timer_slack_ns, 0, 0, 0) != 0:
+            notes.append("timer slack not applied (prctl failed); Linux only")
+    return notes
+
+
+@dataclass
+class LatenessLog:
+    """Lateness of each step's start against its absolute deadline, in microseconds."""
+
+    samples: list[float]
+    overruns: int = 0
+
+
+def run_realtime(
+    node: Node,
+    n_steps: int | None,
+    dt_us: int = 1000,
+    opts: RealtimeOptions | None = None,
+    on_step: Callable[[int], bool] | None = None,
+    keep_samples: bool = False,
+) -> LatenessLog:
+    """Run one node against absolute wall-clock deadlines t0 + k * dt / speed.
+
+    A step that starts more than one period late is an overrun; late steps are
+    run at once (never skipped) so simulated time stays tied to the schedule.
+    """
+    opts = opts or RealtimeOptions()
+    period_ns = round(dt_us * 1000 / opts.speed)
+    spin_ns = opts.spin_us * 1000
+    log = LatenessLog(samples=[])
+    clock = time.perf_counter_ns
+    t0 = clock() + period_ns
+    k = 0
+    while n_steps is None or k < n_steps:
+        deadline = t0 + k * period_ns
+        remaining = deadline - clock()
+        if remaining > spin_ns:
+            time.sleep((remaining - spin_ns) / 1e9)
+        while clock() < deadline:
+            pass
+        late_us = (clock() - deadline) / 1000
+        if late_us * 1000 > period_ns:
+            log.overruns += 1
+            node.stats.overruns += 1
+        if late_us > node.stats.worst_lateness_us:
+            node.stats.worst_lateness_us = late_us
+        if keep_samples:
+            log.samples.append(late_us)
+        node.tick(k)
+        k += 1
+        if on_step is not None and on_step(k):
+            break
+    return log

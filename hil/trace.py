@@ -1,0 +1,60 @@
+"""candump -l compatible trace writing: `(timestamp) channel ID#DATA`, one frame a line.
+
+Sample line: `(0.002270) vcan0 110#3A01A00F2800C012`
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import can
+
+
+def format_frame(ts: float, channel: str, msg: can.Message) -> str:
+    """One candump -l line for `msg` at time `ts` (seconds)."""
+    ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+    if msg.is_error_frame:
+        ident = f"{0x20000000 | msg.arbitration_id:08X}"
+    if msg.is_remote_frame:
+        body = "R" if msg.dlc == 0 else f"R{msg.dlc}"
+    elif msg.is_fd:
+        flags = (0x01 if msg.bitrate_switch else 0) | (0x02 if msg.error_state_indicator else 0)
+        body = f"#{flags:X}{bytes(msg.data).hex().upper()}"
+    else:
+        body = bytes(msg.data).hex().upper()
+    return f"({ts:.6f}) {channel} {ident}#{body}\n"
+
+
+class CandumpWriter:
+    """Writes frames as candump -l lines; flushed and closed exactly once."""
+
+    def __init__(self, path: str | Path, channel: str = "vcan0") -> None:
+        self.path = Path(path)
+        self.channel = channel
+        self.frames = 0
+        self._file: io.TextIOWrapper | None = open(self.path, "w", buffering=1 << 16, encoding="ascii")
+
+    def write(self, ts: float, msg: can.Message) -> None:
+        if self._file is not None:
+            self._file.write(format_frame(ts, self.channel, msg))
+            self.frames += 1
+
+    def __call__(self, ts: float, msg: can.Message) -> None:
+        self.write(ts, msg)
+
+    def flush(self) -> None:
+        if self._file is not None:
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.flush()
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> "CandumpWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,1 @@
+"""Transmission physics: hydraulics, clutch mechanics, driveline, engine, vehicle, driver. Pure: no CAN, no clock."""

@@ -1,0 +1,189 @@
+"""Driveline: engine, dry double clutch, two input shafts, synchronisers, gear pairs, wheels.
+
+Bodies: engine (E), input shafts 1 and 2 (S1, S2), wheels with the vehicle mass
+reflected (W). Rigid links (an engaged gear, a stuck clutch or synchroniser, the
+vehicle held by brakes) merge bodies into clusters; each cluster is one rigid
+inertia. A stuck link stays stuck while the torque it carries stays below its
+static capacity; a slipping link transmits its kinetic capacity against the
+slip and sticks when the slip changes sign within a step. That is the usual
+stick-slip state machine; it cannot chatter because a link only sticks at a
+zero crossing and only breaks free when the static capacity is exceeded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+E, S1, S2, W = 0, 1, 2, 3
+GROUND = 4
+
+
+@dataclass
+class Link:
+    """A coupling between body a and body b with speed ratio: locked means w_a = ratio * w_b."""
+
+    a: int
+    b: int
+    ratio: float = 1.0
+    capacity: float = 0.0  # kinetic capacity when slipping (Nm, at body a)
+    static_factor: float = 1.0  # static / kinetic friction
+    rigid: bool = False  # an engaged gear: always locked, no capacity limit
+    stuck: bool = False
+    torque: float = 0.0  # torque transmitted from a to b, at body a (Nm)
+
+    def slip(self, w: list[float]) -> float:
+        wb = 0.0 if self.b == GROUND else w[self.b]
+        return w[self.a] - self.ratio * wb
+
+    @property
+    def locked(self) -> bool:
+        return self.rigid or self.stuck
+
+
+class Driveline:
+    """Integrates body speeds one fixed step at a time with stick-slip links."""
+
+    def __init__(self, inertias: list[float]) -> None:
+        self.J = list(inertias)
+        self.w = [0.0, 0.0, 0.0, 0.0]
+
+    def _clusters(self, links: list[Link]):
+        """Union the locked links: per body its cluster root and speed factor w_body = k * w_root."""
+        parent = list(range(5))
+        factor = [1.0] * 5  # w_body = factor * w_parent
+
+        def find(i: int) -> tuple[int, float]:
+            k = 1.0
+            while parent[i] != i:
+                k *= factor[i]
+                i = parent[i]
+            return i, k
+
+        for ln in links:
+            if not ln.locked:
+                continue
+            ra, ka = find(ln.a)
+            rb, kb = find(ln.b)
+            if ra == rb:
+                continue
+            # w_a = ratio * w_b  ->  ka w_ra = ratio kb w_rb
+            if rb == GROUND:
+                parent[ra], factor[ra] = rb, 0.0
+            else:
+                parent[ra], factor[ra] = rb, ln.ratio * kb / ka
+        roots, ks = [], []
+        for i in range(5):
+            r, k = find(i)
+            roots.append(r)
+            ks.append(k)
+        return roots, ks
+
+    def _accelerations(self, links: list[Link], tau: list[float]) -> list[float]:
+        roots, ks = self._clusters(links)
+        t = list(tau) + [0.0]
+        for ln in links:  # slipping links act as a pair of torques
+            if ln.locked:
+                continue
+            if ln.torque != 0.0:
+                t[ln.a] -= ln.torque
+                if ln.b != GROUND:
+                    t[ln.b] += ln.torque * ln.ratio
+        j_c: dict[int, float] = {}
+        t_c: dict[int, float] = {}
+        for i in range(4):
+            r, k = roots[i], ks[i]
+            j_c[r] = j_c.get(r, 0.0) + self.J[i] * k * k
+            t_c[r] = t_c.get(r, 0.0) + t[i] * k
+        acc = []
+        for i in range(4):
+            r = roots[i]
+            acc.append(0.0 if r == GROUND or j_c[r] == 0.0 else ks[i] * t_c[r] / j_c[r])
+        return acc, t
+
+    def step(self, h: float, tau: list[float], links: list[Link]) -> None:
+        """Advance speeds by h with external torques tau (E, S1, S2, W) and the given links."""
+        for ln in links:
+            if not ln.locked:
+                ln.torque = ln.capacity * math.copysign(1.0, ln.slip(self.w)) if ln.slip(self.w) != 0.0 else 0.0
+        for _ in range(len(links) + 1):
+            acc, t = self._accelerations(links, tau)
+            broke = None
+            worst = 1.0
+            for ln in links:
+                if not ln.stuck:
+                    continue
+                carried = self._carried(ln, links, acc, t)
+                limit = ln.capacity * ln.static_factor
+                ratio = abs(carried) / limit if limit > 0 else math.inf
+                ln.torque = carried
+                if ratio > worst:
+                    worst, broke = ratio, ln
+            if broke is None:
+                break
+            broke.stuck = False  # breaks free: slides with kinetic capacity in the direction it was loaded
+            broke.torque = broke.capacity * math.copysign(1.0, broke.torque)
+        for ln in links:
+            if ln.rigid:
+                ln.torque = self._carried(ln, links, acc, t)
+        w_old = list(self.w)
+        self.w = [self.w[i] + h * acc[i] for i in range(4)]
+        # stick where a slipping link's slip changed sign during the step
+        for ln in links:
+            if ln.locked or ln.capacity <= 0.0:
+                continue
+            before, after = ln.slip(w_old), ln.slip(self.w)
+            if before == 0.0 or before * after <= 0.0:
+                ln.stuck = True
+                if self._would_tie_up(links):
+                    ln.stuck = False
+                    continue
+                self._project(links)
+
+    def _carried(self, ln: Link, links: list[Link], acc: list[float], t: list[float]) -> float:
+        """Torque from a to b through a locked link, at body a.
+
+        Cut the link: the bodies still connected to `a` without it form one side;
+        the link supplies what that side's torques do not (sum of J*acc - t), with
+        the torques of other locked links leaving the side accounted recursively
+        (the graph is a tree).
+        """
+        others = [x for x in links if x is not ln]
+        roots, ks = self._clusters(others)
+        side = roots[ln.a] if ln.a != GROUND else None
+        if side is None:
+            return 0.0
+        ka = ks[ln.a]
+        total = 0.0
+        for i in range(4):
+            if roots[i] == side:
+                total += (t[i] - self.J[i] * acc[i]) * ks[i]
+        return total / ka if ka != 0.0 else 0.0
+
+    def _would_tie_up(self, links: list[Link]) -> bool:
+        """True if the locked links form a loop with inconsistent ratios (a tie-up)."""
+        roots, ks = self._clusters(links)
+        for ln in links:
+            if not ln.locked or ln.b == GROUND:
+                continue
+            if roots[ln.a] == roots[ln.b] and abs(ks[ln.a] - ln.ratio * ks[ln.b]) > 1e-9 * max(1.0, abs(ks[ln.a])):
+                return True
+        return False
+
+    def _project(self, links: list[Link]) -> None:
+        """Merge speeds of newly rigid clusters, conserving angular momentum."""
+        roots, ks = self._clusters(links)
+        groups: dict[int, list[int]] = {}
+        for i in range(4):
+            groups.setdefault(roots[i], []).append(i)
+        for r, members in groups.items():
+            if r == GROUND:
+                for i in members:
+                    self.w[i] = 0.0
+                continue
+            num = sum(self.J[i] * ks[i] * self.w[i] for i in members)
+            den = sum(self.J[i] * ks[i] * ks[i] for i in members)
+            if den > 0.0:
+                w_root = num / den
+                for i in members:
+                    self.w[i] = ks[i] * w_root

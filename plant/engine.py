@@ -1,0 +1,71 @@
+"""Engine with torque map, friction, idle control, starter, torque intervention; and the ECU's throttle control."""
+
+from __future__ import annotations
+
+import numpy as np
+
+RPM_PER_RAD_S = 30.0 / np.pi
+
+
+class Engine:
+    def __init__(self, prm: dict) -> None:
+        self.map_rpm = np.asarray(prm["full_load_rpm"], dtype=float)
+        self.map_nm = np.asarray(prm["full_load_nm"], dtype=float)
+        self.f0 = prm["friction_offset_nm"]
+        self.f1 = prm["friction_per_rpm_nm"]
+        self.tau = prm["torque_time_constant_s"]
+        self.tau_iv = prm["intervention_time_constant_s"]
+        self.idle_rpm = prm["idle_rpm"]
+        self.kp = prm["idle_kp_per_rpm"]
+        self.ki = prm["idle_ki_per_rpm_s"]
+        self.rev_limit = prm["rev_limit_rpm"]
+        self.starter = prm["starter_torque_nm"]
+        self.start_rpm = prm["start_rpm"]
+        self.stall_rpm = prm["stall_rpm"]
+        self.running = False
+        self.idle_int = 0.0
+        self.t_comb = 0.0  # combustion torque after the manifold lag, Nm
+        self.t_net = 0.0
+        self.t_demand = 0.0
+        self.throttle = 0.0
+        self.intervention_active = False
+
+    def full_load(self, rpm: float) -> float:
+        return float(np.interp(rpm, self.map_rpm, self.map_nm)) if rpm > 0 else float(self.map_nm[0])
+
+    def friction(self, rpm: float) -> float:
+        return self.f0 + self.f1 * max(rpm, 0.0) if rpm > 1.0 else 0.0
+
+    def step(self, h: float, w: float, ignition: bool, pedal: float, limit_active: bool, limit_nm: float) -> float:
+        """Net torque on the crankshaft (Nm) for this step; pedal 0..1."""
+        rpm = w * RPM_PER_RAD_S
+        if not ignition:
+            self.running = False
+        elif not self.running and rpm >= self.start_rpm:
+            self.running = True
+            self.idle_int = 0.0
+        elif self.running and rpm < self.stall_rpm:
+            self.running = False  # stalled
+        full = self.full_load(rpm)
+        fric = self.friction(rpm)
+        # ECU: torque-based throttle: pedal -> demanded net torque; idle PI keeps idle speed
+        err = self.idle_rpm - rpm
+        idle = 0.0
+        if self.running:
+            self.idle_int = min(max(self.idle_int + self.ki * err * h, 0.0), 0.3)
+            idle = min(max(self.kp * err + self.idle_int, 0.0), 0.5)
+        demand_comb = pedal * full + (1.0 - pedal) * 0.0
+        idle_comb = idle * (full + fric)
+        comb_target = max(demand_comb + (fric if pedal > 0 else 0.0), idle_comb) if self.running else 0.0
+        if rpm > self.rev_limit:
+            comb_target = 0.0  # fuel cut
+        self.t_demand = comb_target - fric
+        self.throttle = comb_target / (full + fric) if full + fric > 0 else 0.0
+        self.t_comb += (comb_target - self.t_comb) * h / (self.tau + h)
+        t_comb = self.t_comb
+        self.intervention_active = bool(limit_active) and self.running
+        if self.intervention_active:
+            t_comb = min(t_comb, max(limit_nm + fric, 0.0))  # spark retard: fast torque cut
+        starter = self.starter if ignition and not self.running and rpm < self.start_rpm else 0.0
+        self.t_net = t_comb - fric + starter
+        return self.t_net

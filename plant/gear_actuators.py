@@ -1,0 +1,108 @@
+"""Gear actuators: four hydraulic shift rails with synchronisers, detents and the shaft interlock.
+
+Rail positions in metres; negative moves towards the first gear of the pair.
+Rails 0, 1 (1/3, 5/7) sit on input shaft 1; rails 2, 3 (2/4, 6/R) on shaft 2.
+"""
+
+from __future__ import annotations
+
+import math
+
+RAIL_GEARS = (("1", "3"), ("5", "7"), ("2", "4"), ("6", "R"))
+RAIL_SHAFT = (1, 1, 2, 2)
+
+
+class ShiftRail:
+    def __init__(self, prm: dict, gears: tuple[str, str]) -> None:
+        self.gears = gears
+        self.area = prm["area_m2"]
+        self.v_max = prm["max_speed_m_per_s"]
+        self.deadband = prm["deadband"]
+        self.x_sync = prm["sync_position_m"]
+        self.x_engage = prm["engage_position_m"]
+        self.x_end = prm["end_position_m"]
+        self.neutral_band = prm["neutral_band_m"]
+        self.release_limit = prm["release_torque_limit_nm"]
+        self.x = 0.0
+        self.v = 0.0
+        self.force = 0.0  # actuator force on the blocker ring, N
+
+    @property
+    def engaged(self) -> str | None:
+        if self.x <= -self.x_engage:
+            return self.gears[0]
+        if self.x >= self.x_engage:
+            return self.gears[1]
+        return None
+
+    @property
+    def in_neutral(self) -> bool:
+        return abs(self.x) <= self.neutral_band
+
+    def syncing(self) -> str | None:
+        """Gear whose synchroniser is being pressed (blocker ring contact, not yet in mesh)."""
+        if self.engaged is None and abs(self.x) >= self.x_sync - 1e-9 and self.force > 0.0:
+            return self.gears[0] if self.x < 0 else self.gears[1]
+        return None
+
+    def step(self, h: float, command: float, p_red: float, p_nom: float, other_in_neutral: bool,
+             synchronised: bool, torque_on_teeth: float) -> float:
+        """Move the rail; returns the oil flow drawn from the reduced line (m^3/s)."""
+        cmd = max(-1.0, min(1.0, command))
+        self.force = 0.0
+        if abs(cmd) < self.deadband:
+            self.v = 0.0  # the valve holds the rail in its detent
+            return 0.0
+        v = self.v_max * cmd * math.sqrt(max(p_red, 0.0) / p_nom)
+        x_new = self.x + h * v
+        lo, hi = -self.x_end, self.x_end
+        if not other_in_neutral:  # interlock: only one rail per shaft may leave neutral
+            lo, hi = max(lo, -self.neutral_band), min(hi, self.neutral_band)
+            if self.x < lo or self.x > hi:
+                lo, hi = min(lo, self.x), max(hi, self.x)
+        moving_out = abs(x_new) > abs(self.x)
+        if moving_out and self.engaged is None and not synchronised:
+            # blocker ring: stop at the sync position and press it with the actuator force
+            if abs(x_new) >= self.x_sync:
+                x_new = math.copysign(self.x_sync, x_new)
+                self.force = p_red * self.area * abs(cmd)
+        if not moving_out and self.engaged is not None and abs(torque_on_teeth) > self.release_limit:
+            x_new = self.x  # dog teeth loaded: cannot be pulled out
+        x_new = max(lo, min(hi, x_new))
+        q = self.area * abs(x_new - self.x) / h
+        self.v = (x_new - self.x) / h
+        self.x = x_new
+        return q
+
+
+class GearActuators:
+    def __init__(self, prm: dict) -> None:
+        self.rails = [ShiftRail(prm, g) for g in RAIL_GEARS]
+        cone = prm["sync_friction"] * prm["sync_cone_radius_m"] * prm["sync_cones"]
+        self.sync_gain = cone / math.sin(math.radians(prm["sync_cone_angle_deg"]))  # Nm per N
+
+    def engaged(self, shaft: int) -> str | None:
+        for rail, s in zip(self.rails, RAIL_SHAFT):
+            if s == shaft and rail.engaged is not None:
+                return rail.engaged
+        return None
+
+    def syncing(self, shaft: int) -> tuple[str | None, float]:
+        """(gear being synchronised on this shaft, synchroniser torque capacity Nm)."""
+        for rail, s in zip(self.rails, RAIL_SHAFT):
+            if s == shaft:
+                g = rail.syncing()
+                if g is not None:
+                    return g, self.sync_gain * rail.force
+        return None, 0.0
+
+    def step(self, h: float, commands: list[float], p_red: tuple[float, float], p_nom: float,
+             synchronised: tuple[bool, bool], shaft_torque: tuple[float, float]) -> tuple[float, float]:
+        """Returns the flow drawn from each reduced line."""
+        q = [0.0, 0.0]
+        for i, rail in enumerate(self.rails):
+            shaft = RAIL_SHAFT[i]
+            other = self.rails[i ^ 1]
+            q[shaft - 1] += rail.step(h, commands[i], p_red[shaft - 1], p_nom, other.in_neutral,
+                                      synchronised[shaft - 1], shaft_torque[shaft - 1])
+        return q[0], q[1]

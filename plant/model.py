@@ -1,0 +1,225 @@
+"""The whole plant: hydraulics, clutches, gear actuators, driveline, engine, vehicle and driver.
+
+`Plant.step(t, inputs, stale)` takes the decoded TCU signals (names from the
+DBC) and returns every plant-side signal of the DBC. Pure: no CAN, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from .clutch import HydromechanicalClutch, IdealClutch
+from .driveline import E, GROUND, S1, S2, W, Driveline, Link
+from .driver import Driver
+from .engine import RPM_PER_RAD_S, Engine
+from .gear_actuators import GearActuators
+from .hydraulics import Orifice, ReducingValve, Supply
+from .params import load_params
+from .scenario import Scenario, load_scenario
+from .vehicle import Vehicle
+
+GEAR_CODE = {None: 0, "1": 1, "2": 2, "3": 3, "4": 4, "5": 5, "6": 6, "7": 7, "R": 8}
+_INPUTS = ("S_CCV1", "S_CCV2", "S_GA1", "S_GA2", "S_GA3", "S_GA4")
+
+
+def _finite(x: float, fallback: float = 0.0) -> float:
+    return x if math.isfinite(x) else fallback
+
+
+class Plant:
+    def __init__(self, params: dict | str = "detailed", scenario: Scenario | str | None = "idle") -> None:
+        prm = load_params(params) if isinstance(params, str) else params
+        self.prm = prm
+        self.h = prm["solver"]["step_s"]
+        self.n_sub = int(prm["solver"]["hydraulic_substeps"])
+        oil, ori = prm["oil"], prm["orifice"]
+        orifice = Orifice(ori["discharge_coefficient"], oil["density_kg_m3"], ori["p_critical_pa"])
+        self.supply = Supply(prm["supply"], oil)
+        self.reducers = (ReducingValve(prm["reducing_valve"], oil, orifice),
+                         ReducingValve(prm["reducing_valve"], oil, orifice))
+        clutch_cls = HydromechanicalClutch if prm["clutch_model"] == "detailed" else IdealClutch
+        self.clutches = (clutch_cls(prm, 1, orifice), clutch_cls(prm, 2, orifice))
+        self.actuators = GearActuators(prm["gear_actuator"])
+        gb = prm["gearbox"]
+        self.ratio = {g: r * (gb["final_drive_a"] if g in gb["final_drive_a_gears"] else gb["final_drive_b"])
+                      for g, r in gb["ratios"].items()}
+        self.eff = gb["efficiency"]
+        self.sync_slip = gb["sync_slip_rad_s"]
+        self.engine = Engine(prm["engine"])
+        self.vehicle = Vehicle(prm["vehicle"])
+        self.driveline = Driveline([prm["engine"]["inertia_kg_m2"], gb["shaft_inertia_kg_m2"],
+                                    gb["shaft_inertia_kg_m2"], self.vehicle.inertia])
+        cl = prm["clutch"]
+        self.mu_ratio = cl["friction_static"] / cl["friction_kinetic"]
+        self.k_links = [Link(E, S1, static_factor=self.mu_ratio), Link(E, S2, static_factor=self.mu_ratio)]
+        self.sync_links = [Link(S1, W), Link(S2, W)]
+        self.gear_links = [Link(S1, W, rigid=True), Link(S2, W, rigid=True)]
+        self.ground = Link(W, GROUND)
+        self.scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
+        self.driver = Driver(self.scenario) if self.scenario is not None else None
+        self.e_slip = [0.0, 0.0]
+        self.clamped = 0
+        self.nonfinite = 0
+        self.ignition = False
+        self.pedal = 0.0
+        self.brake = 0.0
+        self.dither_phase = 0.0
+        self.a_vehicle = 0.0
+        self.t_output = 0.0
+        self.outputs: dict[str, float] = {}
+        rng_seed = prm["sensors"]["seed"]
+        self.rng = np.random.default_rng(rng_seed)
+
+    # -- helpers ------------------------------------------------------------
+    def _command(self, inputs: Mapping[str, float], name: str, fallback: float) -> float:
+        v = inputs.get(name, fallback)
+        if not math.isfinite(v):
+            self.nonfinite += 1
+            return fallback
+        if v > 1.0 or v < -1.0:
+            self.clamped += 1
+            return 1.0 if v > 1.0 else -1.0
+        return v
+
+    def shaft_speed_target(self, gear: str, w_wheel: float) -> float:
+        return self.ratio[gear] * w_wheel
+
+    # -- one tick -----------------------------------------------------------
+    def step(self, t: float, inputs: Mapping[str, float], stale: frozenset[str] = frozenset()) -> dict[str, float]:
+        h = self.h
+        s_ccv = (self._command(inputs, "S_CCV1", -1.0), self._command(inputs, "S_CCV2", -1.0))
+        s_ga = [self._command(inputs, f"S_GA{i}", 0.0) for i in range(1, 5)]
+        amp = min(max(_finite(inputs.get("DitherAmp", 0.0)), 0.0), 0.2)
+        freq = min(max(_finite(inputs.get("DitherFreq", 0.0)), 0.0), 500.0)
+        iv_active = inputs.get("TrqIntervReq", 0.0) >= 0.5
+        iv_limit = _finite(inputs.get("TrqLimitReq", 1000.0), 1000.0)
+
+        dl = self.driveline
+        w = dl.w
+        v_kmh = w[W] * self.vehicle.r * 3.6
+        if self.driver is not None:
+            self.ignition, self.pedal, self.brake = self.driver.pedals(t, h, v_kmh)
+
+        # hydraulics: sub-stepped, implicit pressure nodes
+        hs = h / self.n_sub
+        p_nom = self.prm["reducing_valve"]["set_pressure_pa"]
+        for j in range(self.n_sub):
+            tj = t + j * hs
+            dither = amp * math.sin(2.0 * math.pi * freq * tj) if amp > 0.0 and freq > 0.0 else 0.0
+            for i in (0, 1):
+                cmd = max(-1.0, min(1.0, s_ccv[i] + dither))
+                self.clutches[i].step(hs, cmd, self.reducers[i].p)
+            sync_ok = tuple(self._synchronised(k) for k in (1, 2))
+            q_ga = self.actuators.step(hs, s_ga, (self.reducers[0].p, self.reducers[1].p), p_nom, sync_ok,
+                                       (self.k_links[0].torque, self.k_links[1].torque))
+            q_sup, dq_sup = 0.0, 0.0
+            for i in (0, 1):
+                red, cl = self.reducers[i], self.clutches[i]
+                red.step(hs, self.supply.p, cl.q_in + q_ga[i], cl.dq_in_dpred)
+                q_sup += red.q_in
+                dq_sup += red.dq_in_dps
+            self.supply.step(hs, q_sup, dq_sup)
+
+        # driveline links for this step
+        for i, k in enumerate((1, 2)):
+            self.k_links[i].capacity = self.clutches[i].capacity
+            gear = self.actuators.engaged(k)
+            gl = self.gear_links[i]
+            was = gl.rigid
+            gl.rigid = gear is not None
+            if gear is not None:
+                gl.ratio = self.ratio[gear]
+                if not was:
+                    dl._project([*self.k_links, *self.gear_links, self.ground])
+            sync_gear, t_sync = self.actuators.syncing(k)
+            sl = self.sync_links[i]
+            if sync_gear is not None and gear is None:
+                if sl.ratio != self.ratio[sync_gear]:
+                    sl.stuck = False
+                sl.ratio, sl.capacity = self.ratio[sync_gear], t_sync
+            else:
+                sl.capacity, sl.stuck = 0.0, False
+        grade = self.scenario.grade_pct(t) if self.scenario else 0.0
+        self.ground.capacity = self.vehicle.friction_capacity(self.brake, grade)
+        t_eng = self.engine.step(h, w[E], self.ignition, self.pedal, iv_active, iv_limit)
+        t_wheel = -self.vehicle.drag_torque(w[W]) - self.vehicle.grade_torque(grade)
+        links = [*self.k_links, *self.sync_links, *self.gear_links, self.ground]
+        w_old_wheel = w[W]
+        dl.step(h, [t_eng, 0.0, 0.0, t_wheel], links)
+        if self.eff < 1.0:  # lossy gear pair: mesh losses as a drag on the geared shafts' torque
+            for i in (0, 1):
+                gl = self.gear_links[i]
+                if gl.rigid and gl.torque != 0.0:
+                    loss = abs(gl.torque) * (1.0 - self.eff) * h / self.vehicle.inertia * abs(gl.ratio)
+                    dl.w[W] -= math.copysign(min(loss, abs(dl.w[W])), dl.w[W]) if dl.w[W] != 0 else 0.0
+        w = dl.w
+        self.a_vehicle = (w[W] - w_old_wheel) / h * self.vehicle.r
+        self.t_output = sum(gl.torque * gl.ratio for gl in self.gear_links if gl.rigid)
+        for i, k in enumerate((S1, S2)):
+            slip = w[E] - w[k]
+            self.e_slip[i] += abs(self.k_links[i].torque * slip) * h if not self.k_links[i].stuck else 0.0
+        return self._outputs()
+
+    def _synchronised(self, shaft: int) -> bool:
+        sl = self.sync_links[shaft - 1]
+        if sl.capacity <= 0.0:
+            return False
+        return sl.stuck or abs(sl.slip(self.driveline.w)) < self.sync_slip
+
+    def _outputs(self) -> dict[str, float]:
+        w = self.driveline.w
+        sen = self.prm["sensors"]
+        noise_p, noise_s, noise_n = sen["noise_pressure_pa"], sen["noise_position_m"], sen["noise_speed_rpm"]
+        rng = self.rng
+
+        def noisy(x: float, sd: float) -> float:
+            return x + rng.normal(0.0, sd) if sd > 0 else x
+
+        c1, c2 = self.clutches
+        eng = self.engine
+        out = {
+            "p_Cyl1": noisy(c1.p + sen["offset_pressure_pa"], noise_p) / 1e5,
+            "p_Cyl2": noisy(c2.p + sen["offset_pressure_pa"], noise_p) / 1e5,
+            "s_C1": noisy(c1.plate_position, noise_s),
+            "s_C2": noisy(c2.plate_position, noise_s),
+            "n_Shaft1": noisy(w[S1] * RPM_PER_RAD_S, noise_n),
+            "n_Shaft2": noisy(w[S2] * RPM_PER_RAD_S, noise_n),
+            "n_Output": w[W] * RPM_PER_RAD_S,
+            "EngineRunning": float(eng.running),
+            "TrqIntervActive": float(eng.intervention_active),
+            "n_Engine": noisy(w[E] * RPM_PER_RAD_S, noise_n),
+            "T_Engine": eng.t_net,
+            "T_EngineDemand": eng.t_demand,
+            "Ignition": float(self.ignition),
+            "AccelPedal": self.pedal * 100.0,
+            "Throttle": eng.throttle * 100.0,
+            "BrakeActive": float(self.brake > 0.02),
+            "BrakePedal": self.brake * 100.0,
+            "v_Vehicle": w[W] * self.vehicle.r * 3.6,
+            "PumpOn": float(self.supply.pump_on),
+            "p_Supply": self.supply.p / 1e5,
+            "p_Red1": self.reducers[0].p / 1e5,
+            "p_Red2": self.reducers[1].p / 1e5,
+            "T_Oil": self.prm["oil"]["temperature_degc"],
+            "T_C1_Cap": c1.capacity,
+            "T_C2_Cap": c2.capacity,
+            "T_Output": self.t_output,
+            "a_Vehicle": self.a_vehicle,
+            "GearEngaged1": GEAR_CODE[self.actuators.engaged(1)],
+            "GearEngaged2": GEAR_CODE[self.actuators.engaged(2)],
+            "E_Slip1": self.e_slip[0] % 1048576.0,
+            "E_Slip2": self.e_slip[1] % 1048576.0,
+            "T_K1": self.k_links[0].torque,
+            "T_K2": self.k_links[1].torque,
+        }
+        for i, rail in enumerate(self.actuators.rails, start=1):
+            out[f"x_GA{i}"] = rail.x * 1000.0
+        for key, val in out.items():
+            if not math.isfinite(val):
+                self.nonfinite += 1
+                out[key] = 0.0
+        self.outputs = out
+        return out

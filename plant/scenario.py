@@ -1,0 +1,103 @@
+"""Scenarios: TOML data (no code) for the driver inputs of a run."""
+
+from __future__ import annotations
+
+import csv
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+DATA_DIR = Path(__file__).resolve().parent / "data"
+SCENARIO_IDS = {"upshift": 1, "launch": 2, "kickdown": 3, "hillstart": 4, "nedc": 5, "wltc": 6, "idle": 7}
+
+
+class ScenarioError(Exception):
+    """A scenario file is missing or malformed."""
+
+
+@dataclass
+class Table:
+    t: np.ndarray
+    v: np.ndarray
+
+    def __call__(self, t: float) -> float:
+        return float(np.interp(t, self.t, self.v))
+
+
+@dataclass
+class Scenario:
+    name: str
+    scenario_id: int
+    duration_s: float
+    grade_pct: Table
+    ignition: Table
+    accelerator: Table | None  # 0..1; None when a speed-following driver drives
+    brake: Table | None
+    speed_kmh: Table | None  # drive cycle for the speed-following driver
+    stop_in_gear: int | None  # end the run early once this gear is reached and held
+    description: str
+
+
+def _table(name: str, spec, path: Path) -> Table:
+    try:
+        pts = np.asarray(spec, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 1 or np.any(np.diff(pts[:, 0]) < 0):
+            raise ValueError
+    except (ValueError, TypeError):
+        raise ScenarioError(f"{path}: '{name}' must be a list of [time_s, value] pairs with rising times") from None
+    if len(pts) == 1:
+        pts = np.vstack([pts, pts + [1.0, 0.0]])
+    return Table(pts[:, 0], pts[:, 1])
+
+
+def load_cycle(name: str) -> Table:
+    path = DATA_DIR / f"{name}.csv"
+    if not path.is_file():
+        raise ScenarioError(f"drive cycle not found: {path}")
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return Table(np.array([float(r["t_s"]) for r in rows]), np.array([float(r["v_kmh"]) for r in rows]))
+
+
+def list_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = SCENARIO_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise ScenarioError(f"scenario not found: {name_or_path} (known: {', '.join(list_scenarios())})")
+    try:
+        with open(path, "rb") as f:
+            d = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+    try:
+        duration = float(d["duration_s"])
+        drv = d["driver"]
+    except (KeyError, TypeError, ValueError):
+        raise ScenarioError(f"{path}: needs duration_s and a [driver] table") from None
+    if not duration > 0:
+        raise ScenarioError(f"{path}: duration_s must be positive")
+    cycle = drv.get("cycle")
+    speed = load_cycle(cycle) if cycle else None
+    if speed is None and "accelerator" not in drv:
+        raise ScenarioError(f"{path}: [driver] needs 'accelerator' (and 'brake') tables or a 'cycle'")
+    scale = lambda tab: Table(tab.t, np.clip(tab.v / 100.0, 0.0, 1.0))  # noqa: E731  percent -> 0..1
+    return Scenario(
+        name=d.get("name", path.stem),
+        scenario_id=int(d.get("id", SCENARIO_IDS.get(path.stem, 0))),
+        duration_s=duration,
+        grade_pct=_table("grade_pct", d.get("grade_pct", [[0.0, 0.0]]), path),
+        ignition=_table("ignition", drv.get("ignition", [[0.0, 1.0]]), path),
+        accelerator=scale(_table("accelerator", drv["accelerator"], path)) if "accelerator" in drv else None,
+        brake=scale(_table("brake", drv.get("brake", [[0.0, 0.0]]), path)),
+        speed_kmh=speed,
+        stop_in_gear=d.get("stop_in_gear"),
+        description=d.get("description", ""),
+    )

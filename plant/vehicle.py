@@ -1,0 +1,35 @@
+"""Vehicle longitudinal load: rolling resistance, aerodynamic drag, grade, brakes, reflected inertia."""
+
+from __future__ import annotations
+
+import math
+
+
+class Vehicle:
+    def __init__(self, prm: dict) -> None:
+        self.m = prm["mass_kg"]
+        self.r = prm["wheel_radius_m"]
+        self.cda = prm["drag_area_m2"]
+        self.rho = prm["air_density_kg_m3"]
+        self.crr = prm["rolling_resistance"]
+        self.j_wheels = prm["wheel_inertia_kg_m2"]
+        self.t_brake_max = prm["max_brake_torque_nm"]
+        self.g = prm["gravity_m_s2"]
+
+    @property
+    def inertia(self) -> float:
+        """Vehicle mass and wheels reflected to the wheel axis (kg m^2)."""
+        return self.m * self.r * self.r + self.j_wheels
+
+    def drag_torque(self, w: float) -> float:
+        v = w * self.r
+        return 0.5 * self.rho * self.cda * v * abs(v) * self.r
+
+    def grade_torque(self, grade_pct: float) -> float:
+        theta = math.atan(grade_pct / 100.0)
+        return self.m * self.g * math.sin(theta) * self.r
+
+    def friction_capacity(self, brake: float, grade_pct: float) -> float:
+        """Brakes plus rolling resistance: friction to ground, opposing motion (Nm at the wheels)."""
+        theta = math.atan(grade_pct / 100.0)
+        return self.t_brake_max * brake + self.crr * self.m * self.g * math.cos(theta) * self.r
