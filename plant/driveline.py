@@ -133,7 +133,7 @@ class Driveline:
             if ln.locked or ln.capacity <= 0.0:
                 continue
             before, after = ln.slip(w_old), ln.slip(self.w)
-            if before == 0.0 or before * after <= 0.0:
+            if before * after < 0.0 or (after == 0.0 and before != 0.0):
                 ln.stuck = True
                 if self._would_tie_up(links):
                     ln.stuck = False

@@ -26,6 +26,7 @@ class ShiftRail:
         self.x = 0.0
         self.v = 0.0
         self.force = 0.0  # actuator force on the blocker ring, N
+        self.indexed = False  # blocker ring let the sleeve through (speeds were matched)
 
     @property
     def engaged(self) -> str | None:
@@ -41,7 +42,7 @@ class ShiftRail:
 
     def syncing(self) -> str | None:
         """Gear whose synchroniser is being pressed (blocker ring contact, not yet in mesh)."""
-        if self.engaged is None and abs(self.x) >= self.x_sync - 1e-9 and self.force > 0.0:
+        if self.engaged is None and not self.indexed and abs(self.x) >= self.x_sync - 1e-9 and self.force > 0.0:
             return self.gears[0] if self.x < 0 else self.gears[1]
         return None
 
@@ -61,11 +62,14 @@ class ShiftRail:
             if self.x < lo or self.x > hi:
                 lo, hi = min(lo, self.x), max(hi, self.x)
         moving_out = abs(x_new) > abs(self.x)
-        if moving_out and self.engaged is None and not synchronised:
+        if abs(self.x) < self.x_sync - 0.5e-3:
+            self.indexed = False
+        if synchronised and abs(self.x) >= self.x_sync - 1e-9:
+            self.indexed = True
+        if moving_out and self.engaged is None and not self.indexed and abs(x_new) >= self.x_sync:
             # blocker ring: stop at the sync position and press it with the actuator force
-            if abs(x_new) >= self.x_sync:
-                x_new = math.copysign(self.x_sync, x_new)
-                self.force = p_red * self.area * abs(cmd)
+            x_new = math.copysign(max(self.x_sync, abs(self.x)), x_new)
+            self.force = p_red * self.area * abs(cmd)
         if not moving_out and self.engaged is not None and abs(torque_on_teeth) > self.release_limit:
             x_new = self.x  # dog teeth loaded: cannot be pulled out
         x_new = max(lo, min(hi, x_new))

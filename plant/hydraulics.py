@@ -169,7 +169,8 @@ class ClutchValve:
         self.spool = Spool(prm)
         self.a_max = prm["max_area_m2"]
         self.overlap = prm["overlap"]
-        self.a_leak = prm["leak_area_m2"]
+        self.a_leak_pa = prm["leak_area_pa_m2"]
+        self.a_leak_at = prm["leak_area_at_m2"]
         self.orifice = orifice
 
     def areas(self) -> tuple[float, float]:
@@ -178,7 +179,7 @@ class ClutchValve:
         span = 1.0 - ov
         a_pa = self.a_max * (x - ov) / span if x > ov else 0.0
         a_at = self.a_max * (-x - ov) / span if x < -ov else 0.0
-        return a_pa + self.a_leak, a_at + self.a_leak
+        return a_pa + self.a_leak_pa, a_at + self.a_leak_at
 
     def flow(self, p_red: float, p_cyl: float) -> tuple[float, float, float, float]:
         """(net flow into the cylinder, d/dp_cyl, inflow drawn from the reduced line, d inflow/dp_red)."""

@@ -1,0 +1,1 @@
+"""TCU stub: clutch control and shift strategy. Pure logic: no CAN, no clock."""

@@ -1,0 +1,128 @@
+"""Condition-based cascade clutch control (paper section 3, figures 7 and 8).
+
+Inner loop: PI on cylinder pressure -> valve command S_CCV. Outer loop: PI on
+clutch position -> pressure set point; the target position comes from the
+target capacity through the clutch characteristic. Pre-fill and emptying run
+on the inner loop only. At the hand-over from pre-fill to active the outer
+integrator starts at the last pre-fill pressure (bumpless); after emptying the
+inner integrator is reset (anti-windup) so S_CCV returns to about zero at once.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+
+class Phase(enum.IntEnum):
+    """Values of PhaseK1/PhaseK2 in the DBC."""
+
+    OPEN = 0
+    PREFILL = 1
+    ACTIVE = 2
+    EMPTYING = 3
+
+
+class PI:
+    """PI with output limits and conditional integration (no integration into saturation)."""
+
+    def __init__(self, kp: float, ki: float, lo: float, hi: float) -> None:
+        self.kp, self.ki, self.lo, self.hi = kp, ki, lo, hi
+        self.i = 0.0
+
+    def reset(self, i: float = 0.0) -> None:
+        self.i = i
+
+    def update(self, err: float, h: float) -> float:
+        u = self.kp * err + self.i
+        if self.lo < u < self.hi or (u >= self.hi and err < 0) or (u <= self.lo and err > 0):
+            self.i += self.ki * err * h
+        return min(max(self.kp * err + self.i, self.lo), self.hi)
+
+
+class ClutchCharacteristic:
+    """Capacity over position (the TCU is given it); monotone, so it inverts by interpolation."""
+
+    def __init__(self, position_m, capacity_nm) -> None:
+        self.s = np.asarray(position_m, dtype=float)
+        self.t = np.asarray(capacity_nm, dtype=float)
+
+    def position(self, capacity: float) -> float:
+        return float(np.interp(capacity, self.t, self.s))
+
+    def capacity(self, position: float) -> float:
+        return float(np.interp(position, self.s, self.t))
+
+
+class ClutchController:
+    def __init__(self, prm: dict) -> None:
+        ch = prm["clutch_characteristic"]
+        self.char = ClutchCharacteristic(ch["position_m"], ch["capacity_nm"])
+        self.s_touch = ch["touch_point_m"]
+        self.p_touch = ch["touch_pressure_bar"]
+        il, ol = prm["inner_loop"], prm["outer_loop"]
+        self.inner = PI(il["kp_per_bar"], il["ki_per_bar_s"], -1.0, 1.0)
+        self.outer = PI(ol["kp_bar_per_m"], ol["kp_bar_per_m"] / ol["ti_s"], 0.0, 20.0)
+        pf, em = prm["prefill"], prm["emptying"]
+        self.p_fill = pf["fill_pressure_bar"]
+        self.fill_margin = pf["approach_margin_m"]
+        self.fast_margin = pf["fast_fill_margin_m"]
+        self.p_hold = self.p_touch + pf["hold_pressure_margin_bar"]
+        self.fill_timeout = pf["timeout_s"]
+        self.p_empty = em["done_pressure_bar"]
+        self.empty_timeout = em["timeout_s"]
+        self.phase = Phase.OPEN
+        self.t_phase = 0.0
+        self.target_nm = 0.0
+        self.p_set = 0.0
+        self.s_set = 0.0
+        self.command = 0.0
+
+    def _enter(self, phase: Phase, t: float) -> None:
+        self.phase, self.t_phase = phase, t
+
+    # requests from the shift logic
+    def request_prefill(self, t: float) -> None:
+        if self.phase in (Phase.OPEN, Phase.EMPTYING):
+            self.inner.reset()
+            self._enter(Phase.PREFILL, t)
+
+    def request_open(self, t: float) -> None:
+        if self.phase in (Phase.PREFILL, Phase.ACTIVE):
+            self._enter(Phase.EMPTYING, t)
+
+    def force_open(self, t: float) -> None:
+        self.inner.reset()
+        self.outer.reset()
+        self.target_nm = 0.0
+        self._enter(Phase.OPEN, t)
+
+    @property
+    def ready(self) -> bool:
+        """Pre-fill finished: the clutch is at its touch point and under position control."""
+        return self.phase is Phase.ACTIVE
+
+    def update(self, t: float, h: float, target_nm: float, p_bar: float, s_m: float) -> float:
+        """One control step; returns S_CCV in -1..1."""
+        self.target_nm = max(0.0, target_nm)
+        if self.phase is Phase.PREFILL:
+            # fast fill, then a fill-hold just above the touch pressure for a slow final approach
+            self.p_set = self.p_fill if s_m < self.s_touch - self.fast_margin else self.p_hold
+            if s_m >= self.s_touch - self.fill_margin or t - self.t_phase > self.fill_timeout:
+                self.outer.reset(max(p_bar, self.p_touch))  # bumpless: start at the last pre-fill pressure
+                self._enter(Phase.ACTIVE, t)
+        if self.phase is Phase.ACTIVE:
+            self.s_set = self.char.position(self.target_nm)
+            self.p_set = self.outer.update(self.s_set - s_m, h)
+        elif self.phase is Phase.EMPTYING:
+            self.p_set = 0.0
+            if p_bar < self.p_empty or t - self.t_phase > self.empty_timeout:
+                self.inner.reset()  # anti-windup: S_CCV back to about zero at once (figure 10)
+                self._enter(Phase.OPEN, t)
+        if self.phase is Phase.OPEN:
+            self.p_set = 0.0
+            self.command = 0.0
+            return 0.0
+        self.command = self.inner.update(self.p_set - p_bar, h)
+        return self.command

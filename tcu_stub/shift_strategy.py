@@ -1,0 +1,32 @@
+"""Shift map over accelerator pedal and engine speed, with hysteresis and a minimum time in gear."""
+
+from __future__ import annotations
+
+GEARS = ("1", "2", "3", "4", "5", "6", "7")
+
+
+class ShiftMap:
+    def __init__(self, prm: dict) -> None:
+        sh = prm["shift"]
+        self.ratios = prm["gearbox"]["ratios"]
+        self.up_base, self.up_slope = sh["up_rpm_base"], sh["up_rpm_slope"]
+        self.dn_base, self.dn_slope = sh["down_rpm_base"], sh["down_rpm_slope"]
+        self.min_time = sh["min_gear_time_s"]
+
+    def engine_rpm(self, gear: str, n_output_rpm: float) -> float:
+        """Engine speed in `gear` for the output (wheel) speed; the ratios are overall (gear x final drive)."""
+        return self.ratios[gear] * n_output_rpm
+
+    def desired(self, gear: str, n_output_rpm: float, pedal: float, time_in_gear: float) -> str:
+        """Next gear to shift to (one step at a time), or the current gear."""
+        if gear not in GEARS or time_in_gear < self.min_time:
+            return gear
+        i = GEARS.index(gear)
+        rpm = self.engine_rpm(gear, n_output_rpm)
+        if i + 1 < len(GEARS) and rpm > self.up_base + self.up_slope * pedal:
+            nxt = GEARS[i + 1]
+            if self.engine_rpm(nxt, n_output_rpm) > self.dn_base + self.dn_slope * pedal + 100.0:
+                return nxt
+        if i > 0 and rpm < self.dn_base + self.dn_slope * pedal:
+            return GEARS[i - 1]
+        return gear
