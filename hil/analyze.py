@@ -1,0 +1,121 @@
+"""`hil analyze`: what happened in a trace - timing, E2E, bus load, health and shift KPIs."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from . import kpi
+from .contract import Contract
+from .trace_reader import TraceError, decode_trace, read_candump
+
+
+def _read_any(path: Path):
+    if path.suffix.lower() in (".asc", ".blf", ".trc"):
+        import can
+
+        from .trace_reader import Frames, Trace
+
+        rows: dict[int, list] = {}
+        try:
+            for msg in can.LogReader(str(path)):
+                if msg.is_error_frame or msg.is_remote_frame:
+                    continue
+                rows.setdefault(msg.arbitration_id, []).append((msg.timestamp, bytes(msg.data)))
+        except Exception as exc:
+            raise TraceError(f"cannot read {path}: {exc}") from None
+        frames = {}
+        for fid, lst in rows.items():
+            t = np.array([r[0] for r in lst])
+            dlc = np.array([len(r[1]) for r in lst], dtype=np.int16)
+            mat = np.array([list(r[1].ljust(8, b"\0")[:8]) for r in lst], dtype=np.uint8)
+            frames[fid] = Frames(t, mat, dlc)
+        return Trace(frames, sum(len(v) for v in rows.values()))
+    return read_candump(path)
+
+
+def analyze(trace_path: str, dbc: str | None = None, bitrate: int | None = None, plots_dir: str | None = None,
+            signals: list[str] | None = None, export: str | None = None) -> dict:
+    contract = Contract.load(dbc)
+    path = Path(trace_path)
+    trace = _read_any(path)
+    dec = decode_trace(contract, trace)
+    unknown = {f"{fid:X}": len(fr.t) for fid, fr in trace.frames.items() if fid not in contract.by_id}
+    e2e = kpi.e2e_stats(contract, trace)
+    res = {
+        "trace": str(path),
+        "lines": trace.lines,
+        "frames": trace.n_frames,
+        "malformed": dict(trace.bad),
+        "malformed_examples": [f"line {n}: {txt}" for n, txt in trace.bad_examples],
+        "remote_frames": trace.remote,
+        "error_frames": trace.error_frames,
+        "unknown_ids": unknown,
+        "messages": kpi.timing_stats(contract, trace),
+        "e2e": e2e,
+        "e2e_errors": sum(v["WRONGCRC"] + v["WRONGSEQUENCE"] + v["REPEATED"] for v in e2e.values()),
+        "bus_load": kpi.bus_load(contract, trace, bitrate),
+        "health": kpi.health(dec),
+        "shifts": kpi.shifts(dec),
+        **kpi.run_summary(dec),
+    }
+    res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
+    if plots_dir:
+        from .plots import signals as plot_signals
+        from .plots import standard_plots
+
+        out = Path(plots_dir)
+        paths = standard_plots(dec, res["shifts"], out)
+        if signals:
+            paths.append(plot_signals(dec, signals, out / "signals.png"))
+        res["plots"] = [str(p) for p in paths]
+    if export:
+        res["export"] = export_csv(dec, Path(export))
+    return res
+
+
+def export_csv(dec: dict, path: Path) -> str:
+    """One CSV with columns message.signal, sampled at each message's own times (long format)."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "message", "signal", "value"])
+        for msg, cols in sorted(dec.items()):
+            t = cols["t"]
+            for name, vals in cols.items():
+                if name == "t":
+                    continue
+                for ti, vi in zip(t, vals):
+                    if np.isfinite(vi):
+                        w.writerow([f"{ti:.6f}", msg, name, f"{vi:.6g}"])
+    return str(path)
+
+
+def print_summary(res: dict) -> None:
+    print(f"{res['trace']}: {res['frames']} frames in {res['lines']} lines")
+    if res["malformed"]:
+        print(f"  malformed lines: {res['malformed']}")
+        for ex in res["malformed_examples"]:
+            print(f"    {ex}")
+    if res["unknown_ids"]:
+        print(f"  unknown IDs: {res['unknown_ids']}")
+    bl = res["bus_load"]
+    print(f"  bus load at {bl['bitrate']} bit/s: mean {bl['mean']:.1%}, peak {bl['peak']:.1%}")
+    print(f"  E2E errors: {res['e2e_errors']}, gaps over timeout: {res['timeouts']}")
+    for name, m in res["messages"].items():
+        if m.get("count"):
+            j = m.get("jitter_ms", {})
+            print(f"    {name:15s} n={m['count']:7d} period {m.get('mean_period_ms', 0):8.3f} ms (cycle {m['cycle_ms']} ms)"
+                  f" jitter p99 {j.get('p99', 0):.3f} ms, gaps {m.get('gaps_over_timeout', 0)}")
+    if res["health"]:
+        h = res["health"]
+        print(f"  emulator health: overruns {h.get('Overruns')}, worst lateness {h.get('WorstLateness')} us, "
+              f"rejected crc/seq/rep/dlc/unknown {h.get('RejCrc')}/{h.get('RejSequence')}/{h.get('RejRepeated')}/"
+              f"{h.get('RejDlc')}/{h.get('RejUnknown')}")
+    for s in res["shifts"]:
+        print(f"  shift {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s: {s['duration_s']:.3f} s "
+              f"(prefill {s['prefill_s']:.3f}, torque {s['torque_phase_s']:.3f}, inertia {s['inertia_phase_s']:.3f}),"
+              f" min torque ratio {s.get('min_output_torque_ratio')}, jerk {s.get('peak_jerk_mps3')} m/s^3")
+    if "final_gear" in res:
+        print(f"  final gear {res['final_gear']}")

@@ -1,0 +1,62 @@
+"""Bus selection with python-can's conventions, plus `--bus auto|virtual|<interface>:<channel>`."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import can
+
+
+class BusError(Exception):
+    """The requested bus cannot be opened; the message says why and what to do."""
+
+
+def vcan_exists(channel: str = "vcan0") -> bool:
+    return Path(f"/sys/class/net/{channel}").exists()
+
+
+def resolve(spec: str) -> tuple[str, str | None]:
+    """'auto' -> ('socketcan','vcan0') or ('virtual', None); 'iface:chan' -> (iface, chan)."""
+    if spec == "auto":
+        return ("socketcan", "vcan0") if vcan_exists("vcan0") else ("virtual", None)
+    if spec == "virtual":
+        return "virtual", None
+    iface, sep, chan = spec.partition(":")
+    if not sep or not iface or not chan:
+        raise BusError(f"bad --bus '{spec}': use auto, virtual or <interface>:<channel> (e.g. socketcan:vcan0)")
+    if iface not in can.VALID_INTERFACES:
+        raise BusError(f"unknown interface '{iface}' (python-can knows: {', '.join(sorted(can.VALID_INTERFACES))})")
+    return iface, chan
+
+
+def bus_config(interface: str | None, channel: str | None) -> dict:
+    """Explicit options first, then python-can's environment and config files, then socketcan on vcan0."""
+    cfg: dict = {}
+    if interface:
+        cfg["interface"] = interface
+    if channel:
+        cfg["channel"] = channel
+    if "interface" not in cfg:
+        try:
+            found = can.util.load_config()
+        except (can.CanInterfaceNotImplementedError, ValueError):
+            found = {}
+        if found.get("interface"):
+            cfg.setdefault("interface", found["interface"])
+            if found.get("channel") is not None:
+                cfg.setdefault("channel", found["channel"])
+    cfg.setdefault("interface", os.environ.get("CAN_INTERFACE") or "socketcan")
+    cfg.setdefault("channel", os.environ.get("CAN_CHANNEL") or "vcan0")
+    return cfg
+
+
+def open_bus(interface: str | None, channel: str | None, **kwargs) -> can.BusABC:
+    cfg = {**bus_config(interface, channel), **kwargs}
+    if cfg["interface"] == "socketcan" and not vcan_exists(str(cfg["channel"])):
+        raise BusError(f"CAN interface {cfg['channel']} does not exist. Hint: `sudo hil vcan up` creates vcan0; "
+                       "without kernel CAN use `hil run --bus virtual` or `--bus udp_multicast:239.0.0.1`")
+    try:
+        return can.Bus(**cfg)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise BusError(f"cannot open {cfg['interface']}:{cfg['channel']}: {exc}") from None

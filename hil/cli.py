@@ -1,0 +1,211 @@
+"""Command line: `hil run | plant | tcu | analyze | vcan | bench`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import can.cli
+
+from plant.params import ParameterError
+from plant.scenario import ScenarioError, list_scenarios
+
+from .buses import BusError
+from .contract import ContractError
+from .trace_reader import TraceError
+
+USER_ERRORS = (BusError, ContractError, ScenarioError, ParameterError, TraceError, FileNotFoundError, can.CanError)
+HINTS = {
+    BusError: "see `hil vcan up`, or use --bus virtual",
+    ContractError: "check the file with `cantools dump dbc/dct.dbc`",
+    ScenarioError: f"scenarios: {', '.join(list_scenarios())} or a path to a TOML file",
+    ParameterError: "parameter files live in plant/params/ (detailed, ideal)",
+    TraceError: "give a candump -l log (.log, .gz) or an ASC/BLF/TRC file",
+}
+
+
+def _rt_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1.0)")
+    p.add_argument("--dt-us", type=int, default=1000, help="fixed step in microseconds (default 1000)")
+    p.add_argument("--dbc", default=None, help="DBC file (default dbc/dct.dbc)")
+    p.add_argument("--fifo", type=int, default=0, metavar="PRIO", help="SCHED_FIFO priority (needs root)")
+    p.add_argument("--mlockall", action="store_true", help="lock memory (needs root or RLIMIT_MEMLOCK)")
+    p.add_argument("--timer-slack-ns", type=int, default=0, help="PR_SET_TIMERSLACK, e.g. 1")
+    p.add_argument("--spin-us", type=int, default=0, help="busy-wait this long before each deadline")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--stats-json", default=None, help="write node statistics here on exit")
+    can.cli.add_bus_arguments(p)
+
+
+def _node_main(args: argparse.Namespace, role: str) -> int:
+    from plant.model import Plant
+    from plant.scenario import load_scenario
+    from tcu_stub.tcu import Tcu
+
+    from .buses import open_bus
+    from .contract import PLANT_ECUS, TCU_ECUS, Contract
+    from .node import Node
+    from .runners import RealtimeOptions, Terminated, apply_realtime_options, install_sigterm, run_realtime
+    from .session import E2E_KINDS, RunEnd
+
+    if args.speed <= 0:
+        raise BusError("--speed must be positive")
+    install_sigterm()
+    contract = Contract.load(args.dbc)
+    opts = RealtimeOptions(speed=args.speed, spin_us=args.spin_us, fifo_priority=args.fifo,
+                           mlockall=args.mlockall, timer_slack_ns=args.timer_slack_ns)
+    for note in apply_realtime_options(opts):
+        print(f"hil {role}: note: {note}", file=sys.stderr)
+    if role == "plant":
+        sc = load_scenario(args.scenario)
+        model = Plant(args.params, sc)
+        ecus, sid = PLANT_ECUS, sc.scenario_id
+        end = RunEnd(sc, args.dt_us)
+    else:
+        model, ecus, sid, end = Tcu(h=args.dt_us / 1e6), TCU_ECUS, 0, None
+    n_steps = int(args.duration * 1e6 / args.dt_us) if args.duration else None
+    bus = open_bus(getattr(args, "interface", None), getattr(args, "channel", None))
+    print(f"hil {role}: on {bus.channel_info}, step {args.dt_us} us, speed {args.speed}", file=sys.stderr)
+    code = 0
+    with bus:
+        node = Node(role, contract, ecus, model, bus, args.dt_us, scenario_id=sid)
+        stop = (lambda k: end.done(k, node.inputs.get("GearCurrent", 0.0))) if end else None
+        try:
+            run_realtime(node, n_steps, args.dt_us, opts, on_step=stop)
+        except (KeyboardInterrupt, Terminated):
+            code = 0
+        finally:
+            if args.stats_json:
+                st = node.stats
+                Path(args.stats_json).write_text(json.dumps({
+                    "role": role, "steps": st.steps, "sim_s": st.steps * args.dt_us / 1e6,
+                    "frames_rx": st.frames_rx, "frames_tx": st.frames_tx, "timeouts": st.timeouts,
+                    "timeout_events": st.timeout_events[:50], "overruns": st.overruns,
+                    "worst_lateness_us": st.worst_lateness_us,
+                    "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS), "rejects": node.rejects,
+                    "send_errors": st.send_errors}, indent=2))
+    return code
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .buses import resolve
+    from .session import run_in_virtual_time, run_on_bus
+
+    iface, chan = resolve(args.bus)
+    out = Path(args.out)
+    if iface == "virtual":
+        print(f"hil run: bus virtual (in-process, simulated time){' [auto: no vcan0]' if args.bus == 'auto' else ''}",
+              file=sys.stderr)
+        rep = run_in_virtual_time(args.scenario, out, args.params, progress=True, dbc=args.dbc, plots=not args.no_plots)
+    else:
+        print(f"hil run: bus {iface}:{chan}, two processes, speed {args.speed}", file=sys.stderr)
+        rep = run_on_bus(args.scenario, out, iface, chan, args.speed, args.params, args.dbc, not args.no_plots)
+    _summary(rep, out)
+    return 0 if not rep.get("interrupted") else 130
+
+
+def _summary(rep: dict, out: Path) -> None:
+    print(f"scenario {rep['scenario']} on {rep['bus']}: {rep['duration_s']} s simulated, rtf {rep['rtf']}, "
+          f"{rep['frames']} frames, e2e errors {rep['e2e_errors']}, timeouts {rep['timeouts']}, "
+          f"overruns {rep['overruns']}")
+    for s in rep.get("shifts", []):
+        print(f"  {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:7.3f} s: duration {s['duration_s']:.3f} s, "
+              f"prefill {s['prefill_s']:.3f} s, torque {s['torque_phase_s']:.3f} s, inertia {s['inertia_phase_s']:.3f} s,"
+              f" min torque ratio {s.get('min_output_torque_ratio')}, peak jerk {s.get('peak_jerk_mps3')} m/s^3")
+    if "final_gear" in rep:
+        print(f"  final gear {rep['final_gear']}")
+    print(f"wrote {out / 'trace.log'}, {out / 'report.json'}" + (f", {len(rep.get('plots', []))} plots" if rep.get("plots") else ""))
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from .analyze import analyze, print_summary
+
+    res = analyze(args.trace, args.dbc, bitrate=args.bitrate, plots_dir=args.plots, signals=args.signal,
+                  export=args.export)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print_summary(res)
+    return 0
+
+
+def cmd_vcan(args: argparse.Namespace) -> int:
+    from .vcan import vcan_down, vcan_exec, vcan_up
+
+    if args.action == "up":
+        return vcan_up(args.channel)
+    if args.action == "down":
+        return vcan_down(args.channel)
+    return vcan_exec(args.cmd, args.rwdir)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hil", description="CAN-bus HIL emulator for a hydromechanical dual-clutch transmission.")
+    sub = ap.add_subparsers(dest="command")
+
+    r = sub.add_parser("run", help="run a scenario (default: the paper's up-shift run) and write trace, report, plots")
+    r.add_argument("scenario", nargs="?", default="upshift", help=f"one of {', '.join(list_scenarios())} or a TOML path")
+    r.add_argument("--bus", default="auto", help="auto (vcan0 if present, else virtual), virtual, or <interface>:<channel>")
+    r.add_argument("--out", default="out", help="output directory (default ./out)")
+    r.add_argument("--params", default="detailed", help="plant parameter file: detailed, ideal or a path")
+    r.add_argument("--speed", type=float, default=1.0, help="real bus only: simulated seconds per wall second")
+    r.add_argument("--dbc", default=None)
+    r.add_argument("--no-plots", action="store_true")
+    r.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("plant", help="run the plant (MECH, ECM, ESC, HIL nodes) on a bus in real time",
+                       description="Plant node. Parameter files (plant/params/*.toml, SI units, source per value): "
+                       "detailed (hydromechanical clutch) and ideal (first-order capacity). Scenarios "
+                       f"(plant/scenarios/*.toml): {', '.join(list_scenarios())}.")
+    p.add_argument("--scenario", default="idle", help="driver inputs (default idle: no pedals)")
+    p.add_argument("--params", default="detailed", help="parameter file: detailed, ideal or a TOML path")
+    _rt_args(p)
+    p.set_defaults(func=lambda a: _node_main(a, "plant"))
+
+    t = sub.add_parser("tcu", help="run the TCU stub on a bus in real time")
+    _rt_args(t)
+    t.set_defaults(func=lambda a: _node_main(a, "tcu"))
+
+    a = sub.add_parser("analyze", help="analyse a candump trace: timing, E2E, bus load, shift KPIs")
+    a.add_argument("trace")
+    a.add_argument("--dbc", default=None)
+    a.add_argument("--bitrate", type=int, default=None)
+    a.add_argument("--json", action="store_true", help="machine-readable output")
+    a.add_argument("--plots", default=None, metavar="DIR", help="write figure 9/10 style PNGs here")
+    a.add_argument("--signal", nargs="*", default=None, help="also plot these signals")
+    a.add_argument("--export", default=None, metavar="FILE.csv", help="export decoded signals (CSV)")
+    a.set_defaults(func=cmd_analyze)
+
+    v = sub.add_parser("vcan", help="create/remove vcan0, or run a command where a vcan0 exists (a VM if needed)")
+    v.add_argument("action", choices=["up", "down", "exec"])
+    v.add_argument("--channel", default="vcan0")
+    v.add_argument("--rwdir", default=".", help="exec: directory the VM may write (default .)")
+    v.add_argument("cmd", nargs=argparse.REMAINDER, help="exec: the command, after --")
+    v.set_defaults(func=cmd_vcan)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not getattr(args, "command", None):
+        args = ap.parse_args(["run", *(argv or [])])
+    try:
+        return args.func(args)
+    except USER_ERRORS as exc:
+        hint = next((h for cls, h in HINTS.items() if isinstance(exc, cls)), None)
+        print(f"hil: error: {exc}" + (f" (hint: {hint})" if hint else ""), file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except subprocess.CalledProcessError as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

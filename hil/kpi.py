@@ -1,0 +1,203 @@
+"""Shift KPIs, bus statistics and E2E results from a decoded trace.
+
+`hil run` writes its report with these same functions on the trace it wrote,
+so `hil analyze` on that trace gives the same numbers by construction.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .busload import frame_bits
+from .contract import Contract
+from .e2e import E2EChecker, E2EStatus
+from .trace_reader import Trace
+
+SHIFT_NONE, PRESELECT, PREFILL, TORQUE, INERTIA, FINISH, LAUNCH = range(7)
+GEAR_NAMES = {0: "N", 1: "1", 2: "2", 3: "3", 4: "4", 5: "5", 6: "6", 7: "7", 8: "R"}
+E_SLIP_WRAP = 1 << 20
+
+
+def _interp(t: np.ndarray, ts: np.ndarray, vs: np.ndarray) -> np.ndarray:
+    return np.interp(t, ts, vs) if len(ts) else np.zeros_like(t)
+
+
+def _phase_time(t: np.ndarray, ph: np.ndarray, lo: float, hi: float, phase: int) -> float:
+    """Time spent in `phase` within [lo, hi), from a sampled phase signal."""
+    sel = (t >= lo) & (t < hi)
+    if sel.sum() < 2:
+        return 0.0
+    ts, ps = t[sel], ph[sel]
+    dt = np.diff(ts, append=hi)
+    return float(np.sum(dt[ps == phase]))
+
+
+def shifts(dec: dict) -> list[dict]:
+    """One entry per gear change found in TCU_Status, with the KPIs of issue 4."""
+    st, truth, truth2 = dec.get("TCU_Status"), dec.get("HIL_Truth"), dec.get("HIL_Truth2")
+    eng = dec.get("ECM_Engine")
+    if st is None or len(st["t"]) < 2:
+        return []
+    t, ph = st["t"], st["ShiftPhase"].astype(int)
+    active = (ph >= PRESELECT) & (ph <= FINISH)
+    starts = np.flatnonzero(active & ~np.r_[False, active[:-1]])
+    out = []
+    for i0 in starts:
+        rest = np.flatnonzero(~active[i0:])
+        i1 = i0 + (rest[0] if len(rest) else len(t) - i0 - 1)
+        t_req, t_end = float(t[i0]), float(t[i1])
+        fin = np.flatnonzero(ph[i0:i1 + 1] == FINISH)
+        t_sync = float(t[i0 + fin[0]]) if len(fin) else t_end
+        frm = int(st["GearCurrent"][i0 - 1]) if i0 > 0 else 0
+        to = int(st["GearTarget"][i0])
+        entry = {
+            "from_gear": GEAR_NAMES.get(frm, str(frm)),
+            "to_gear": GEAR_NAMES.get(to, str(to)),
+            "t_request_s": round(t_req, 4),
+            "prefill_s": round(_phase_time(t, ph, t_req, t_end, PREFILL), 4),
+            "torque_phase_s": round(_phase_time(t, ph, t_req, t_end, TORQUE), 4),
+            "inertia_phase_s": round(_phase_time(t, ph, t_req, t_end, INERTIA), 4),
+            "duration_s": round(t_sync - t_req, 4),
+            "completed": bool(len(fin)),
+        }
+        if truth is not None and len(truth["t"]) > 3:
+            tt = truth["t"]
+            win = (tt >= t_req) & (tt <= t_sync + 0.1)
+            before = (tt >= t_req - 0.2) & (tt < t_req)
+            a = truth["a_Vehicle"]
+            # jerk from a 20 ms central difference: the 10 ms frames quantise a to 1 mm/s^2
+            jerk = np.gradient(a, tt) if len(tt) > 2 else np.zeros_like(a)
+            kernel = np.ones(3) / 3.0
+            jerk = np.convolve(jerk, kernel, mode="same")
+            entry["peak_jerk_mps3"] = round(float(np.max(np.abs(jerk[win]))) if win.any() else 0.0, 3)
+            t_before = float(np.mean(truth["T_Output"][before])) if before.any() else float("nan")
+            t_min = float(np.min(truth["T_Output"][win])) if win.any() else float("nan")
+            ratio = t_min / t_before if t_before and abs(t_before) > 1e-6 else float("nan")
+            entry["min_output_torque_ratio"] = round(ratio, 4) if math.isfinite(ratio) else None
+        if truth2 is not None and len(truth2["t"]) > 1:
+            t2 = truth2["t"]
+            for k in (1, 2):
+                e = truth2[f"E_Slip{k}"]
+                e0 = _interp(np.array([t_req]), t2, e)[0]
+                e1 = _interp(np.array([t_sync + 0.1]), t2, e)[0]
+                entry[f"slip_energy_j_K{k}"] = round(float((e1 - e0) % E_SLIP_WRAP), 1)
+        if eng is not None:
+            entry["engine_rpm_at_request"] = round(float(_interp(np.array([t_req]), eng["t"], eng["n_Engine"])[0]), 1)
+        out.append(entry)
+    return out
+
+
+def run_summary(dec: dict) -> dict:
+    """Top-level figures of the up-shift acceptance: final gear, pressures, capacity tracking."""
+    res: dict = {}
+    st = dec.get("TCU_Status")
+    if st is not None and len(st["t"]):
+        res["final_gear"] = GEAR_NAMES.get(int(st["GearCurrent"][-1]), "?")
+    sup = dec.get("MECH_Supply")
+    if sup is not None and len(sup["t"]):
+        p = sup["p_Supply"]
+        up = np.flatnonzero(p >= 50.0)
+        if len(up):
+            after = p[up[0]:]
+            res["supply_pressure_bar"] = {"min": round(float(after.min()), 3), "max": round(float(after.max()), 3),
+                                          "startup_s": round(float(sup["t"][up[0]]), 3)}
+        res["reduced_pressure_bar"] = {
+            f"K{k}": {"min": round(float(sup[f"p_Red{k}"][up[0]:].min()), 3) if len(up) else None,
+                      "max": round(float(sup[f"p_Red{k}"].max()), 3)} for k in (1, 2)}
+    cl = dec.get("MECH_Clutch")
+    if cl is not None and len(cl["t"]):
+        res["cylinder_pressure_bar"] = {f"K{k}": round(float(cl[f"p_Cyl{k}"].max()), 3) for k in (1, 2)}
+    truth = dec.get("HIL_Truth")
+    if st is not None and truth is not None and len(truth["t"]) and len(st["t"]):
+        rms = {}
+        for k in (1, 2):
+            active = st[f"PhaseK{k}"] == 2
+            if active.sum() < 2:
+                rms[f"K{k}"] = None
+                continue
+            cap = _interp(st["t"][active], truth["t"], truth[f"T_C{k}_Cap"])
+            err = st[f"T_C{k}_Target"][active] - cap
+            rms[f"K{k}"] = round(float(np.sqrt(np.mean(err * err))), 3)
+        res["capacity_tracking_rms_nm"] = rms
+    return res
+
+
+def e2e_stats(contract: Contract, trace: Trace) -> dict:
+    """Per protected message: how many frames a receiver would classify OK / REPEATED / WRONGSEQUENCE / WRONGCRC."""
+    out = {}
+    for spec in contract.messages.values():
+        fr = trace.frames.get(spec.frame_id)
+        if spec.e2e_data_id is None or fr is None:
+            continue
+        chk = E2EChecker(spec.e2e_data_id)
+        counts = {s.value: 0 for s in E2EStatus if s is not E2EStatus.NONEWDATA}
+        for row, dlc in zip(fr.data, fr.dlc):
+            counts[chk.check(bytes(row[:dlc])).value] += 1
+        out[spec.name] = counts
+    return out
+
+
+def timing_stats(contract: Contract, trace: Trace) -> dict:
+    """Per message: count, mean period and period jitter against the DBC cycle time, gaps over the timeout, DLC errors."""
+    out = {}
+    for spec in contract.messages.values():
+        fr = trace.frames.get(spec.frame_id)
+        if fr is None:
+            out[spec.name] = {"count": 0}
+            continue
+        t = fr.t[np.isfinite(fr.t)]
+        d = np.diff(t)
+        cyc = spec.cycle_ms / 1000.0
+        ent = {"count": int(len(fr.t)), "cycle_ms": spec.cycle_ms, "dlc_mismatch": int(np.sum(fr.dlc != spec.length))}
+        if len(d):
+            jit = np.abs(d - cyc) * 1000.0
+            ent.update(mean_period_ms=round(float(d.mean()) * 1000.0, 4),
+                       jitter_ms={"p50": round(float(np.percentile(jit, 50)), 4),
+                                  "p99": round(float(np.percentile(jit, 99)), 4),
+                                  "max": round(float(jit.max()), 4)})
+            if spec.timeout_ms:
+                ent["gaps_over_timeout"] = int(np.sum(d > spec.timeout_ms / 1000.0))
+        out[spec.name] = ent
+    return out
+
+
+def bus_load(contract: Contract, trace: Trace, bitrate: int | None = None, window_s: float = 0.1) -> dict:
+    """Worst-case-stuffing bus load per window and its peak."""
+    bitrate = bitrate or contract.bitrate
+    ts, bits = [], []
+    for fid, fr in trace.frames.items():
+        ext = fid > 0x7FF
+        table = np.array([frame_bits(n, ext) for n in range(65)], dtype=float)
+        ts.append(fr.t)
+        bits.append(table[np.clip(fr.dlc, 0, 64)])
+    if not ts:
+        return {"bitrate": bitrate, "mean": 0.0, "peak": 0.0}
+    t = np.concatenate(ts)
+    b = np.concatenate(bits)
+    ok = np.isfinite(t)
+    t, b = t[ok], b[ok]
+    if not len(t):
+        return {"bitrate": bitrate, "mean": 0.0, "peak": 0.0}
+    t0, t1 = t.min(), t.max()
+    nwin = max(1, int(math.ceil((t1 - t0) / window_s)))
+    idx = np.minimum(((t - t0) / window_s).astype(int), nwin - 1)
+    per = np.bincount(idx, weights=b, minlength=nwin) / (window_s * bitrate)
+    total = b.sum() / (max(t1 - t0, window_s) * bitrate)
+    return {"bitrate": bitrate, "window_s": window_s, "mean": round(float(total), 4), "peak": round(float(per.max()), 4)}
+
+
+def health(dec: dict) -> dict:
+    """Last values of the emulator health pages."""
+    h = dec.get("HIL_Health")
+    if h is None:
+        return {}
+    out = {}
+    for name, arr in h.items():
+        if name in ("t", "HealthPage"):
+            continue
+        vals = arr[np.isfinite(arr)]
+        if len(vals):
+            out[name] = float(vals[-1])
+    return out

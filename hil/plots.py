@@ -1,0 +1,105 @@
+"""Figures like the paper's figure 9 (whole run) and figure 10 (one shift, per clutch)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _get(dec: dict, msg: str, sig: str):
+    m = dec.get(msg)
+    if m is None or sig not in m:
+        return np.array([]), np.array([])
+    return m["t"], m[sig]
+
+
+def figure9(dec: dict, path: Path) -> Path:
+    fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
+    for sig, lab in (("AccelPedal", "accelerator [%]"), ("Throttle", "throttle [%]")):
+        ax[0].plot(*_get(dec, "ECM_Driver", sig), label=lab)
+    ax[0].plot(*_get(dec, "ESC_Vehicle", "BrakePedal"), label="brake [%]")
+    ax[1].plot(*_get(dec, "ECM_Engine", "n_Engine"), label="n_Engine")
+    ax[1].plot(*_get(dec, "MECH_Speeds", "n_Shaft1"), label="n_Shaft1")
+    ax[1].plot(*_get(dec, "MECH_Speeds", "n_Shaft2"), label="n_Shaft2")
+    ax[1].set_ylabel("rpm")
+    ax[2].plot(*_get(dec, "ECM_Engine", "T_EngineDemand"), label="T_Engine_i (demand)")
+    ax[2].plot(*_get(dec, "ECM_Engine", "T_Engine"), label="T_Engine")
+    ax[2].plot(*_get(dec, "HIL_Truth2", "T_K1"), label="T_Shaft1")
+    ax[2].plot(*_get(dec, "HIL_Truth2", "T_K2"), label="T_Shaft2")
+    ax[2].set_ylabel("Nm")
+    for k in (1, 2):
+        ax[3].plot(*_get(dec, "TCU_Status", f"T_C{k}_Target"), "--", label=f"T_C{k}_target")
+        ax[3].plot(*_get(dec, "HIL_Truth", f"T_C{k}_Cap"), label=f"T_C{k}_actual")
+    ax[3].set_ylabel("Nm")
+    ax[4].step(*_get(dec, "TCU_Status", "GearTarget"), where="post", label="desired gear")
+    ax[4].step(*_get(dec, "TCU_Status", "GearCurrent"), where="post", label="current gear")
+    ax[4].set_xlabel("time [s]")
+    for a in ax:
+        a.legend(loc="upper left", fontsize=8)
+        a.grid(True, alpha=0.3)
+    fig.suptitle("Up-shift run (cf. paper figure 9)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def figure10(dec: dict, path: Path, t_lo: float, t_hi: float, cmd: dict | None = None) -> Path:
+    """Per clutch: S_CCVx, p_Cylx, s_Cx, target and actual capacity over [t_lo, t_hi]."""
+    fig, ax = plt.subplots(4, 2, figsize=(11, 10), sharex=True)
+    for col, k in enumerate((1, 2)):
+        rows = [("TCU_ClutchCmd", f"S_CCV{k}", "S_CCV [-1..1]"), ("MECH_Clutch", f"p_Cyl{k}", "p_Cyl [bar]"),
+                ("MECH_Clutch", f"s_C{k}", "s_C [m]")]
+        for r, (msg, sig, lab) in enumerate(rows):
+            t, v = _get(dec, msg, sig)
+            sel = (t >= t_lo) & (t <= t_hi)
+            ax[r, col].plot(t[sel], v[sel])
+            ax[r, col].set_ylabel(lab)
+        t, v = _get(dec, "TCU_Status", f"T_C{k}_Target")
+        sel = (t >= t_lo) & (t <= t_hi)
+        ax[3, col].plot(t[sel], v[sel], "--", label="target")
+        t, v = _get(dec, "HIL_Truth", f"T_C{k}_Cap")
+        sel = (t >= t_lo) & (t <= t_hi)
+        ax[3, col].plot(t[sel], v[sel], label="actual")
+        ax[3, col].set_ylabel("capacity [Nm]")
+        ax[3, col].legend(fontsize=8)
+        ax[0, col].set_title(f"clutch {k}")
+        ax[3, col].set_xlabel("time [s]")
+        for a in ax[:, col]:
+            a.grid(True, alpha=0.3)
+    fig.suptitle("Shift detail (cf. paper figure 10)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def signals(dec: dict, names: list[str], path: Path) -> Path:
+    fig, ax = plt.subplots(len(names), 1, figsize=(10, 2.2 * len(names)), sharex=True, squeeze=False)
+    for a, name in zip(ax[:, 0], names):
+        for msg, cols in dec.items():
+            if name in cols:
+                a.plot(cols["t"], cols[name])
+                break
+        a.set_ylabel(name)
+        a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def standard_plots(dec: dict, shifts: list[dict], out_dir: Path) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [figure9(dec, out_dir / "figure9_run.png")]
+    pick = next((s for s in shifts if s["from_gear"] == "3" and s["to_gear"] == "4"), shifts[0] if shifts else None)
+    if pick is not None:
+        t0 = pick["t_request_s"]
+        paths.append(figure10(dec, out_dir / f"figure10_shift_{pick['from_gear']}{pick['to_gear']}.png",
+                              t0 - 0.2, t0 + pick["duration_s"] + 0.4))
+    return paths

@@ -1,0 +1,222 @@
+"""One run of a scenario: both nodes in virtual time, or two processes on a real bus; then the report."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from plant.model import Plant
+from plant.scenario import Scenario, load_scenario
+from tcu_stub.tcu import Tcu
+
+from . import kpi
+from .codec import Reject
+from .contract import PLANT_ECUS, TCU_ECUS, Contract
+from .node import Node
+from .runners import Terminated, run_virtual
+from .trace import CandumpWriter
+from .trace_reader import decode_trace, read_candump
+from .virtual_bus import VirtualBus, VirtualCanHub
+
+HOLD_AFTER_TARGET_GEAR_S = 3.0
+E2E_KINDS = (Reject.WRONGCRC, Reject.REPEATED, Reject.WRONGSEQUENCE)
+
+
+@dataclass
+class RunEnd:
+    """Decides when a scenario is over, from simulated time and the TCU status the plant receives."""
+
+    scenario: Scenario
+    dt_us: int
+    reached_at: float | None = None
+
+    def done(self, k: int, gear_current: float) -> bool:
+        t = k * self.dt_us / 1e6
+        if t >= self.scenario.duration_s:
+            return True
+        target = self.scenario.stop_in_gear
+        if target is not None and gear_current == target:
+            if self.reached_at is None:
+                self.reached_at = t
+            return t - self.reached_at >= HOLD_AFTER_TARGET_GEAR_S
+        self.reached_at = None
+        return False
+
+
+def build_report(contract: Contract, trace_path: Path, base: dict) -> dict:
+    trace = read_candump(trace_path)
+    dec = decode_trace(contract, trace)
+    report = dict(base)
+    report["frames"] = trace.n_frames
+    report["shifts"] = kpi.shifts(dec)
+    report.update(kpi.run_summary(dec))
+    report["bus_load"] = kpi.bus_load(contract, trace)
+    report["health"] = kpi.health(dec)
+    return report, dec
+
+
+def _progress(enabled: bool, t: float, total: float, gear) -> None:
+    if enabled:
+        sys.stderr.write(f"\r  t = {t:7.2f} s of {total:.0f} s   gear {int(gear)}   ")
+        sys.stderr.flush()
+
+
+def run_in_virtual_time(scenario_name: str, out_dir: Path, params: str = "detailed", progress: bool = False,
+                        dbc: str | None = None, plots: bool = True) -> dict:
+    contract = Contract.load(dbc)
+    sc = load_scenario(scenario_name)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    dt_us = 1000
+    hub = VirtualCanHub(bitrate=contract.bitrate, channel="vcan0")
+    plant = Plant(params, sc)
+    tcu = Tcu(h=dt_us / 1e6)
+    trace_path = out_dir / "trace.log"
+    writer = CandumpWriter(trace_path, channel="vcan0")
+    hub.taps.append(writer)
+    interrupted = None
+    with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
+        pn = Node("plant", contract, PLANT_ECUS, plant, plant_bus, dt_us, scenario_id=sc.scenario_id)
+        tn = Node("tcu", contract, TCU_ECUS, tcu, tcu_bus, dt_us)
+        end = RunEnd(sc, dt_us)
+        n_max = int(round(sc.duration_s * 1e6 / dt_us))
+        tty = progress and sys.stderr.isatty()
+
+        def on_step(k: int) -> bool:
+            gear = pn.inputs.get("GearCurrent", 0.0)
+            if tty and k % 500 == 0:
+                _progress(True, k * dt_us / 1e6, sc.duration_s, gear)
+            return end.done(k + 1, gear)
+
+        wall0 = time.perf_counter()
+        steps = 0
+        try:
+            steps = run_virtual([pn, tn], hub, n_max, dt_us, on_step)
+        except (KeyboardInterrupt, Terminated) as exc:
+            interrupted = type(exc).__name__
+            steps = pn.stats.steps
+        finally:
+            writer.close()
+            if tty:
+                sys.stderr.write("\n")
+        wall = time.perf_counter() - wall0
+    sim = steps * dt_us / 1e6
+    base = {
+        "scenario": sc.name,
+        "bus": "virtual",
+        "params": params,
+        "duration_s": round(sim, 4),
+        "wall_s": round(wall, 3),
+        "rtf": round(sim / wall, 3) if wall > 0 else None,
+        "e2e_errors": sum(n.codec.rejects[k] for n in (pn, tn) for k in E2E_KINDS),
+        "timeouts": pn.stats.timeouts + tn.stats.timeouts,
+        "overruns": pn.stats.overruns + tn.stats.overruns,
+        "rejects": {"plant": pn.rejects, "tcu": tn.rejects},
+        "plant_clamped_commands": plant.clamped,
+        "plant_nonfinite": plant.nonfinite,
+        "interrupted": interrupted,
+    }
+    report, dec = build_report(contract, trace_path, base)
+    if plots:
+        from .plots import standard_plots
+
+        report["plots"] = [p.name for p in standard_plots(dec, report["shifts"], out_dir)]
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def run_on_bus(scenario_name: str, out_dir: Path, interface: str, channel: str, speed: float,
+               params: str = "detailed", dbc: str | None = None, plots: bool = True, progress: bool = False) -> dict:
+    """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
+    from .buses import open_bus
+
+    contract = Contract.load(dbc)
+    sc = load_scenario(scenario_name)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    trace_path = out_dir / "trace.log"
+    writer = CandumpWriter(trace_path, channel=channel)
+    common = ["--interface", interface, "--channel", channel, "--speed", str(speed)]
+    if dbc:
+        common += ["--dbc", dbc]
+    exe = [sys.executable, "-m", "hil.cli"]
+    rec_bus = open_bus(interface, channel)
+    stop = threading.Event()
+    t_start = time.time()
+
+    def record() -> None:
+        while not stop.is_set():
+            msg = rec_bus.recv(0.05)
+            if msg is not None:
+                writer.write(msg.timestamp or time.time(), msg)
+
+    rec = threading.Thread(target=record, daemon=True)
+    rec.start()
+    procs = []
+    interrupted = None
+    wall0 = time.perf_counter()
+    try:
+        tcu = subprocess.Popen(exe + ["tcu", *common, "--stats-json", str(out_dir / "tcu_stats.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(tcu)
+        plant = subprocess.Popen(exe + ["plant", *common, "--scenario", scenario_name, "--params", params,
+                                        "--stats-json", str(out_dir / "plant_stats.json")],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(plant)
+        while plant.poll() is None:
+            time.sleep(0.1)
+            if tcu.poll() is not None:
+                break
+    except (KeyboardInterrupt, Terminated) as exc:
+        interrupted = type(exc).__name__
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        time.sleep(0.1)
+        stop.set()
+        rec.join(timeout=2)
+        rec_bus.shutdown()
+        writer.close()
+    wall = time.perf_counter() - wall0
+    stats, tstats = {}, {}
+    if (out_dir / "plant_stats.json").exists():
+        stats = json.loads((out_dir / "plant_stats.json").read_text())
+    if (out_dir / "tcu_stats.json").exists():
+        tstats = json.loads((out_dir / "tcu_stats.json").read_text())
+    errors = {p.args[3] if len(p.args) > 3 else "?": (p.stderr.read() if p.stderr else "")[-2000:] for p in procs}
+    base = {
+        "scenario": sc.name,
+        "bus": f"{interface}:{channel}",
+        "params": params,
+        "speed": speed,
+        "duration_s": stats.get("sim_s"),
+        "wall_s": round(wall, 3),
+        "rtf": round(stats["sim_s"] / wall, 3) if stats.get("sim_s") and wall > 0 else None,
+        "e2e_errors": stats.get("e2e_errors", 0) + tstats.get("e2e_errors", 0),
+        "timeouts": stats.get("timeouts", 0) + tstats.get("timeouts", 0),
+        "overruns": stats.get("overruns", 0) + tstats.get("overruns", 0),
+        "plant_stats": stats,
+        "tcu_stats": tstats,
+        "exit_codes": {"tcu": procs[0].returncode if procs else None,
+                       "plant": procs[1].returncode if len(procs) > 1 else None},
+        "stderr": {k: v for k, v in errors.items() if v},
+        "interrupted": interrupted,
+        "t_start_epoch": t_start,
+    }
+    report, dec = build_report(contract, trace_path, base)
+    if plots:
+        from .plots import standard_plots
+
+        report["plots"] = [p.name for p in standard_plots(dec, report["shifts"], out_dir)]
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2))
+    return report
