@@ -100,10 +100,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if iface == "virtual":
         print(f"hil run: bus virtual (in-process, simulated time){' [auto: no vcan0]' if args.bus == 'auto' else ''}",
               file=sys.stderr)
-        rep = run_in_virtual_time(args.scenario, out, args.params, progress=True, dbc=args.dbc, plots=not args.no_plots)
+        rep = run_in_virtual_time(args.scenario, out, args.params, progress=True, dbc=args.dbc, plots=not args.no_plots,
+                                  duration=args.duration)
     else:
         print(f"hil run: bus {iface}:{chan}, two processes, speed {args.speed}", file=sys.stderr)
-        rep = run_on_bus(args.scenario, out, iface, chan, args.speed, args.params, args.dbc, not args.no_plots)
+        rep = run_on_bus(args.scenario, out, iface, chan, args.speed, args.params, args.dbc, not args.no_plots,
+                         duration=args.duration)
     _summary(rep, out)
     return 0 if not rep.get("interrupted") else 130
 
@@ -154,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--params", default="detailed", help="plant parameter file: detailed, ideal or a path")
     r.add_argument("--speed", type=float, default=1.0, help="real bus only: simulated seconds per wall second")
     r.add_argument("--dbc", default=None)
+    r.add_argument("--duration", type=float, default=None, help="cut the scenario to this many simulated seconds")
     r.add_argument("--no-plots", action="store_true")
     r.set_defaults(func=cmd_run)
 

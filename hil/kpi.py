@@ -52,6 +52,7 @@ def shifts(dec: dict) -> list[dict]:
         t_sync = float(t[i0 + fin[0]]) if len(fin) else t_end
         frm = int(st["GearCurrent"][i0 - 1]) if i0 > 0 else 0
         to = int(st["GearTarget"][i0])
+        reached = bool(len(fin)) or (i1 < len(t) and int(st["GearCurrent"][i1]) == to and not active[i1])
         entry = {
             "from_gear": GEAR_NAMES.get(frm, str(frm)),
             "to_gear": GEAR_NAMES.get(to, str(to)),
@@ -60,7 +61,7 @@ def shifts(dec: dict) -> list[dict]:
             "torque_phase_s": round(_phase_time(t, ph, t_req, t_end, TORQUE), 4),
             "inertia_phase_s": round(_phase_time(t, ph, t_req, t_end, INERTIA), 4),
             "duration_s": round(t_sync - t_req, 4),
-            "completed": bool(len(fin)),
+            "completed": reached,
         }
         if truth is not None and len(truth["t"]) > 3:
             tt = truth["t"]

@@ -68,9 +68,11 @@ def _progress(enabled: bool, t: float, total: float, gear) -> None:
 
 
 def run_in_virtual_time(scenario_name: str, out_dir: Path, params: str = "detailed", progress: bool = False,
-                        dbc: str | None = None, plots: bool = True) -> dict:
+                        dbc: str | None = None, plots: bool = True, duration: float | None = None) -> dict:
     contract = Contract.load(dbc)
     sc = load_scenario(scenario_name)
+    if duration:
+        sc.duration_s = min(sc.duration_s, duration)
     out_dir.mkdir(parents=True, exist_ok=True)
     dt_us = 1000
     hub = VirtualCanHub(bitrate=contract.bitrate, channel="vcan0")
@@ -131,7 +133,8 @@ def run_in_virtual_time(scenario_name: str, out_dir: Path, params: str = "detail
 
 
 def run_on_bus(scenario_name: str, out_dir: Path, interface: str, channel: str, speed: float,
-               params: str = "detailed", dbc: str | None = None, plots: bool = True, progress: bool = False) -> dict:
+               params: str = "detailed", dbc: str | None = None, plots: bool = True, progress: bool = False,
+               duration: float | None = None) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
     from .buses import open_bus
 
@@ -162,7 +165,8 @@ def run_on_bus(scenario_name: str, out_dir: Path, interface: str, channel: str, 
     try:
         tcu = subprocess.Popen(exe + ["tcu", *common, "--stats-json", str(out_dir / "tcu_stats.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs.append(tcu)
-        plant = subprocess.Popen(exe + ["plant", *common, "--scenario", scenario_name, "--params", params,
+        extra = ["--duration", str(duration)] if duration else []
+        plant = subprocess.Popen(exe + ["plant", *common, *extra, "--scenario", scenario_name, "--params", params,
                                         "--stats-json", str(out_dir / "plant_stats.json")],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs.append(plant)

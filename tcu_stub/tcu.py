@@ -303,7 +303,8 @@ class Tcu:
                     self._finish(t)
         if self.phase is ShiftPhase.FINISH:
             targets[b] = self._closed_target(t_in)
-            if off.phase is Phase.OPEN:
+            # hold FINISH for at least two status cycles so every trace shows it
+            if off.phase is Phase.OPEN and t - self.t_phase >= 0.02:
                 self.preselect[a] = None
                 self.phase = ShiftPhase.NONE
         return targets

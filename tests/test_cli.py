@@ -1,0 +1,38 @@
+"""User errors end with one line, a hint and exit code 2; no traceback."""
+
+import subprocess
+import sys
+
+import pytest
+
+
+def hil(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["run", "nosuchscenario", "--bus", "virtual"], "scenario not found"),
+    (["run", "--bus", "virtual", "--dbc", "/nonexistent.dbc"], "DBC file not found"),
+    (["run", "--bus", "bogus:chan"], "unknown interface"),
+    (["analyze", "/nonexistent.log"], "trace not found"),
+    (["plant", "--interface", "socketcan", "--channel", "vcan77", "--duration", "0.01"], "does not exist"),
+])
+def test_user_errors_are_one_line(args, needle):
+    r = hil(*args)
+    assert r.returncode == 2, r.stderr
+    assert needle in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) <= 2
+
+
+def test_bad_scenario_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("duration_s = -1\n[driver]\naccelerator = [[0, 0]]\n")
+    r = hil("run", str(bad), "--bus", "virtual")
+    assert r.returncode == 2 and "positive" in r.stderr
+
+
+def test_plant_help_documents_params_and_scenarios():
+    r = hil("plant", "--help")
+    assert r.returncode == 0
+    assert "detailed" in r.stdout and "ideal" in r.stdout and "upshift" in r.stdout
+    assert "--interface" in r.stdout and "--speed" in r.stdout

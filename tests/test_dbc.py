@@ -1,0 +1,129 @@
+"""The CAN contract: loads strictly, no overlaps, round-trips, bus load, firmware C code compiles."""
+
+import math
+import random
+import shutil
+import subprocess
+
+import pytest
+
+from hil.busload import bus_load, frame_bits
+from hil.codec import Codec, Reject
+
+CONTROL_FRAMES = ("TCU_ClutchCmd", "MECH_Clutch")
+
+
+def test_every_message_has_cycle_time_and_control_frames_are_fast(contract):
+    for m in contract.messages.values():
+        assert m.cycle_ms > 0, m.name
+        assert m.cycle_ms <= 20, m.name
+    for name in CONTROL_FRAMES:
+        assert contract.messages[name].cycle_ms <= 5
+
+
+def test_received_messages_have_timeouts_of_a_few_cycles(contract):
+    for m in contract.messages.values():
+        if m.receivers:
+            assert 2.5 * m.cycle_ms <= m.timeout_ms <= 5 * m.cycle_ms, m.name
+
+
+def test_control_frames_are_e2e_protected(contract):
+    for m in contract.messages.values():
+        if m.receivers:  # everything one ECU consumes from another
+            assert m.e2e_data_id is not None, m.name
+    ids = [m.e2e_data_id for m in contract.messages.values() if m.e2e_data_id]
+    assert len(ids) == len(set(ids))
+
+
+def test_no_overlapping_signals(contract):
+    for msg in contract.db.messages:
+        pages: dict = {}
+        for sig in msg.signals:
+            assert sig.byte_order == "little_endian"
+            mask = ((1 << sig.length) - 1) << sig.start
+            assert sig.start + sig.length <= 8 * msg.length, sig.name
+            for page in sig.multiplexer_ids or [None]:
+                pages.setdefault(page, []).append((sig.name, mask))
+        common = pages.pop(None, [])
+        for group in pages.values() or [[]]:
+            used = 0
+            for name, mask in common + group:
+                assert used & mask == 0, f"{msg.name}.{name} overlaps"
+                used |= mask
+
+
+def _random_values(spec, rng):
+    vals = {}
+    for s in spec.app_signals:
+        raw_lo = math.ceil((s.minimum - s.offset) / s.scale - 1e-9)
+        raw_hi = math.floor((s.maximum - s.offset) / s.scale + 1e-9)
+        vals[s.name] = rng.randint(raw_lo, raw_hi) * s.scale + s.offset
+    return vals
+
+
+def test_every_frame_round_trips_and_matches_cantools(contract):
+    rng = random.Random(7)
+    tx, rx = Codec(contract), Codec(contract)
+    for spec in contract.messages.values():
+        if spec.message.is_multiplexed():
+            continue
+        for _ in range(50):
+            vals = _random_values(spec, rng)
+            data = tx.encode(spec.name, vals)
+            assert len(data) == spec.length
+            ref = spec.message.decode(data, decode_choices=False)
+            got_spec, got = rx.decode(spec.frame_id, data)
+            assert not isinstance(got, Reject), (spec.name, got)
+            for name, v in vals.items():
+                assert got[name] == pytest.approx(v, abs=1e-9)
+                assert ref[name] == pytest.approx(v, abs=1e-9)
+    assert sum(rx.rejects.values()) == 0
+
+
+def test_health_frame_pages_round_trip(contract):
+    codec = Codec(contract)
+    data = codec.encode("HIL_Health", {"HealthPage": 2, "RejCrc": 7, "RejSequence": 3, "RejRepeated": 1})
+    dec = contract.db.decode_message("HIL_Health", data, decode_choices=False)
+    assert dec["RejCrc"] == 7 and dec["RejSequence"] == 3
+
+
+def test_strict_encoding_refuses_out_of_range(contract):
+    from hil.codec import EncodeError
+
+    with pytest.raises(EncodeError):
+        Codec(contract).encode("TCU_ClutchCmd", {"S_CCV1": 1.5, "S_CCV2": 0.0})
+    with pytest.raises(EncodeError):
+        Codec(contract).encode("TCU_ClutchCmd", {"S_CCV1": float("nan"), "S_CCV2": 0.0})
+
+
+def test_frame_bits_match_linux_worst_case():
+    assert frame_bits(8) == 135  # can/length.h CAN_FRAME_LEN_MAX-style figure for SFF
+    assert frame_bits(0) == 55
+    assert frame_bits(8, extended=True) == 160
+
+
+def test_worst_case_bus_load_below_half_at_500k(contract):
+    load = bus_load(((m.length, 1000.0 / m.cycle_ms, m.is_extended) for m in contract.messages.values()), 500_000)
+    assert load <= 0.50, f"{load:.1%}"
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not installed")
+def test_generated_c_source_compiles(tmp_path, contract):
+    subprocess.run(["cantools", "generate_c_source", str(contract.path), "-o", str(tmp_path)], check=True,
+                   capture_output=True)
+    sources = list(tmp_path.glob("*.c"))
+    assert sources
+    for src in sources:
+        subprocess.run(["gcc", "-Wall", "-Werror", "-std=c99", "-c", str(src), "-o", str(tmp_path / "x.o")],
+                       check=True, capture_output=True, text=True)
+
+
+def test_bad_dbc_is_a_clear_error(tmp_path):
+    from hil.contract import Contract, ContractError
+
+    bad = tmp_path / "bad.dbc"
+    bad.write_text("BO_ 1 X: 8 Y\n SG_ broken")
+    with pytest.raises(ContractError):
+        Contract.load(bad)
+    with pytest.raises(ContractError):
+        Contract.load(tmp_path / "missing.dbc")

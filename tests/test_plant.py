@@ -1,0 +1,236 @@
+"""Physics checks: analytic cases and published ranges (tolerances stated with their reason)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from plant.clutch import ClutchSpring, HydromechanicalClutch, LeverMiddleFix, LeverTopFix, capacity, lever_chain
+from plant.driveline import E, GROUND, S1, W, Driveline, Link
+from plant.hydraulics import Orifice, ReducingValve, Spool, Supply, effective_bulk_modulus
+from plant.model import Plant
+from plant.params import load_params
+
+P = load_params("detailed")
+ORI = Orifice(P["orifice"]["discharge_coefficient"], P["oil"]["density_kg_m3"], P["orifice"]["p_critical_pa"])
+NO_CMD = {"S_CCV1": -1.0, "S_CCV2": -1.0, "S_GA1": 0.0, "S_GA2": 0.0, "S_GA3": 0.0, "S_GA4": 0.0}
+
+
+def test_lever_topfix_equations_and_work_conservation():
+    lv = LeverTopFix(0.04, 0.02)
+    s_a, f_a = 0.003, -250.0
+    assert lv.position(s_a) == pytest.approx(s_a * 0.02 / 0.06)
+    assert lv.force(f_a) == pytest.approx(-f_a * 0.06 / 0.02)
+    # the paper's flange convention: f_b = -f_a (...) so the work balance is f_a s_a + f_b s_b = 0
+    assert f_a * s_a + lv.force(f_a) * lv.position(s_a) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_lever_middlefix_conserves_work_and_both_chains_match():
+    lv = LeverMiddleFix(0.035, 0.015)
+    s_a, f_a = 0.002, 300.0
+    assert f_a * s_a + lv.force(f_a) * lv.position(s_a) == pytest.approx(0.0, abs=1e-12)
+    r1 = np.prod([x.ratio for x in lever_chain(P["lever1"], 1)])
+    r2 = np.prod([x.ratio for x in lever_chain(P["lever2"], 2)])
+    assert r1 == pytest.approx(1 / 7) and r2 == pytest.approx(1 / 7)
+
+
+def test_orifice_turbulent_limit_and_laminar_origin():
+    area, dp = 5e-6, 20e5
+    q, _ = ORI.flow(area, dp)
+    q_turb = 0.62 * area * math.sqrt(2 * dp / 850.0)
+    assert q == pytest.approx(q_turb, rel=1e-4)  # p_cr << dp: turbulent formula
+    q_small, dq0 = ORI.flow(area, 0.0)
+    assert q_small == 0.0 and dq0 > 0  # finite slope at dp = 0: no infinite conductance
+    eps = 10.0
+    qa, dqa = ORI.flow(area, 1e5)
+    assert dqa == pytest.approx((ORI.flow(area, 1e5 + eps)[0] - ORI.flow(area, 1e5 - eps)[0]) / (2 * eps), rel=1e-5)
+
+
+@pytest.mark.parametrize("p_bar, beta_gpa", [(5, 0.47), (16, 1.13), (50, 1.36)])
+def test_effective_bulk_modulus_matches_published_figures(p_bar, beta_gpa):
+    beta = effective_bulk_modulus(p_bar * 1e5, 1.4e9, 0.005)
+    assert beta / 1e9 == pytest.approx(beta_gpa, rel=0.03)  # 3 %: figures are given to 2 digits
+
+
+def test_pump_hysteresis_switch_keeps_the_band():
+    sup = Supply(P["supply"], P["oil"])
+    h, trace, states = 1e-3, [], []
+    for k in range(30000):
+        sup.step(h, 40e-6, 0.0)  # a steady 40 cm^3/s draw
+        trace.append(sup.p)
+        states.append(sup.pump_on)
+    p = np.array(trace[5000:]) / 1e5
+    on = np.array(states[5000:])
+    assert p.max() <= 55.5 and p.min() >= 44.0  # switching band 45/55 bar, overshoot within one step's flow
+    assert on.any() and (~on).any()  # it does switch
+    assert np.sum(np.diff(on.astype(int)) == 1) >= 2
+
+
+def test_reducing_valve_holds_16_bar_with_smaller_ripple():
+    red = ReducingValve(P["reducing_valve"], P["oil"], ORI)
+    h = 2.5e-4
+    ps = []
+    for k in range(40000):
+        p_sup = 50e5 + 5e5 * math.sin(2 * math.pi * 0.5 * k * h)  # 45..55 bar supply swing
+        red.step(h, p_sup, 10e-6, 0.0)
+        ps.append(red.p)
+    p = np.array(ps[8000:]) / 1e5
+    assert p.mean() == pytest.approx(16.0, abs=0.5)
+    assert p.max() - p.min() < 0.2 * 10.0  # ripple well under the supply's 10 bar
+
+
+def test_spool_step_response_second_order():
+    prm = dict(P["clutch_valve"], static_friction=0.0, coulomb_friction=0.0, hysteresis=0.0,
+               spool_velocity_limit_per_s=1e9)
+    sp = Spool(prm)
+    sp.stuck = False
+    h = 1e-5
+    xs = [sp.step(h, 0.5) for _ in range(4000)]
+    xs = np.array(xs)
+    # 80 Hz, damping 0.9: overshoot exp(-pi z / sqrt(1-z^2)) = 0.15 %, 2 % settling ~ 4/(z w) = 8.8 ms
+    assert xs.max() <= 0.5 * 1.01
+    t_settle = np.flatnonzero(np.abs(xs - 0.5) > 0.01)[-1] * h
+    assert 0.004 < t_settle < 0.012
+
+
+def test_stick_slip_small_step_needs_dither():
+    h = 2.5e-4
+    still = Spool(P["clutch_valve"])
+    for _ in range(4000):
+        still.step(h, 0.03)  # below the 4 % breakaway
+    assert still.x == 0.0
+    dith = Spool(P["clutch_valve"])
+    xs = []
+    for k in range(8000):
+        xs.append(dith.step(h, 0.03 + 0.05 * math.sin(2 * math.pi * 100 * k * h)))
+    assert np.mean(xs[4000:]) > 0.005  # with 5 %/100 Hz dither the spool follows the small command
+
+
+def test_disc_spring_hysteresis_loop_and_touch_point():
+    sp = ClutchSpring(P["disc_spring"], P["clutch"])
+    s = np.linspace(0, 0.0022, 50)
+    load = np.array([sp.force(x, +1) for x in s])
+    unload = np.array([sp.force(x, -1) for x in s])
+    assert np.all(load > unload)
+    h = P["disc_spring"]["hysteresis"]
+    assert np.allclose(load - unload, 2 * h * np.array([sp.force(x, 0.0) for x in s]), rtol=1e-9)
+    assert 0.03 <= h <= 0.05  # published: friction 3-5 % of the load
+    disc = np.array([sp.disc(x) for x in s])
+    tp = P["clutch"]["touch_point_m"]
+    assert np.all(np.diff(disc[s < tp * 0.8]) > 0)  # rises before the touch point
+    assert np.all(np.diff(disc[s > tp * 1.1]) < 0)  # falls after it
+    assert sp.clamp(tp * 0.99) == 0.0 and sp.clamp(tp * 1.1) > 0
+
+
+def test_capacity_formula_published_point():
+    # parameters.md: 4.4 kN clamp at mu 0.3, r_m 95 mm, z 2 gives 250 Nm
+    assert capacity(4.4e3, 0.3, 2, 0.095) == pytest.approx(250.8, rel=1e-3)
+
+
+def _clutch_run(cmd, t_end, start=None):
+    cl = HydromechanicalClutch(P, 1, ORI) if start is None else start
+    h = 2.5e-4
+    out = []
+    for k in range(int(t_end / h)):
+        cl.step(h, cmd, 16e5)
+        out.append((k * h, cl.p, cl.plate_position, cl.capacity))
+    return cl, np.array(out)
+
+
+def test_open_loop_fill_builds_300nm_at_16bar_then_drain_opens():
+    cl, tr = _clutch_run(1.0, 0.4)
+    assert tr[-1, 1] / 1e5 == pytest.approx(16.0, abs=0.3)
+    assert np.any(tr[:, 2] > P["clutch"]["touch_point_m"])
+    assert tr[-1, 3] >= 300.0
+    cl, tr2 = _clutch_run(-1.0, 0.4, cl)
+    assert tr2[-1, 3] == 0.0 and tr2[-1, 1] < 0.3e5
+
+
+def test_implicit_clutch_step_matches_stiff_reference():
+    """The 4-sub-step linearised backward Euler against scipy Radau on the same (p, s, v) equations."""
+    from scipy.integrate import solve_ivp
+
+    cl = HydromechanicalClutch(P, 1, ORI)
+    cl.valve.spool.x = 0.6  # fixed spool: the comparison is about the stiff cylinder states
+    cl.valve.spool.stuck = True
+    cl.valve.spool.f_static = 10.0
+
+    def f(t, y):
+        r = cl.rhs(max(y[0], 0.0), max(y[1], 0.0), y[2], 16e5)
+        return [r[0], r[1], r[2]]
+
+    ref = solve_ivp(f, (0, 0.15), [0.0, 0.0, 0.0], method="Radau", rtol=1e-7, atol=[1.0, 1e-9, 1e-6],
+                    t_eval=np.arange(0.0, 0.15, 0.001))
+    h = 2.5e-4
+    got = []
+    for k in range(600):
+        if k % 4 == 0:
+            got.append((cl.p, cl.s))
+        cl.step(h, 0.6, 16e5)
+    got = np.array(got)[: len(ref.t)]
+    # The pressure rise before the piston breaks away has a time constant of ~0.1 ms, shorter than
+    # one tick: skip the first 2 ms. After that: 0.3 bar (2 % of 16 bar) and 0.1 mm of piston travel,
+    # the lag of a first-order method; the end state agrees to 0.05 bar.
+    assert np.max(np.abs(got[2:, 0] - ref.y[0][2:])) < 0.3e5
+    assert np.max(np.abs(got[:, 1] - ref.y[1])) < 1e-4
+    assert abs(got[-1, 0] - ref.y[0][-1]) < 0.05e5
+
+
+def test_locked_clutch_is_one_rigid_inertia():
+    j = [0.18, 0.02, 0.02, 140.0]
+    dl = Driveline(j)
+    dl.w = [100.0, 100.0, 0.0, 100.0 / 15.0]
+    k1 = Link(E, S1, capacity=1000.0, static_factor=1.0, stuck=True)
+    g1 = Link(S1, W, ratio=15.0, rigid=True)
+    h, torque = 1e-3, 100.0
+    for _ in range(100):
+        dl.step(h, [torque, 0.0, 0.0, 0.0], [k1, g1, Link(W, GROUND)])
+    j_total = j[0] + j[1] + j[3] / 15.0**2
+    assert dl.w[E] == pytest.approx(100.0 + torque / j_total * 0.1, rel=1e-9)
+    assert dl.w[S1] == pytest.approx(dl.w[E]) and dl.w[W] * 15 == pytest.approx(dl.w[E])
+    assert k1.stuck  # 1000 Nm capacity never exceeded
+
+
+def test_slipping_clutch_locks_without_chatter():
+    dl = Driveline([0.18, 0.02, 0.02, 140.0])
+    dl.w = [200.0, 0.0, 0.0, 0.0]
+    k1 = Link(E, S1, capacity=150.0, static_factor=1.03)
+    g1 = Link(S1, W, ratio=15.0, rigid=True)
+    states = []
+    for _ in range(3000):
+        dl.step(1e-3, [100.0, 0.0, 0.0, 0.0], [k1, g1, Link(W, GROUND)])
+        states.append(k1.stuck)
+    first = states.index(True)
+    assert all(states[first:])  # once locked, it stays locked: no chatter
+
+
+def test_no_commands_clutches_stay_open_and_car_does_not_move():
+    plant = Plant("detailed", "idle")
+    for k in range(8000):
+        out = plant.step(k * 1e-3, NO_CMD)
+    assert out["T_C1_Cap"] == 0.0 and out["T_C2_Cap"] == 0.0
+    assert abs(out["v_Vehicle"]) < 1e-9
+    assert out["n_Engine"] == pytest.approx(800.0, abs=30.0)  # idling
+    assert 44.0 <= out["p_Supply"] <= 56.0
+
+
+def test_nonfinite_and_out_of_range_commands_are_clamped_and_counted():
+    plant = Plant("detailed", "idle")
+    bad = dict(NO_CMD, S_CCV1=float("nan"), S_CCV2=7.0, S_GA1=float("inf"))
+    for k in range(200):
+        out = plant.step(k * 1e-3, bad)
+    assert all(math.isfinite(v) for v in out.values())
+    assert plant.clamped > 0 and plant.nonfinite > 0
+
+
+def test_ideal_clutch_follows_command_with_first_order_lag():
+    from plant.clutch import IdealClutch
+
+    prm = load_params("ideal")
+    cl = IdealClutch(prm, 1, ORI)
+    tau = prm["clutch"]["ideal_time_constant_s"]
+    h = 1e-4
+    for _ in range(int(tau / h)):
+        cl.step(h, 0.5, 16e5)
+    target = 0.5 * prm["clutch"]["ideal_max_capacity_nm"]
+    assert cl.capacity / target == pytest.approx(1 - math.exp(-1), abs=0.01)  # 63 % after one time constant

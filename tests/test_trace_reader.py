@@ -1,0 +1,124 @@
+"""candump parsing: a real sample line per form, malformed lines counted, writer round trip, column decoding."""
+
+import gzip
+
+import can
+import numpy as np
+import pytest
+
+from hil.codec import Codec
+from hil.trace import CandumpWriter, format_frame
+from hil.trace_reader import TraceError, decode_trace, read_candump
+
+SAMPLES = """(1700000000.123456) vcan0 123#DEADBEEF
+(1700000000.223456) vcan0 12345678#00112233
+(1700000000.323456) vcan0 123#R
+(1700000000.333456) vcan0 123#R4
+(1700000000.423456) vcan0 123#DE.AD.BE.EF
+(1700000000.523456) vcan0 123#0102030405060708_C
+(1700000000.623456) vcan0 123##1DEADBEEF
+(1700000000.723456) vcan0 20000080#0000000000000000
+(1700000000.823456123) vcan0 123#CAFE
+(1700000000.923456) vcan0 123#BEEF R
+(1700000001.023456)  can10 123#ABCD T
+  vcan0  123   [4]  DE AD BE EF
+"""
+
+BAD = """(1700000000.1) vcan0 123#DEADBEEF
+garbage line here
+(17000x0.1) vcan0 123#00
+(1700000000.2) vcan0 123#ZZ
+(1700000000.3) vcan0
+(1700000000.4) vcan0 123#0011
+"""
+
+
+def test_every_candump_form_is_read(tmp_path):
+    p = tmp_path / "s.log"
+    p.write_text(SAMPLES)
+    tr = read_candump(p)
+    assert tr.bad == {}
+    assert tr.remote == 2 and tr.error_frames == 1
+    f123 = tr.frames[0x123]
+    assert len(f123.t) == 8
+    assert bytes(f123.data[0, :4]) == b"\xde\xad\xbe\xef"
+    assert 0x12345678 in tr.frames
+    assert "can10" in tr.channels
+
+
+def test_malformed_lines_are_counted_with_line_numbers(tmp_path):
+    p = tmp_path / "bad.log"
+    p.write_text(BAD)
+    tr = read_candump(p)
+    assert tr.n_frames == 2
+    assert sum(tr.bad.values()) == 4
+    assert tr.bad_examples[0][0] == 2
+
+
+def test_not_a_trace_is_one_clear_error(tmp_path):
+    p = tmp_path / "x.log"
+    p.write_text("hello\nworld\n")
+    with pytest.raises(TraceError, match="not a CAN trace"):
+        read_candump(p)
+    with pytest.raises(TraceError):
+        read_candump(tmp_path / "missing.log")
+
+
+def test_writer_round_trip_and_gzip(tmp_path, contract):
+    codec = Codec(contract)
+    msgs = []
+    with CandumpWriter(tmp_path / "w.log") as w:
+        for k in range(50):
+            data = codec.encode("TCU_ClutchCmd", {"S_CCV1": k / 100, "S_CCV2": -k / 100})
+            msg = can.Message(arbitration_id=0x100, data=data, is_extended_id=False)
+            w.write(k * 0.002, msg)
+            msgs.append(msg)
+        w.write(0.2, can.Message(arbitration_id=0x1ABCDEF0, data=b"\x01", is_extended_id=True))
+    text = (tmp_path / "w.log").read_text()
+    assert text.splitlines()[1] == format_frame(0.002, "vcan0", msgs[1]).strip()
+    with gzip.open(tmp_path / "w.log.gz", "wt") as g:
+        g.write(text)
+    for path in (tmp_path / "w.log", tmp_path / "w.log.gz"):
+        tr = read_candump(path)
+        assert np.allclose(tr.frames[0x100].t, np.arange(50) * 0.002)
+        dec = decode_trace(contract, tr)["TCU_ClutchCmd"]
+        assert np.allclose(dec["S_CCV1"], np.arange(50) / 100)
+        assert np.allclose(dec["S_CCV2"], -np.arange(50) / 100)
+        assert 0x1ABCDEF0 in tr.frames
+
+
+def test_python_can_reads_our_trace(tmp_path):
+    with CandumpWriter(tmp_path / "w.log") as w:
+        w.write(1.5, can.Message(arbitration_id=0x110, data=bytes(range(8)), is_extended_id=False))
+    got = list(can.CanutilsLogReader(str(tmp_path / "w.log")))
+    assert got[0].arbitration_id == 0x110 and bytes(got[0].data) == bytes(range(8))
+
+
+def test_multiplexed_and_big_endian_decoding(tmp_path):
+    import cantools
+
+    from hil.contract import Contract
+
+    dbc = tmp_path / "mux.dbc"
+    dbc.write_text('''VERSION ""
+NS_ :
+BS_:
+BU_: A
+BO_ 100 M: 8 A
+ SG_ Sel M : 0|8@1+ (1,0) [0|1] "" A
+ SG_ Lo m0 : 8|16@1+ (0.5,0) [0|1000] "" A
+ SG_ Hi m1 : 8|16@1- (1,0) [-1000|1000] "" A
+ SG_ Be : 39|12@0+ (1,0) [0|4095] "" A
+BA_DEF_ BO_ "GenMsgCycleTime" INT 0 10000;
+BA_ "GenMsgCycleTime" BO_ 100 10;
+''')
+    db = cantools.database.load_file(str(dbc))
+    rows = [{"Sel": 0, "Lo": 12.5, "Be": 0xABC}, {"Sel": 1, "Hi": -7, "Be": 0x123}]
+    with open(tmp_path / "m.log", "w") as f:
+        for i, r in enumerate(rows * 3):
+            f.write(f"({i * 0.01:.6f}) vcan0 064#{db.encode_message(100, r).hex().upper()}\n")
+    c = Contract(db, dbc)
+    dec = decode_trace(c, read_candump(tmp_path / "m.log"))["M"]
+    assert np.allclose(dec["Lo"][::2], 12.5) and np.all(np.isnan(dec["Lo"][1::2]))
+    assert np.allclose(dec["Hi"][1::2], -7)
+    assert list(dec["Be"][:2]) == [0xABC, 0x123]
