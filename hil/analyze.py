@@ -36,8 +36,14 @@ def _read_any(path: Path):
     return read_candump(path)
 
 
-def analyze(trace_path: str, dbc: str | None = None, bitrate: int | None = None, plots_dir: str | None = None,
-            signals: list[str] | None = None, export: str | None = None) -> dict:
+def analyze(
+    trace_path: str,
+    dbc: str | None = None,
+    bitrate: int | None = None,
+    plots_dir: str | None = None,
+    signals: list[str] | None = None,
+    export: str | None = None,
+) -> dict:
     contract = Contract.load(dbc)
     path = Path(trace_path)
     trace = _read_any(path)
@@ -106,16 +112,23 @@ def print_summary(res: dict) -> None:
     for name, m in res["messages"].items():
         if m.get("count"):
             j = m.get("jitter_ms", {})
-            print(f"    {name:15s} n={m['count']:7d} period {m.get('mean_period_ms', 0):8.3f} ms (cycle {m['cycle_ms']} ms)"
-                  f" jitter p99 {j.get('p99', 0):.3f} ms, gaps {m.get('gaps_over_timeout', 0)}")
+            print(
+                f"    {name:15s} n={m['count']:7d} period {m.get('mean_period_ms', 0):8.3f} ms"
+                f" (cycle {m['cycle_ms']} ms)"
+                f" jitter p99 {j.get('p99', 0):.3f} ms, gaps {m.get('gaps_over_timeout', 0)}"
+            )
     if res["health"]:
         h = res["health"]
-        print(f"  emulator health: overruns {h.get('Overruns')}, worst lateness {h.get('WorstLateness')} us, "
-              f"rejected crc/seq/rep/dlc/unknown {h.get('RejCrc')}/{h.get('RejSequence')}/{h.get('RejRepeated')}/"
-              f"{h.get('RejDlc')}/{h.get('RejUnknown')}")
+        print(
+            f"  emulator health: overruns {h.get('Overruns')}, worst lateness {h.get('WorstLateness')} us, "
+            f"rejected crc/seq/rep/dlc/unknown {h.get('RejCrc')}/{h.get('RejSequence')}/{h.get('RejRepeated')}/"
+            f"{h.get('RejDlc')}/{h.get('RejUnknown')}"
+        )
     for s in res["shifts"]:
-        print(f"  shift {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s: {s['duration_s']:.3f} s "
-              f"(prefill {s['prefill_s']:.3f}, torque {s['torque_phase_s']:.3f}, inertia {s['inertia_phase_s']:.3f}),"
-              f" min torque ratio {s.get('min_output_torque_ratio')}, jerk {s.get('peak_jerk_mps3')} m/s^3")
+        print(
+            f"  shift {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s: {s['duration_s']:.3f} s "
+            f"(prefill {s['prefill_s']:.3f}, torque {s['torque_phase_s']:.3f}, inertia {s['inertia_phase_s']:.3f}),"
+            f" min torque ratio {s.get('min_output_torque_ratio')}, jerk {s.get('peak_jerk_mps3')} m/s^3"
+        )
     if "final_gear" in res:
         print(f"  final gear {res['final_gear']}")

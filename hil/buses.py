@@ -54,8 +54,10 @@ def bus_config(interface: str | None, channel: str | None) -> dict:
 def open_bus(interface: str | None, channel: str | None, **kwargs) -> can.BusABC:
     cfg = {**bus_config(interface, channel), **kwargs}
     if cfg["interface"] == "socketcan" and not vcan_exists(str(cfg["channel"])):
-        raise BusError(f"CAN interface {cfg['channel']} does not exist. Hint: `sudo hil vcan up` creates vcan0; "
-                       "without kernel CAN use `hil run --bus virtual` or `--bus udp_multicast:239.0.0.1`")
+        raise BusError(
+            f"CAN interface {cfg['channel']} does not exist. Hint: `sudo hil vcan up` creates vcan0; "
+            "without kernel CAN use `hil run --bus virtual` or `--bus udp_multicast:239.0.0.1`"
+        )
     try:
         return can.Bus(**cfg)
     except (can.CanError, OSError, ValueError, ImportError) as exc:

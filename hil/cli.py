@@ -56,8 +56,13 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
         raise BusError("--speed must be positive")
     install_sigterm()
     contract = Contract.load(args.dbc)
-    opts = RealtimeOptions(speed=args.speed, spin_us=args.spin_us, fifo_priority=args.fifo,
-                           mlockall=args.mlockall, timer_slack_ns=args.timer_slack_ns)
+    opts = RealtimeOptions(
+        speed=args.speed,
+        spin_us=args.spin_us,
+        fifo_priority=args.fifo,
+        mlockall=args.mlockall,
+        timer_slack_ns=args.timer_slack_ns,
+    )
     for note in apply_realtime_options(opts):
         print(f"hil {role}: note: {note}", file=sys.stderr)
     if role == "plant":
@@ -81,13 +86,25 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
         finally:
             if args.stats_json:
                 st = node.stats
-                Path(args.stats_json).write_text(json.dumps({
-                    "role": role, "steps": st.steps, "sim_s": st.steps * args.dt_us / 1e6,
-                    "frames_rx": st.frames_rx, "frames_tx": st.frames_tx, "timeouts": st.timeouts,
-                    "timeout_events": st.timeout_events[:50], "overruns": st.overruns,
-                    "worst_lateness_us": st.worst_lateness_us,
-                    "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS), "rejects": node.rejects,
-                    "send_errors": st.send_errors}, indent=2))
+                Path(args.stats_json).write_text(
+                    json.dumps(
+                        {
+                            "role": role,
+                            "steps": st.steps,
+                            "sim_s": st.steps * args.dt_us / 1e6,
+                            "frames_rx": st.frames_rx,
+                            "frames_tx": st.frames_tx,
+                            "timeouts": st.timeouts,
+                            "timeout_events": st.timeout_events[:50],
+                            "overruns": st.overruns,
+                            "worst_lateness_us": st.worst_lateness_us,
+                            "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS),
+                            "rejects": node.rejects,
+                            "send_errors": st.send_errors,
+                        },
+                        indent=2,
+                    )
+                )
     return code
 
 
@@ -98,36 +115,62 @@ def cmd_run(args: argparse.Namespace) -> int:
     iface, chan = resolve(args.bus)
     out = Path(args.out)
     if iface == "virtual":
-        print(f"hil run: bus virtual (in-process, simulated time){' [auto: no vcan0]' if args.bus == 'auto' else ''}",
-              file=sys.stderr)
-        rep = run_in_virtual_time(args.scenario, out, args.params, progress=True, dbc=args.dbc, plots=not args.no_plots,
-                                  duration=args.duration)
+        print(
+            f"hil run: bus virtual (in-process, simulated time){' [auto: no vcan0]' if args.bus == 'auto' else ''}",
+            file=sys.stderr,
+        )
+        rep = run_in_virtual_time(
+            args.scenario,
+            out,
+            args.params,
+            progress=True,
+            dbc=args.dbc,
+            plots=not args.no_plots,
+            duration=args.duration,
+        )
     else:
         print(f"hil run: bus {iface}:{chan}, two processes, speed {args.speed}", file=sys.stderr)
-        rep = run_on_bus(args.scenario, out, iface, chan, args.speed, args.params, args.dbc, not args.no_plots,
-                         duration=args.duration)
+        rep = run_on_bus(
+            args.scenario,
+            out,
+            iface,
+            chan,
+            args.speed,
+            args.params,
+            args.dbc,
+            not args.no_plots,
+            duration=args.duration,
+        )
     _summary(rep, out)
     return 0 if not rep.get("interrupted") else 130
 
 
 def _summary(rep: dict, out: Path) -> None:
-    print(f"scenario {rep['scenario']} on {rep['bus']}: {rep['duration_s']} s simulated, rtf {rep['rtf']}, "
-          f"{rep['frames']} frames, e2e errors {rep['e2e_errors']}, timeouts {rep['timeouts']}, "
-          f"overruns {rep['overruns']}")
+    print(
+        f"scenario {rep['scenario']} on {rep['bus']}: {rep['duration_s']} s simulated, rtf {rep['rtf']}, "
+        f"{rep['frames']} frames, e2e errors {rep['e2e_errors']}, timeouts {rep['timeouts']}, "
+        f"overruns {rep['overruns']}"
+    )
     for s in rep.get("shifts", []):
-        print(f"  {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:7.3f} s: duration {s['duration_s']:.3f} s, "
-              f"prefill {s['prefill_s']:.3f} s, torque {s['torque_phase_s']:.3f} s, inertia {s['inertia_phase_s']:.3f} s,"
-              f" min torque ratio {s.get('min_output_torque_ratio')}, peak jerk {s.get('peak_jerk_mps3')} m/s^3")
+        print(
+            f"  {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:7.3f} s: duration {s['duration_s']:.3f} s, "
+            f"prefill {s['prefill_s']:.3f} s, torque {s['torque_phase_s']:.3f} s, inertia {s['inertia_phase_s']:.3f} s,"
+            f" min torque ratio {s.get('min_output_torque_ratio')}, peak jerk {s.get('peak_jerk_mps3')} m/s^3"
+        )
     if "final_gear" in rep:
         print(f"  final gear {rep['final_gear']}")
-    print(f"wrote {out / 'trace.log'}, {out / 'report.json'}" + (f", {len(rep.get('plots', []))} plots" if rep.get("plots") else ""))
+    print(
+        f"wrote {out / 'trace.log'}, {out / 'report.json'}"
+        + (f", {len(rep.get('plots', []))} plots" if rep.get("plots") else "")
+    )
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from .analyze import analyze, print_summary
 
-    res = analyze(args.trace, args.dbc, bitrate=args.bitrate, plots_dir=args.plots, signals=args.signal,
-                  export=args.export)
+    res = analyze(
+        args.trace, args.dbc, bitrate=args.bitrate, plots_dir=args.plots, signals=args.signal, export=args.export
+    )
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -146,12 +189,18 @@ def cmd_vcan(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hil", description="CAN-bus HIL emulator for a hydromechanical dual-clutch transmission.")
+    ap = argparse.ArgumentParser(
+        prog="hil", description="CAN-bus HIL emulator for a hydromechanical dual-clutch transmission."
+    )
     sub = ap.add_subparsers(dest="command")
 
     r = sub.add_parser("run", help="run a scenario (default: the paper's up-shift run) and write trace, report, plots")
-    r.add_argument("scenario", nargs="?", default="upshift", help=f"one of {', '.join(list_scenarios())} or a TOML path")
-    r.add_argument("--bus", default="auto", help="auto (vcan0 if present, else virtual), virtual, or <interface>:<channel>")
+    r.add_argument(
+        "scenario", nargs="?", default="upshift", help=f"one of {', '.join(list_scenarios())} or a TOML path"
+    )
+    r.add_argument(
+        "--bus", default="auto", help="auto (vcan0 if present, else virtual), virtual, or <interface>:<channel>"
+    )
     r.add_argument("--out", default="out", help="output directory (default ./out)")
     r.add_argument("--params", default="detailed", help="plant parameter file: detailed, ideal or a path")
     r.add_argument("--speed", type=float, default=1.0, help="real bus only: simulated seconds per wall second")
@@ -160,10 +209,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plots", action="store_true")
     r.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("plant", help="run the plant (MECH, ECM, ESC, HIL nodes) on a bus in real time",
-                       description="Plant node. Parameter files (plant/params/*.toml, SI units, source per value): "
-                       "detailed (hydromechanical clutch) and ideal (first-order capacity). Scenarios "
-                       f"(plant/scenarios/*.toml): {', '.join(list_scenarios())}.")
+    p = sub.add_parser(
+        "plant",
+        help="run the plant (MECH, ECM, ESC, HIL nodes) on a bus in real time",
+        description="Plant node. Parameter files (plant/params/*.toml, SI units, source per value): "
+        "detailed (hydromechanical clutch) and ideal (first-order capacity). Scenarios "
+        f"(plant/scenarios/*.toml): {', '.join(list_scenarios())}.",
+    )
     p.add_argument("--scenario", default="idle", help="driver inputs (default idle: no pedals)")
     p.add_argument("--params", default="detailed", help="parameter file: detailed, ideal or a TOML path")
     _rt_args(p)

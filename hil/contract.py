@@ -132,10 +132,12 @@ class Contract:
         self.path = path
         self.messages = {m.name: _message_spec(m) for m in db.messages}
         self.by_id = {m.frame_id: m for m in self.messages.values()}
-        self.bitrate = int(db.dbc.attributes["Baudrate"].value) if db.dbc and "Baudrate" in db.dbc.attributes else 500_000
+        self.bitrate = (
+            int(db.dbc.attributes["Baudrate"].value) if db.dbc and "Baudrate" in db.dbc.attributes else 500_000
+        )
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "Contract":
+    def load(cls, path: str | Path | None = None) -> Contract:
         path = Path(path) if path else DEFAULT_DBC
         if not path.is_file():
             raise ContractError(f"DBC file not found: {path}")

@@ -48,7 +48,7 @@ def shifts(dec: dict) -> list[dict]:
         rest = np.flatnonzero(~active[i0:])
         i1 = i0 + (rest[0] if len(rest) else len(t) - i0 - 1)
         t_req, t_end = float(t[i0]), float(t[i1])
-        fin = np.flatnonzero(ph[i0:i1 + 1] == FINISH)
+        fin = np.flatnonzero(ph[i0 : i1 + 1] == FINISH)
         t_sync = float(t[i0 + fin[0]]) if len(fin) else t_end
         frm = int(st["GearCurrent"][i0 - 1]) if i0 > 0 else 0
         to = int(st["GearTarget"][i0])
@@ -101,12 +101,19 @@ def run_summary(dec: dict) -> dict:
         p = sup["p_Supply"]
         up = np.flatnonzero(p >= 50.0)
         if len(up):
-            after = p[up[0]:]
-            res["supply_pressure_bar"] = {"min": round(float(after.min()), 3), "max": round(float(after.max()), 3),
-                                          "startup_s": round(float(sup["t"][up[0]]), 3)}
+            after = p[up[0] :]
+            res["supply_pressure_bar"] = {
+                "min": round(float(after.min()), 3),
+                "max": round(float(after.max()), 3),
+                "startup_s": round(float(sup["t"][up[0]]), 3),
+            }
         res["reduced_pressure_bar"] = {
-            f"K{k}": {"min": round(float(sup[f"p_Red{k}"][up[0]:].min()), 3) if len(up) else None,
-                      "max": round(float(sup[f"p_Red{k}"].max()), 3)} for k in (1, 2)}
+            f"K{k}": {
+                "min": round(float(sup[f"p_Red{k}"][up[0] :].min()), 3) if len(up) else None,
+                "max": round(float(sup[f"p_Red{k}"].max()), 3),
+            }
+            for k in (1, 2)
+        }
     cl = dec.get("MECH_Clutch")
     if cl is not None and len(cl["t"]):
         res["cylinder_pressure_bar"] = {f"K{k}": round(float(cl[f"p_Cyl{k}"].max()), 3) for k in (1, 2)}
@@ -141,7 +148,7 @@ def e2e_stats(contract: Contract, trace: Trace) -> dict:
 
 
 def timing_stats(contract: Contract, trace: Trace) -> dict:
-    """Per message: count, mean period and period jitter against the DBC cycle time, gaps over the timeout, DLC errors."""
+    """Per message: count, mean period, period jitter against the DBC cycle time, gaps over the timeout, DLC errors."""
     out = {}
     for spec in contract.messages.values():
         fr = trace.frames.get(spec.frame_id)
@@ -154,10 +161,14 @@ def timing_stats(contract: Contract, trace: Trace) -> dict:
         ent = {"count": int(len(fr.t)), "cycle_ms": spec.cycle_ms, "dlc_mismatch": int(np.sum(fr.dlc != spec.length))}
         if len(d):
             jit = np.abs(d - cyc) * 1000.0
-            ent.update(mean_period_ms=round(float(d.mean()) * 1000.0, 4),
-                       jitter_ms={"p50": round(float(np.percentile(jit, 50)), 4),
-                                  "p99": round(float(np.percentile(jit, 99)), 4),
-                                  "max": round(float(jit.max()), 4)})
+            ent.update(
+                mean_period_ms=round(float(d.mean()) * 1000.0, 4),
+                jitter_ms={
+                    "p50": round(float(np.percentile(jit, 50)), 4),
+                    "p99": round(float(np.percentile(jit, 99)), 4),
+                    "max": round(float(jit.max()), 4),
+                },
+            )
             if spec.timeout_ms:
                 ent["gaps_over_timeout"] = int(np.sum(d > spec.timeout_ms / 1000.0))
         out[spec.name] = ent
@@ -186,7 +197,12 @@ def bus_load(contract: Contract, trace: Trace, bitrate: int | None = None, windo
     idx = np.minimum(((t - t0) / window_s).astype(int), nwin - 1)
     per = np.bincount(idx, weights=b, minlength=nwin) / (window_s * bitrate)
     total = b.sum() / (max(t1 - t0, window_s) * bitrate)
-    return {"bitrate": bitrate, "window_s": window_s, "mean": round(float(total), 4), "peak": round(float(per.max()), 4)}
+    return {
+        "bitrate": bitrate,
+        "window_s": window_s,
+        "mean": round(float(total), 4),
+        "peak": round(float(per.max()), 4),
+    }
 
 
 def health(dec: dict) -> dict:

@@ -53,8 +53,11 @@ def figure10(dec: dict, path: Path, t_lo: float, t_hi: float, cmd: dict | None =
     """Per clutch: S_CCVx, p_Cylx, s_Cx, target and actual capacity over [t_lo, t_hi]."""
     fig, ax = plt.subplots(4, 2, figsize=(11, 10), sharex=True)
     for col, k in enumerate((1, 2)):
-        rows = [("TCU_ClutchCmd", f"S_CCV{k}", "S_CCV [-1..1]"), ("MECH_Clutch", f"p_Cyl{k}", "p_Cyl [bar]"),
-                ("MECH_Clutch", f"s_C{k}", "s_C [m]")]
+        rows = [
+            ("TCU_ClutchCmd", f"S_CCV{k}", "S_CCV [-1..1]"),
+            ("MECH_Clutch", f"p_Cyl{k}", "p_Cyl [bar]"),
+            ("MECH_Clutch", f"s_C{k}", "s_C [m]"),
+        ]
         for r, (msg, sig, lab) in enumerate(rows):
             t, v = _get(dec, msg, sig)
             sel = (t >= t_lo) & (t <= t_hi)
@@ -82,7 +85,7 @@ def figure10(dec: dict, path: Path, t_lo: float, t_hi: float, cmd: dict | None =
 def signals(dec: dict, names: list[str], path: Path) -> Path:
     fig, ax = plt.subplots(len(names), 1, figsize=(10, 2.2 * len(names)), sharex=True, squeeze=False)
     for a, name in zip(ax[:, 0], names):
-        for msg, cols in dec.items():
+        for _msg, cols in dec.items():
             if name in cols:
                 a.plot(cols["t"], cols[name])
                 break
@@ -100,6 +103,12 @@ def standard_plots(dec: dict, shifts: list[dict], out_dir: Path) -> list[Path]:
     pick = next((s for s in shifts if s["from_gear"] == "3" and s["to_gear"] == "4"), shifts[0] if shifts else None)
     if pick is not None:
         t0 = pick["t_request_s"]
-        paths.append(figure10(dec, out_dir / f"figure10_shift_{pick['from_gear']}{pick['to_gear']}.png",
-                              t0 - 0.2, t0 + pick["duration_s"] + 0.4))
+        paths.append(
+            figure10(
+                dec,
+                out_dir / f"figure10_shift_{pick['from_gear']}{pick['to_gear']}.png",
+                t0 - 0.2,
+                t0 + pick["duration_s"] + 0.4,
+            )
+        )
     return paths

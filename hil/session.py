@@ -67,8 +67,15 @@ def _progress(enabled: bool, t: float, total: float, gear) -> None:
         sys.stderr.flush()
 
 
-def run_in_virtual_time(scenario_name: str, out_dir: Path, params: str = "detailed", progress: bool = False,
-                        dbc: str | None = None, plots: bool = True, duration: float | None = None) -> dict:
+def run_in_virtual_time(
+    scenario_name: str,
+    out_dir: Path,
+    params: str = "detailed",
+    progress: bool = False,
+    dbc: str | None = None,
+    plots: bool = True,
+    duration: float | None = None,
+) -> dict:
     contract = Contract.load(dbc)
     sc = load_scenario(scenario_name)
     if duration:
@@ -132,9 +139,18 @@ def run_in_virtual_time(scenario_name: str, out_dir: Path, params: str = "detail
     return report
 
 
-def run_on_bus(scenario_name: str, out_dir: Path, interface: str, channel: str, speed: float,
-               params: str = "detailed", dbc: str | None = None, plots: bool = True, progress: bool = False,
-               duration: float | None = None) -> dict:
+def run_on_bus(
+    scenario_name: str,
+    out_dir: Path,
+    interface: str,
+    channel: str,
+    speed: float,
+    params: str = "detailed",
+    dbc: str | None = None,
+    plots: bool = True,
+    progress: bool = False,
+    duration: float | None = None,
+) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
     from .buses import open_bus
 
@@ -163,12 +179,31 @@ def run_on_bus(scenario_name: str, out_dir: Path, interface: str, channel: str, 
     interrupted = None
     wall0 = time.perf_counter()
     try:
-        tcu = subprocess.Popen(exe + ["tcu", *common, "--stats-json", str(out_dir / "tcu_stats.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        tcu = subprocess.Popen(
+            exe + ["tcu", *common, "--stats-json", str(out_dir / "tcu_stats.json")],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         procs.append(tcu)
         extra = ["--duration", str(duration)] if duration else []
-        plant = subprocess.Popen(exe + ["plant", *common, *extra, "--scenario", scenario_name, "--params", params,
-                                        "--stats-json", str(out_dir / "plant_stats.json")],
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        plant = subprocess.Popen(
+            exe
+            + [
+                "plant",
+                *common,
+                *extra,
+                "--scenario",
+                scenario_name,
+                "--params",
+                params,
+                "--stats-json",
+                str(out_dir / "plant_stats.json"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         procs.append(plant)
         while plant.poll() is None:
             time.sleep(0.1)
@@ -211,8 +246,10 @@ def run_on_bus(scenario_name: str, out_dir: Path, interface: str, channel: str, 
         "overruns": stats.get("overruns", 0) + tstats.get("overruns", 0),
         "plant_stats": stats,
         "tcu_stats": tstats,
-        "exit_codes": {"tcu": procs[0].returncode if procs else None,
-                       "plant": procs[1].returncode if len(procs) > 1 else None},
+        "exit_codes": {
+            "tcu": procs[0].returncode if procs else None,
+            "plant": procs[1].returncode if len(procs) > 1 else None,
+        },
         "stderr": {k: v for k, v in errors.items() if v},
         "interrupted": interrupted,
         "t_start_epoch": t_start,

@@ -53,7 +53,7 @@ class CandumpWriter:
             self._file.close()
             self._file = None
 
-    def __enter__(self) -> "CandumpWriter":
+    def __enter__(self) -> CandumpWriter:
         return self
 
     def __exit__(self, *exc) -> None:

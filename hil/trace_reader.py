@@ -79,7 +79,7 @@ def read_candump(path: str | Path, max_examples: int = 5) -> Trace:
                 if line[0] == "(":
                     close = line.index(")")
                     ts = float(line[1:close])
-                    parts = line[close + 1:].split()
+                    parts = line[close + 1 :].split()
                     if len(parts) < 2:
                         reject("truncated", n, line)
                         continue
@@ -126,7 +126,9 @@ def read_candump(path: str | Path, max_examples: int = 5) -> Trace:
             times[can_id].append(ts)
             payloads[can_id].append(data)
     if n > 0 and not times and bad:
-        raise TraceError(f"{path} is not a CAN trace (no frame in {n} lines; first: {examples[0][1] if examples else ''})")
+        raise TraceError(
+            f"{path} is not a CAN trace (no frame in {n} lines; first: {examples[0][1] if examples else ''})"
+        )
     frames = {}
     for can_id, ts_list in times.items():
         plist = payloads[can_id]
@@ -163,7 +165,9 @@ def decode_frames(contract: Contract, frames: Frames, frame_id: int) -> dict[str
     mux_values: dict[str, np.ndarray] = {}
     for sig in msg.signals:
         if sig.is_multiplexer:
-            mux_values[sig.name] = _extract(mat, sig.start, sig.length, sig.byte_order == "little_endian").astype(np.int64)
+            mux_values[sig.name] = _extract(mat, sig.start, sig.length, sig.byte_order == "little_endian").astype(
+                np.int64
+            )
     for sig in msg.signals:
         raw = _extract(mat, sig.start, sig.length, sig.byte_order == "little_endian").astype(np.int64)
         if sig.is_signed:

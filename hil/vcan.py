@@ -33,8 +33,10 @@ def vcan_up(channel: str = "vcan0") -> int:
     r = subprocess.run(["ip", "link", "add", "dev", channel, "type", "vcan"], capture_output=True, text=True)
     if r.returncode != 0:
         why = r.stderr.strip() or "ip link failed"
-        raise BusError(f"cannot create {channel}: {why}. The kernel may lack CAN support (needs root and the vcan "
-                       "module); `hil vcan exec -- CMD` runs CMD in a VM with a vcan0 instead")
+        raise BusError(
+            f"cannot create {channel}: {why}. The kernel may lack CAN support (needs root and the vcan "
+            "module); `hil vcan exec -- CMD` runs CMD in a VM with a vcan0 instead"
+        )
     subprocess.run(["ip", "link", "set", "up", channel], check=True)
     print(f"{channel} is up")
     return 0
@@ -66,11 +68,16 @@ def vcan_exec(cmd: list[str], rwdir: str = ".") -> int:
     vng = shutil.which("vng")
     kernel = guest_kernel()
     if vng is None or kernel is None:
-        raise BusError("this kernel has no CAN and no VM is available: install virtme-ng (pip) and the Debian packages "
-                       "qemu-system-x86 linux-image-amd64 busybox-static can-utils")
+        raise BusError(
+            "this kernel has no CAN and no VM is available: install virtme-ng (pip) and the Debian packages "
+            "qemu-system-x86 linux-image-amd64 busybox-static can-utils"
+        )
     env = os.environ.copy()
     env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")
     rw = os.path.abspath(rwdir)
-    inner = f"{GUEST_SETUP} && cd {shlex.quote(os.getcwd())} && export PATH={shlex.quote(env['PATH'])} && " + shlex.join(cmd)
+    inner = (
+        f"{GUEST_SETUP} && cd {shlex.quote(os.getcwd())} && export PATH={shlex.quote(env['PATH'])} && "
+        + shlex.join(cmd)
+    )
     argv = [vng, "--run", kernel, "--disable-kvm", "--force-9p", "--rwdir", rw, "--memory", "2G", "--exec", inner]
     return subprocess.call(argv, env=env)

@@ -24,21 +24,21 @@ class VirtualCanHub:
         self.channel = channel
         self.now_ns = 0
         self._seq = 0
-        self._pending: list[tuple[int, int, int, can.Message, "VirtualBus"]] = []
-        self._inflight: tuple[int, can.Message, "VirtualBus"] | None = None
+        self._pending: list[tuple[int, int, int, can.Message, VirtualBus]] = []
+        self._inflight: tuple[int, can.Message, VirtualBus] | None = None
         self._bus_free_ns = 0
         self._endpoints: list[VirtualBus] = []
         self.taps: list[Callable[[float, can.Message], None]] = []  # (end time s, frame)
         self.frames_delivered = 0
 
-    def attach(self, endpoint: "VirtualBus") -> None:
+    def attach(self, endpoint: VirtualBus) -> None:
         self._endpoints.append(endpoint)
 
-    def detach(self, endpoint: "VirtualBus") -> None:
+    def detach(self, endpoint: VirtualBus) -> None:
         if endpoint in self._endpoints:
             self._endpoints.remove(endpoint)
 
-    def submit(self, msg: can.Message, sender: "VirtualBus") -> None:
+    def submit(self, msg: can.Message, sender: VirtualBus) -> None:
         self._seq += 1
         # Priority: earliest queued first, then arbitration ID when they compete.
         heapq.heappush(self._pending, (self.now_ns, msg.arbitration_id, self._seq, msg, sender))
@@ -71,7 +71,7 @@ class VirtualCanHub:
             self._inflight = (start + self._duration_ns(msg), msg, sender)
         self.now_ns = to_ns
 
-    def _deliver(self, msg: can.Message, sender: "VirtualBus", end_ns: int) -> None:
+    def _deliver(self, msg: can.Message, sender: VirtualBus, end_ns: int) -> None:
         self.frames_delivered += 1
         ts = end_ns / 1e9
         for ep in self._endpoints:

@@ -51,10 +51,14 @@ class LeverMiddleFix:
 def lever_chain(prm_lever: dict, clutch_no: int) -> list:
     """Clutch 1: top-fix into middle-fix (paper fig. 5); clutch 2: two top-fix levers."""
     if clutch_no == 1:
-        return [LeverTopFix(prm_lever["top_l_ab_m"], prm_lever["top_l_bc_m"]),
-                LeverMiddleFix(prm_lever["middle_l_in_m"], prm_lever["middle_l_out_m"])]
-    return [LeverTopFix(prm_lever["top1_l_ab_m"], prm_lever["top1_l_bc_m"]),
-            LeverTopFix(prm_lever["top2_l_ab_m"], prm_lever["top2_l_bc_m"])]
+        return [
+            LeverTopFix(prm_lever["top_l_ab_m"], prm_lever["top_l_bc_m"]),
+            LeverMiddleFix(prm_lever["middle_l_in_m"], prm_lever["middle_l_out_m"]),
+        ]
+    return [
+        LeverTopFix(prm_lever["top1_l_ab_m"], prm_lever["top1_l_bc_m"]),
+        LeverTopFix(prm_lever["top2_l_ab_m"], prm_lever["top2_l_bc_m"]),
+    ]
 
 
 def chain_ratio(levers: list) -> float:
@@ -79,8 +83,14 @@ class ClutchSpring:
     plus the lining cushion after the touch point; the disc spring's friction gives a hysteresis loop."""
 
     def __init__(self, ds: dict, cl: dict) -> None:
-        self.args = (ds["outer_diameter_m"], ds["inner_diameter_m"], ds["thickness_m"], ds["cone_height_m"],
-                     ds["youngs_modulus_pa"], ds["poisson_ratio"])
+        self.args = (
+            ds["outer_diameter_m"],
+            ds["inner_diameter_m"],
+            ds["thickness_m"],
+            ds["cone_height_m"],
+            ds["youngs_modulus_pa"],
+            ds["poisson_ratio"],
+        )
         self.s_pre = ds["preload_deflection_m"]
         self.hyst = ds["hysteresis"]
         self.s_tp = cl["touch_point_m"]

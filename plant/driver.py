@@ -20,7 +20,7 @@ class Driver:
         if sc.speed_kmh is None:
             return ignition, sc.accelerator(t), sc.brake(t)
         target = sc.speed_kmh(t + self.preview)
-        slope = (sc.speed_kmh(t + self.preview + 0.5) - sc.speed_kmh(t + self.preview - 0.5))  # km/h per s
+        slope = sc.speed_kmh(t + self.preview + 0.5) - sc.speed_kmh(t + self.preview - 0.5)  # km/h per s
         err = target - v_kmh
         if target < 0.5 and v_kmh < 2.0:
             self.integral = 0.0

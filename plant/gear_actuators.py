@@ -46,8 +46,16 @@ class ShiftRail:
             return self.gears[0] if self.x < 0 else self.gears[1]
         return None
 
-    def step(self, h: float, command: float, p_red: float, p_nom: float, other_in_neutral: bool,
-             synchronised: bool, torque_on_teeth: float) -> float:
+    def step(
+        self,
+        h: float,
+        command: float,
+        p_red: float,
+        p_nom: float,
+        other_in_neutral: bool,
+        synchronised: bool,
+        torque_on_teeth: float,
+    ) -> float:
         """Move the rail; returns the oil flow drawn from the reduced line (m^3/s)."""
         cmd = max(-1.0, min(1.0, command))
         self.force = 0.0
@@ -100,13 +108,27 @@ class GearActuators:
                     return g, self.sync_gain * rail.force
         return None, 0.0
 
-    def step(self, h: float, commands: list[float], p_red: tuple[float, float], p_nom: float,
-             synchronised: tuple[bool, bool], shaft_torque: tuple[float, float]) -> tuple[float, float]:
+    def step(
+        self,
+        h: float,
+        commands: list[float],
+        p_red: tuple[float, float],
+        p_nom: float,
+        synchronised: tuple[bool, bool],
+        shaft_torque: tuple[float, float],
+    ) -> tuple[float, float]:
         """Returns the flow drawn from each reduced line."""
         q = [0.0, 0.0]
         for i, rail in enumerate(self.rails):
             shaft = RAIL_SHAFT[i]
             other = self.rails[i ^ 1]
-            q[shaft - 1] += rail.step(h, commands[i], p_red[shaft - 1], p_nom, other.in_neutral,
-                                      synchronised[shaft - 1], shaft_torque[shaft - 1])
+            q[shaft - 1] += rail.step(
+                h,
+                commands[i],
+                p_red[shaft - 1],
+                p_nom,
+                other.in_neutral,
+                synchronised[shaft - 1],
+                shaft_torque[shaft - 1],
+            )
         return q[0], q[1]

@@ -30,7 +30,7 @@ class Orifice:
         if area <= 0.0:
             return 0.0, 0.0
         s = dp * dp + self.p_cr2
-        r = s ** -0.25
+        r = s**-0.25
         ka = self.k * area
         return ka * dp * r, ka * r * (0.5 * dp * dp + self.p_cr2) / s
 
@@ -148,7 +148,11 @@ class Spool:
             if abs(drive) <= w2 * self.f_static:
                 return self.x
             self.stuck = False
-        a = drive - 2.0 * self.zeta * self.w * self.v - w2 * self.f_coulomb * math.copysign(1.0, drive if self.v == 0.0 else self.v)
+        a = (
+            drive
+            - 2.0 * self.zeta * self.w * self.v
+            - w2 * self.f_coulomb * math.copysign(1.0, drive if self.v == 0.0 else self.v)
+        )
         v_new = self.v + h * a
         if self.v != 0.0 and v_new * self.v < 0.0 and abs(drive) <= w2 * self.f_static:
             self.v = 0.0  # velocity reversal with too little force: stick

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from .clutch import HydromechanicalClutch, IdealClutch
-from .driveline import E, GROUND, S1, S2, W, Driveline, Link
+from .driveline import GROUND, S1, S2, Driveline, E, Link, W
 from .driver import Driver
 from .engine import RPM_PER_RAD_S, Engine
 from .gear_actuators import GearActuators
@@ -38,20 +38,25 @@ class Plant:
         oil, ori = prm["oil"], prm["orifice"]
         orifice = Orifice(ori["discharge_coefficient"], oil["density_kg_m3"], ori["p_critical_pa"])
         self.supply = Supply(prm["supply"], oil)
-        self.reducers = (ReducingValve(prm["reducing_valve"], oil, orifice),
-                         ReducingValve(prm["reducing_valve"], oil, orifice))
+        self.reducers = (
+            ReducingValve(prm["reducing_valve"], oil, orifice),
+            ReducingValve(prm["reducing_valve"], oil, orifice),
+        )
         clutch_cls = HydromechanicalClutch if prm["clutch_model"] == "detailed" else IdealClutch
         self.clutches = (clutch_cls(prm, 1, orifice), clutch_cls(prm, 2, orifice))
         self.actuators = GearActuators(prm["gear_actuator"])
         gb = prm["gearbox"]
-        self.ratio = {g: r * (gb["final_drive_a"] if g in gb["final_drive_a_gears"] else gb["final_drive_b"])
-                      for g, r in gb["ratios"].items()}
+        self.ratio = {
+            g: r * (gb["final_drive_a"] if g in gb["final_drive_a_gears"] else gb["final_drive_b"])
+            for g, r in gb["ratios"].items()
+        }
         self.eff = gb["efficiency"]
         self.sync_slip = gb["sync_slip_rad_s"]
         self.engine = Engine(prm["engine"])
         self.vehicle = Vehicle(prm["vehicle"])
-        self.driveline = Driveline([prm["engine"]["inertia_kg_m2"], gb["shaft_inertia_kg_m2"],
-                                    gb["shaft_inertia_kg_m2"], self.vehicle.inertia])
+        self.driveline = Driveline(
+            [prm["engine"]["inertia_kg_m2"], gb["shaft_inertia_kg_m2"], gb["shaft_inertia_kg_m2"], self.vehicle.inertia]
+        )
         cl = prm["clutch"]
         self.mu_ratio = cl["friction_static"] / cl["friction_kinetic"]
         self.k_links = [Link(E, S1, static_factor=self.mu_ratio), Link(E, S2, static_factor=self.mu_ratio)]
@@ -113,8 +118,14 @@ class Plant:
                 cmd = max(-1.0, min(1.0, s_ccv[i] + dither))
                 self.clutches[i].step(hs, cmd, self.reducers[i].p)
             sync_ok = tuple(self._synchronised(k) for k in (1, 2))
-            q_ga = self.actuators.step(hs, s_ga, (self.reducers[0].p, self.reducers[1].p), p_nom, sync_ok,
-                                       (self.k_links[0].torque, self.k_links[1].torque))
+            q_ga = self.actuators.step(
+                hs,
+                s_ga,
+                (self.reducers[0].p, self.reducers[1].p),
+                p_nom,
+                sync_ok,
+                (self.k_links[0].torque, self.k_links[1].torque),
+            )
             q_sup, dq_sup = 0.0, 0.0
             for i in (0, 1):
                 red, cl = self.reducers[i], self.clutches[i]

@@ -249,7 +249,7 @@ class Tcu:
         return targets
 
     def _shift(self, t, inp, n_e, n_shaft, t_in) -> list[float]:
-        g, tgt = self.gear, self.target
+        _g, tgt = self.gear, self.target
         a, b = self.off_shaft, shaft_of(tgt)
         up = self.shift_up
         power_on = self.t_before > 15.0

@@ -10,13 +10,16 @@ def hil(*args, timeout=120):
     return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["run", "nosuchscenario", "--bus", "virtual"], "scenario not found"),
-    (["run", "--bus", "virtual", "--dbc", "/nonexistent.dbc"], "DBC file not found"),
-    (["run", "--bus", "bogus:chan"], "unknown interface"),
-    (["analyze", "/nonexistent.log"], "trace not found"),
-    (["plant", "--interface", "socketcan", "--channel", "vcan77", "--duration", "0.01"], "does not exist"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["run", "nosuchscenario", "--bus", "virtual"], "scenario not found"),
+        (["run", "--bus", "virtual", "--dbc", "/nonexistent.dbc"], "DBC file not found"),
+        (["run", "--bus", "bogus:chan"], "unknown interface"),
+        (["analyze", "/nonexistent.log"], "trace not found"),
+        (["plant", "--interface", "socketcan", "--channel", "vcan77", "--duration", "0.01"], "does not exist"),
+    ],
+)
 def test_user_errors_are_one_line(args, needle):
     r = hil(*args)
     assert r.returncode == 2, r.stderr

@@ -109,13 +109,18 @@ def test_worst_case_bus_load_below_half_at_500k(contract):
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not installed")
 def test_generated_c_source_compiles(tmp_path, contract):
-    subprocess.run(["cantools", "generate_c_source", str(contract.path), "-o", str(tmp_path)], check=True,
-                   capture_output=True)
+    subprocess.run(
+        ["cantools", "generate_c_source", str(contract.path), "-o", str(tmp_path)], check=True, capture_output=True
+    )
     sources = list(tmp_path.glob("*.c"))
     assert sources
     for src in sources:
-        subprocess.run(["gcc", "-Wall", "-Werror", "-std=c99", "-c", str(src), "-o", str(tmp_path / "x.o")],
-                       check=True, capture_output=True, text=True)
+        subprocess.run(
+            ["gcc", "-Wall", "-Werror", "-std=c99", "-c", str(src), "-o", str(tmp_path / "x.o")],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
 
 
 def test_bad_dbc_is_a_clear_error(tmp_path):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from plant.clutch import ClutchSpring, HydromechanicalClutch, LeverMiddleFix, LeverTopFix, capacity, lever_chain
-from plant.driveline import E, GROUND, S1, W, Driveline, Link
+from plant.driveline import GROUND, S1, Driveline, E, Link, W
 from plant.hydraulics import Orifice, ReducingValve, Spool, Supply, effective_bulk_modulus
 from plant.model import Plant
 from plant.params import load_params
@@ -55,7 +55,7 @@ def test_effective_bulk_modulus_matches_published_figures(p_bar, beta_gpa):
 def test_pump_hysteresis_switch_keeps_the_band():
     sup = Supply(P["supply"], P["oil"])
     h, trace, states = 1e-3, [], []
-    for k in range(30000):
+    for _k in range(30000):
         sup.step(h, 40e-6, 0.0)  # a steady 40 cm^3/s draw
         trace.append(sup.p)
         states.append(sup.pump_on)
@@ -80,8 +80,9 @@ def test_reducing_valve_holds_16_bar_with_smaller_ripple():
 
 
 def test_spool_step_response_second_order():
-    prm = dict(P["clutch_valve"], static_friction=0.0, coulomb_friction=0.0, hysteresis=0.0,
-               spool_velocity_limit_per_s=1e9)
+    prm = dict(
+        P["clutch_valve"], static_friction=0.0, coulomb_friction=0.0, hysteresis=0.0, spool_velocity_limit_per_s=1e9
+    )
     sp = Spool(prm)
     sp.stuck = False
     h = 1e-5
@@ -159,8 +160,15 @@ def test_implicit_clutch_step_matches_stiff_reference():
         r = cl.rhs(max(y[0], 0.0), max(y[1], 0.0), y[2], 16e5)
         return [r[0], r[1], r[2]]
 
-    ref = solve_ivp(f, (0, 0.15), [0.0, 0.0, 0.0], method="Radau", rtol=1e-7, atol=[1.0, 1e-9, 1e-6],
-                    t_eval=np.arange(0.0, 0.15, 0.001))
+    ref = solve_ivp(
+        f,
+        (0, 0.15),
+        [0.0, 0.0, 0.0],
+        method="Radau",
+        rtol=1e-7,
+        atol=[1.0, 1e-9, 1e-6],
+        t_eval=np.arange(0.0, 0.15, 0.001),
+    )
     h = 2.5e-4
     got = []
     for k in range(600):

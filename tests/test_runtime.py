@@ -80,7 +80,13 @@ def test_killed_peer_gives_fail_safe_after_timeout(contract):
     # ... after it the documented fail-safe value (-1: drain, clutch opens) is used
     assert by_t[round(0.100 + timeout_s + 0.002, 3)] == (-1.0, True)
     assert pn.stats.timeouts >= 1
-    assert pn.stats.timeout_events[0][1] in {"TCU_ClutchCmd", "TCU_GearCmd", "TCU_EngineReq", "TCU_ValveCfg", "TCU_Status"}
+    assert pn.stats.timeout_events[0][1] in {
+        "TCU_ClutchCmd",
+        "TCU_GearCmd",
+        "TCU_EngineReq",
+        "TCU_ValveCfg",
+        "TCU_Status",
+    }
 
 
 def test_first_frames_before_any_reception_use_fail_safe(contract):
@@ -104,8 +110,16 @@ def test_bad_frames_are_counted_by_kind_and_last_value_held(contract):
 
         def send(data, arb=0x100, ext=False, dlc=None, remote=False):
             nonlocal k
-            attacker.send(can.Message(arbitration_id=arb, data=data, is_extended_id=ext, is_remote_frame=remote,
-                                      dlc=dlc if dlc is not None else len(data), check=False))
+            attacker.send(
+                can.Message(
+                    arbitration_id=arb,
+                    data=data,
+                    is_extended_id=ext,
+                    is_remote_frame=remote,
+                    dlc=dlc if dlc is not None else len(data),
+                    check=False,
+                )
+            )
             hub.advance(k * 1_000_000 + 900_000)
             k += 1
             pn.tick(k)

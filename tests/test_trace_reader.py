@@ -100,7 +100,7 @@ def test_multiplexed_and_big_endian_decoding(tmp_path):
     from hil.contract import Contract
 
     dbc = tmp_path / "mux.dbc"
-    dbc.write_text('''VERSION ""
+    dbc.write_text("""VERSION ""
 NS_ :
 BS_:
 BU_: A
@@ -111,7 +111,7 @@ BO_ 100 M: 8 A
  SG_ Be : 39|12@0+ (1,0) [0|4095] "" A
 BA_DEF_ BO_ "GenMsgCycleTime" INT 0 10000;
 BA_ "GenMsgCycleTime" BO_ 100 10;
-''')
+""")
     db = cantools.database.load_file(str(dbc))
     rows = [{"Sel": 0, "Lo": 12.5, "Be": 0xABC}, {"Sel": 1, "Hi": -7, "Be": 0x123}]
     with open(tmp_path / "m.log", "w") as f:
