@@ -101,6 +101,7 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
                             "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS),
                             "rejects": node.rejects,
                             "send_errors": st.send_errors,
+                            "last_outputs": {k: float(v) for k, v in node.outputs.items()},
                         },
                         indent=2,
                     )
