@@ -1,0 +1,1 @@
+"""The CAN contract: dct.dbc (shipped with the package so an installed `hil` finds it)."""
