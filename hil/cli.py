@@ -111,7 +111,10 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from .buses import resolve
+    from .runners import install_sigterm
     from .session import run_in_virtual_time, run_on_bus
+
+    install_sigterm()  # SIGTERM unwinds like Ctrl-C: the trace is flushed and the report written
 
     iface, chan = resolve(args.bus)
     out = Path(args.out)
@@ -143,7 +146,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             duration=args.duration,
         )
     _summary(rep, out)
-    return 0 if not rep.get("interrupted") else 130
+    return {None: 0, "KeyboardInterrupt": 130}.get(rep.get("interrupted"), 143)
 
 
 def _summary(rep: dict, out: Path) -> None:
@@ -258,6 +261,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:  # Terminated and friends: no traceback for a signal
+        if type(exc).__name__ == "Terminated":
+            return 143
+        raise
     except subprocess.CalledProcessError as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return 2

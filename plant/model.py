@@ -157,15 +157,14 @@ class Plant:
         self.ground.capacity = self.vehicle.friction_capacity(self.brake, grade)
         t_eng = self.engine.step(h, w[E], self.ignition, self.pedal, iv_active, iv_limit)
         t_wheel = -self.vehicle.drag_torque(w[W]) - self.vehicle.grade_torque(grade)
+        if self.eff < 1.0 and w[W] != 0.0:
+            # lossy gear pair: mesh loss (1 - eta) of the torque each engaged gear carried in the last step,
+            # as a drag at the wheels (keeps the rigid constraints exact)
+            carried = sum(abs(gl.torque * gl.ratio) for gl in self.gear_links if gl.rigid)
+            t_wheel -= math.copysign((1.0 - self.eff) * carried, w[W])
         links = [*self.k_links, *self.sync_links, *self.gear_links, self.ground]
         w_old_wheel = w[W]
         dl.step(h, [t_eng, 0.0, 0.0, t_wheel], links)
-        if self.eff < 1.0:  # lossy gear pair: mesh losses as a drag on the geared shafts' torque
-            for i in (0, 1):
-                gl = self.gear_links[i]
-                if gl.rigid and gl.torque != 0.0:
-                    loss = abs(gl.torque) * (1.0 - self.eff) * h / self.vehicle.inertia * abs(gl.ratio)
-                    dl.w[W] -= math.copysign(min(loss, abs(dl.w[W])), dl.w[W]) if dl.w[W] != 0 else 0.0
         w = dl.w
         self.a_vehicle = (w[W] - w_old_wheel) / h * self.vehicle.r
         self.t_output = sum(gl.torque * gl.ratio for gl in self.gear_links if gl.rigid)
@@ -184,24 +183,27 @@ class Plant:
         w = self.driveline.w
         sen = self.prm["sensors"]
         noise_p, noise_s, noise_n = sen["noise_pressure_pa"], sen["noise_position_m"], sen["noise_speed_rpm"]
+        q_p, q_s, q_n = sen["quant_pressure_pa"], sen["quant_position_m"], sen["quant_speed_rpm"]
         rng = self.rng
 
-        def noisy(x: float, sd: float) -> float:
-            return x + rng.normal(0.0, sd) if sd > 0 else x
+        def sensor(x: float, sd: float, q: float) -> float:
+            if sd > 0:
+                x += rng.normal(0.0, sd)
+            return round(x / q) * q if q > 0 else x
 
         c1, c2 = self.clutches
         eng = self.engine
         out = {
-            "p_Cyl1": noisy(c1.p + sen["offset_pressure_pa"], noise_p) / 1e5,
-            "p_Cyl2": noisy(c2.p + sen["offset_pressure_pa"], noise_p) / 1e5,
-            "s_C1": noisy(c1.plate_position, noise_s),
-            "s_C2": noisy(c2.plate_position, noise_s),
-            "n_Shaft1": noisy(w[S1] * RPM_PER_RAD_S, noise_n),
-            "n_Shaft2": noisy(w[S2] * RPM_PER_RAD_S, noise_n),
+            "p_Cyl1": sensor(c1.p + sen["offset_pressure_pa"], noise_p, q_p) / 1e5,
+            "p_Cyl2": sensor(c2.p + sen["offset_pressure_pa"], noise_p, q_p) / 1e5,
+            "s_C1": sensor(c1.plate_position, noise_s, q_s),
+            "s_C2": sensor(c2.plate_position, noise_s, q_s),
+            "n_Shaft1": sensor(w[S1] * RPM_PER_RAD_S, noise_n, q_n),
+            "n_Shaft2": sensor(w[S2] * RPM_PER_RAD_S, noise_n, q_n),
             "n_Output": w[W] * RPM_PER_RAD_S,
             "EngineRunning": float(eng.running),
             "TrqIntervActive": float(eng.intervention_active),
-            "n_Engine": noisy(w[E] * RPM_PER_RAD_S, noise_n),
+            "n_Engine": sensor(w[E] * RPM_PER_RAD_S, noise_n, q_n),
             "T_Engine": eng.t_net,
             "T_EngineDemand": eng.t_demand,
             "Ignition": float(self.ignition),

@@ -39,3 +39,33 @@ def test_plant_help_documents_params_and_scenarios():
     assert r.returncode == 0
     assert "detailed" in r.stdout and "ideal" in r.stdout and "upshift" in r.stdout
     assert "--interface" in r.stdout and "--speed" in r.stdout
+
+
+@pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_signal_leaves_complete_trace_and_report(tmp_path, sig, code):
+    import json
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "hil.cli", "run", "--bus", "virtual", "--out", str(out), "--no-plots"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    trace = out / "trace.log"
+    deadline = time.time() + 60
+    while time.time() < deadline and (not trace.exists() or trace.stat().st_size < 200_000):
+        time.sleep(0.2)
+    p.send_signal(getattr(signal, sig))
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == code, err
+    assert "Traceback" not in err
+    text = trace.read_text()
+    assert text.endswith("\n")
+    last = text.splitlines()[-1]
+    assert last.startswith("(") and "#" in last
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["interrupted"] in ("Terminated", "KeyboardInterrupt")
+    assert rep["frames"] == len(text.splitlines())

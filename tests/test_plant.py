@@ -242,3 +242,71 @@ def test_ideal_clutch_follows_command_with_first_order_lag():
         cl.step(h, 0.5, 16e5)
     target = 0.5 * prm["clutch"]["ideal_max_capacity_nm"]
     assert cl.capacity / target == pytest.approx(1 - math.exp(-1), abs=0.01)  # 63 % after one time constant
+
+
+def _settle_supply(plant, t_end=1.5):
+    for k in range(int(t_end * 1000)):
+        plant.step(k * 1e-3, NO_CMD)
+    return int(t_end * 1000)
+
+
+def test_synchroniser_blocks_until_speeds_match():
+    plant = Plant("detailed", "idle")
+    k0 = _settle_supply(plant)
+    plant.driveline.w[S1] = 100.0  # spinning idle shaft, car nearly at rest: the synchroniser must match speeds
+    cmd = dict(NO_CMD, S_GA1=-1.0)
+    rail = plant.actuators.rails[0]
+    xs, ws = [], []
+    ratio = plant.ratio["1"]
+    for k in range(k0, k0 + 600):
+        slip = plant.driveline.w[S1] - ratio * plant.driveline.w[W]  # what the blocker ring sees this step
+        plant.step(k * 1e-3, cmd)
+        xs.append(rail.x)
+        ws.append(slip)
+    xs, ws = np.array(xs), np.array(ws)
+    x_sync = P["gear_actuator"]["sync_position_m"]
+    blocked = np.abs(ws) > P["gearbox"]["sync_slip_rad_s"]
+    assert np.all(np.abs(xs[blocked]) <= x_sync + 1e-9)  # never past the blocker ring while slipping
+    assert rail.engaged == "1"
+    assert plant.driveline.w[S1] == pytest.approx(ratio * plant.driveline.w[W], abs=1e-9)  # in mesh: rigid
+    # sync time against the analytic J dw / T_sync (T_sync from the actuator force at 16 bar)
+    ga = P["gear_actuator"]
+    t_sync = (
+        ga["sync_friction"]
+        * ga["sync_cone_radius_m"]
+        * ga["sync_cones"]
+        / math.sin(math.radians(ga["sync_cone_angle_deg"]))
+        * 16e5
+        * ga["area_m2"]
+    )
+    expected = P["gearbox"]["shaft_inertia_kg_m2"] * 100.0 / t_sync
+    first_sync = np.flatnonzero(~blocked)[0] - np.flatnonzero(np.abs(xs) >= x_sync - 1e-9)[0]
+    assert first_sync * 1e-3 == pytest.approx(expected, rel=0.25)  # 25 %: reduced pressure sags while shifting
+
+
+def test_interlock_one_rail_per_shaft():
+    plant = Plant("detailed", "idle")
+    k0 = _settle_supply(plant)
+    cmd = dict(NO_CMD, S_GA1=-1.0)
+    for k in range(k0, k0 + 300):
+        plant.step(k * 1e-3, cmd)
+    assert plant.actuators.engaged(1) == "1"
+    cmd = dict(NO_CMD, S_GA2=1.0)  # try to engage 7th on the same shaft
+    for k in range(k0 + 300, k0 + 600):
+        plant.step(k * 1e-3, cmd)
+    assert abs(plant.actuators.rails[1].x) <= P["gear_actuator"]["neutral_band_m"] + 1e-12
+    assert plant.actuators.engaged(1) == "1"
+
+
+def test_sensor_noise_offset_quantisation_are_configurable():
+    prm = load_params("detailed")
+    prm["sensors"].update(noise_speed_rpm=5.0, quant_pressure_pa=5e4, offset_pressure_pa=1e4)
+    plant = Plant(prm, "idle")
+    ref = Plant("detailed", "idle")
+    n, n_ref = [], []
+    for k in range(2000):
+        o = plant.step(k * 1e-3, NO_CMD)
+        o_ref = ref.step(k * 1e-3, NO_CMD)
+        n.append(o["n_Engine"] - o_ref["n_Engine"])
+    assert 3.0 < np.std(n[1000:]) < 7.0  # the configured 5 rpm standard deviation
+    assert (o["p_Cyl1"] * 1e5 / 5e4) == pytest.approx(round(o["p_Cyl1"] * 1e5 / 5e4), abs=1e-9)
