@@ -303,7 +303,7 @@ def test_sensor_noise_offset_quantisation_are_configurable():
     prm["sensors"].update(noise_speed_rpm=5.0, quant_pressure_pa=5e4, offset_pressure_pa=1e4)
     plant = Plant(prm, "idle")
     ref = Plant("detailed", "idle")
-    n, n_ref = [], []
+    n = []
     for k in range(2000):
         o = plant.step(k * 1e-3, NO_CMD)
         o_ref = ref.step(k * 1e-3, NO_CMD)
