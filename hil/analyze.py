@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
@@ -78,24 +77,10 @@ def analyze(
             paths.append(plot_signals(dec, signals, out / "signals.png"))
         res["plots"] = [str(p) for p in paths]
     if export:
-        res["export"] = export_csv(dec, Path(export))
+        from .export import export as export_signals
+
+        res["export"] = export_signals(dec, export)
     return res
-
-
-def export_csv(dec: dict, path: Path) -> str:
-    """One CSV with columns message.signal, sampled at each message's own times (long format)."""
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["t_s", "message", "signal", "value"])
-        for msg, cols in sorted(dec.items()):
-            t = cols["t"]
-            for name, vals in cols.items():
-                if name == "t":
-                    continue
-                for ti, vi in zip(t, vals):
-                    if np.isfinite(vi):
-                        w.writerow([f"{ti:.6f}", msg, name, f"{vi:.6g}"])
-    return str(path)
 
 
 def print_summary(res: dict) -> None:

@@ -192,6 +192,26 @@ def cmd_vcan(args: argparse.Namespace) -> int:
     return vcan_exec(args.cmd, args.rwdir)
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "analyze":
+        from .bench_analyze import run
+
+        res = run(args.frames, Path(args.out))
+    else:
+        from .bench import run_bench
+
+        res = run_bench(args.duration, Path(args.out))
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from .tune import print_tune, tune
+
+    print_tune(tune(args.capacity, args.params))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="hil", description="CAN-bus HIL emulator for a hydromechanical dual-clutch transmission."
@@ -236,15 +256,40 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--json", action="store_true", help="machine-readable output")
     a.add_argument("--plots", default=None, metavar="DIR", help="write figure 9/10 style PNGs here")
     a.add_argument("--signal", nargs="*", default=None, help="also plot these signals")
-    a.add_argument("--export", default=None, metavar="FILE.csv", help="export decoded signals (CSV)")
+    a.add_argument(
+        "--export", default=None, metavar="FILE.csv", help="export decoded signals: .csv, .parquet or .mf4 (MDF4)"
+    )
+    a.add_argument("--speed", type=float, default=1.0, help="speed factor the trace was recorded at (hil --speed)")
     a.set_defaults(func=cmd_analyze)
 
+    b = sub.add_parser("bench", help="closed-loop speed in virtual time (simulated s per wall s) and codec ratios")
+    b.add_argument(
+        "what",
+        nargs="?",
+        choices=["loop", "analyze"],
+        default="loop",
+        help="loop: closed-loop speed; analyze: 1M-frame trace read+decode against python-can+cantools",
+    )
+    b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds of the up-shift run")
+    b.add_argument("--frames", type=int, default=1_000_000, help="analyze: frames in the generated trace")
+    b.add_argument("--out", default="out/bench")
+    b.set_defaults(func=cmd_bench)
+
+    tu = sub.add_parser("tune", help="linearise the clutch actuator, T-sigma outer-loop gains and stability margins")
+    tu.add_argument("--capacity", type=float, default=150.0, help="operating point, target capacity in Nm")
+    tu.add_argument("--params", default="detailed")
+    tu.set_defaults(func=cmd_tune)
+
     v = sub.add_parser("vcan", help="create/remove vcan0, or run a command where a vcan0 exists (a VM if needed)")
-    v.add_argument("action", choices=["up", "down", "exec"])
-    v.add_argument("--channel", default="vcan0")
-    v.add_argument("--rwdir", default=".", help="exec: directory the VM may write (default .)")
-    v.add_argument("cmd", nargs=argparse.REMAINDER, help="exec: the command, after --")
-    v.set_defaults(func=cmd_vcan)
+    vsub = v.add_subparsers(dest="action", required=True)
+    for action in ("up", "down"):
+        va = vsub.add_parser(action, help=f"{action} vcan0 (needs root and kernel CAN)")
+        va.add_argument("--channel", default="vcan0")
+        va.set_defaults(func=cmd_vcan)
+    ve = vsub.add_parser("exec", help="run CMD with a vcan0: here if the kernel has CAN, else in a virtme-ng VM")
+    ve.add_argument("--rwdir", default=".", help="directory the VM may write (default .)")
+    ve.add_argument("cmd", nargs=argparse.REMAINDER, help="the command, after --")
+    ve.set_defaults(func=cmd_vcan)
     return ap
 
 

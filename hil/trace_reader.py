@@ -11,7 +11,7 @@ Malformed lines are counted by kind with their first line numbers; they never ab
 from __future__ import annotations
 
 import gzip
-from collections import Counter, defaultdict
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,96 +48,129 @@ class Trace:
         return sum(len(f.t) for f in self.frames.values())
 
 
-def _open(path: Path):
+def _read_bytes(path: Path) -> bytes:
     if path.suffix == ".gz":
-        return gzip.open(path, "rt", encoding="ascii", errors="replace")
-    return open(path, encoding="ascii", errors="replace")
+        with gzip.open(path, "rb") as f:
+            return f.read()
+    return path.read_bytes()
+
+
+def parse_line(line: str):
+    """One line -> ("frame", ts, id, data) | ("remote",) | ("error",) | ("skip",) | ("bad", kind)."""
+    if not line.strip() or line.startswith("#"):
+        return ("skip",)
+    try:
+        if line[0] == "(":
+            close = line.index(")")
+            ts = float(line[1:close])
+            parts = line[close + 1 :].split()
+            if len(parts) < 2:
+                return ("bad", "truncated")
+            frame = parts[1]
+            ident, sep, body = frame.partition("#")
+            if not sep:
+                return ("bad", "no_separator")
+            if body.startswith("#"):  # CAN FD: flags nibble then data
+                body = body[2:]
+            elif body.startswith("R"):
+                return ("remote",)
+            body = body.replace(".", "")
+            if "_" in body:  # raw DLC suffix
+                body = body.split("_")[0]
+            can_id = int(ident, 16)
+            if len(ident) == 8 and can_id & 0x20000000:
+                return ("error",)
+            data = bytes.fromhex(body)
+        elif line.startswith(" ") and "[" in line:  # candump screen format
+            _chan, ident, rest = line.split(None, 2)
+            dlc_txt, _, hexes = rest.partition("]")
+            if "remote" in hexes:
+                return ("remote",)
+            ts = float("nan")
+            can_id = int(ident, 16)
+            data = bytes.fromhex(hexes.replace(" ", "").strip())
+            if len(data) != int(dlc_txt.strip("[ ")):
+                return ("bad", "dlc_mismatch")
+        else:
+            return ("bad", "unknown_format")
+    except ValueError:
+        return ("bad", "bad_number")
+    if len(data) > 64:
+        return ("bad", "too_long")
+    return ("frame", ts, can_id, data)
 
 
 def read_candump(path: str | Path, max_examples: int = 5) -> Trace:
+    """Read a candump log: the common form vectorised (hil.fast_candump), the rest line by line."""
+    from .fast_candump import parse
+
     path = Path(path)
     if not path.is_file():
         raise TraceError(f"trace not found: {path}")
-    times: dict[int, list[float]] = defaultdict(list)
-    payloads: dict[int, list[bytes]] = defaultdict(list)
+    try:
+        buf = _read_bytes(path)
+    except (OSError, EOFError) as exc:
+        raise TraceError(f"cannot read {path}: {exc}") from None
+    line_no, t, ids, data, dlc, others = parse(buf)
     bad: Counter = Counter()
     examples: list[tuple[int, str]] = []
     remote = errors = 0
-    channels: set[str] = set()
-    n = 0
-
-    def reject(kind: str, lineno: int, line: str) -> None:
-        bad[kind] += 1
-        if len(examples) < max_examples:
-            examples.append((lineno, f"{kind}: {line.strip()[:80]}"))
-
-    with _open(path) as f:
-        for n, line in enumerate(f, start=1):
-            if not line.strip() or line.startswith("#"):
-                continue
-            try:
-                if line[0] == "(":
-                    close = line.index(")")
-                    ts = float(line[1:close])
-                    parts = line[close + 1 :].split()
-                    if len(parts) < 2:
-                        reject("truncated", n, line)
-                        continue
-                    chan, frame = parts[0], parts[1]
-                    ident, sep, body = frame.partition("#")
-                    if not sep:
-                        reject("no_separator", n, line)
-                        continue
-                    if body.startswith("#"):  # CAN FD: flags nibble then data
-                        body = body[2:]
-                    elif body.startswith("R"):
-                        remote += 1
-                        continue
-                    body = body.replace(".", "")
-                    if "_" in body:  # raw DLC suffix
-                        body = body.split("_")[0]
-                    can_id = int(ident, 16)
-                    if len(ident) == 8 and can_id & 0x20000000:
-                        errors += 1
-                        continue
-                    data = bytes.fromhex(body)
-                elif line.startswith(" ") and "[" in line:  # candump screen format
-                    chan, ident, rest = line.split(None, 2)
-                    dlc_txt, _, hexes = rest.partition("]")
-                    if "remote" in hexes:
-                        remote += 1
-                        continue
-                    ts = float("nan")
-                    can_id = int(ident, 16)
-                    data = bytes.fromhex(hexes.replace(" ", "").strip())
-                    if len(data) != int(dlc_txt.strip("[ ")):
-                        reject("dlc_mismatch", n, line)
-                        continue
-                else:
-                    reject("unknown_format", n, line)
-                    continue
-            except ValueError:
-                reject("bad_number", n, line)
-                continue
-            if len(data) > 64:
-                reject("too_long", n, line)
-                continue
-            channels.add(chan)
-            times[can_id].append(ts)
-            payloads[can_id].append(data)
-    if n > 0 and not times and bad:
-        raise TraceError(
-            f"{path} is not a CAN trace (no frame in {n} lines; first: {examples[0][1] if examples else ''})"
-        )
+    slow: list[tuple[int, float, int, bytes]] = []
+    if len(others):
+        lines = buf.decode("ascii", errors="replace").split("\n")
+        for n in others.tolist():
+            line = lines[n - 1]
+            res = parse_line(line)
+            kind = res[0]
+            if kind == "frame":
+                slow.append((n, res[1], res[2], res[3]))
+            elif kind == "remote":
+                remote += 1
+            elif kind == "error":
+                errors += 1
+            elif kind == "bad":
+                bad[res[1]] += 1
+                if len(examples) < max_examples:
+                    examples.append((n, f"{res[1]}: {line.strip()[:80]}"))
+    n_lines = buf.count(b"\n") + (0 if buf.endswith(b"\n") or not buf else 1)
+    if not len(line_no) and not slow and bad:
+        raise TraceError(f"{path} is not a CAN trace (no frame in {n_lines} lines; first: {examples[0][1]})")
+    width = max([8] + [len(x[3]) for x in slow])
+    if slow:
+        s_line = np.array([x[0] for x in slow])
+        s_t = np.array([x[1] for x in slow], dtype=float)
+        s_id = np.array([x[2] for x in slow], dtype=np.int64)
+        s_dlc = np.array([len(x[3]) for x in slow], dtype=np.int16)
+        s_data = np.frombuffer(b"".join(x[3].ljust(width, b"\0") for x in slow), np.uint8).reshape(len(slow), width)
+        if width > 8:
+            data = np.hstack([data, np.zeros((len(data), width - 8), np.uint8)])
+        line_no = np.r_[line_no, s_line]
+        t = np.r_[t, s_t]
+        ids = np.r_[ids, s_id]
+        dlc = np.r_[dlc, s_dlc]
+        data = np.vstack([data, s_data])
+    order = np.lexsort((line_no, ids))  # by ID, then file order
+    ids_sorted = ids[order]
+    bounds = np.flatnonzero(np.diff(ids_sorted)) + 1
     frames = {}
-    for can_id, ts_list in times.items():
-        plist = payloads[can_id]
-        width = max(8, max(len(p) for p in plist))
-        dlc = np.fromiter((len(p) for p in plist), dtype=np.int16, count=len(plist))
-        buf = b"".join(p.ljust(width, b"\0") for p in plist)
-        mat = np.frombuffer(buf, dtype=np.uint8).reshape(len(plist), width)
-        frames[can_id] = Frames(np.asarray(ts_list, dtype=float), mat, dlc)
-    return Trace(frames, n, bad, examples, remote, errors, channels)
+    for chunk in np.split(order, bounds):
+        if len(chunk):
+            frames[int(ids[chunk[0]])] = Frames(t[chunk], data[chunk], dlc[chunk])
+    channels = _channels(buf)
+    return Trace(frames, n_lines, bad, examples, remote, errors, channels)
+
+
+def _channels(buf: bytes, sample: int = 2000) -> set[str]:
+    """Channel names seen in the first and last lines (the trace is rarely mixed)."""
+    out = set()
+    lines = buf[:200_000].split(b"\n")[:sample] + buf[-200_000:].split(b"\n")[-sample:]
+    for line in lines:
+        parts = line.split()
+        if len(parts) >= 2 and line.startswith(b"("):
+            out.add(parts[1].decode("ascii", "replace"))
+        elif len(parts) >= 3 and line.startswith(b" "):
+            out.add(parts[0].decode("ascii", "replace"))
+    return out
 
 
 def _extract(mat: np.ndarray, start: int, length: int, little: bool) -> np.ndarray:

@@ -63,6 +63,7 @@ class ClutchController:
         self.p_touch = ch["touch_pressure_bar"]
         il, ol = prm["inner_loop"], prm["outer_loop"]
         self.inner = PI(il["kp_per_bar"], il["ki_per_bar_s"], -1.0, 1.0)
+        self.kp_active, self.kp_fill = il["kp_per_bar"], il["fill_kp_per_bar"]
         self.outer = PI(ol["kp_bar_per_m"], ol["kp_bar_per_m"] / ol["ti_s"], 0.0, 20.0)
         pf, em = prm["prefill"], prm["emptying"]
         self.p_fill = pf["fill_pressure_bar"]
@@ -124,5 +125,7 @@ class ClutchController:
             self.p_set = 0.0
             self.command = 0.0
             return 0.0
+        # condition-based gain: soft volume while filling or emptying, stiff once the clutch is clamped
+        self.inner.kp = self.kp_active if self.phase is Phase.ACTIVE else self.kp_fill
         self.command = self.inner.update(self.p_set - p_bar, h)
         return self.command

@@ -122,3 +122,74 @@ BA_ "GenMsgCycleTime" BO_ 100 10;
     assert np.allclose(dec["Lo"][::2], 12.5) and np.all(np.isnan(dec["Lo"][1::2]))
     assert np.allclose(dec["Hi"][1::2], -7)
     assert list(dec["Be"][:2]) == [0xABC, 0x123]
+
+
+def test_vectorised_reader_equals_line_parser(tmp_path):
+    """The numpy fast path and the line-by-line parser agree on a mixed file, frame for frame."""
+    import random
+
+    from hil.trace_reader import parse_line
+
+    rng = random.Random(3)
+    lines = []
+    for k in range(3000):
+        ts = f"{1700000000 + k * 0.001:.6f}"
+        ident = f"{rng.randrange(0x800):03X}" if rng.random() < 0.8 else f"{rng.randrange(0x1FFFFFFF):08X}"
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(9))).hex().upper()
+        form = rng.random()
+        if form < 0.85:
+            lines.append(f"({ts}) vcan0 {ident}#{data}")
+        elif form < 0.9:
+            lines.append(f"({ts}) vcan0 {ident}#{data} {'RT'[k % 2]}")
+        elif form < 0.93:
+            lines.append(f"({ts}) vcan0 {ident}#R")
+        elif form < 0.96:
+            lines.append(f"({ts}) vcan0 {ident}##1{data}")
+        else:
+            lines.append(rng.choice(["junk", f"({ts}) vcan0 {ident}#ABC", f"({ts}) vcan0", f"({ts}x) vcan0 1#00"]))
+    p = tmp_path / "mixed.log"
+    p.write_text("\n".join(lines) + "\n")
+    tr = read_candump(p)
+    ref: dict = {}
+    for line in lines:
+        r = parse_line(line)
+        if r[0] == "frame":
+            ref.setdefault(r[2], []).append((r[1], r[3]))
+    assert set(tr.frames) == set(ref)
+    for can_id, frames in ref.items():
+        got = tr.frames[can_id]
+        assert np.allclose(got.t, [f[0] for f in frames], rtol=0, atol=1e-6)
+        assert [bytes(row[:n]) for row, n in zip(got.data, got.dlc)] == [f[1] for f in frames]
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet", ".mf4"])
+def test_export_round_trip(tmp_path, contract, suffix):
+    from hil.export import export
+
+    codec = Codec(contract)
+    with CandumpWriter(tmp_path / "w.log") as w:
+        for k in range(40):
+            data = codec.encode(
+                "MECH_Supply", {"PumpOn": k % 2, "p_Supply": 40 + k / 4, "p_Red1": 16.0, "p_Red2": 15.5, "T_Oil": 80}
+            )
+            w.write(k * 0.02, can.Message(arbitration_id=0x160, data=data, is_extended_id=False))
+    dec = decode_trace(contract, read_candump(tmp_path / "w.log"))
+    out = tmp_path / f"x{suffix}"
+    export(dec, out)
+    expect = 40 + np.arange(40) / 4
+    if suffix == ".csv":
+        import csv
+
+        rows = [r for r in csv.DictReader(open(out)) if r["signal"] == "p_Supply"]
+        got = np.array([float(r["value"]) for r in rows])
+    elif suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        tab = pq.read_table(out)
+        sig = np.array(tab.column("signal").to_pylist())
+        got = np.array(tab.column("value").to_pylist())[sig == "p_Supply"]
+    else:
+        from asammdf import MDF
+
+        got = MDF(out).get("p_Supply").samples
+    assert np.allclose(got, expect)

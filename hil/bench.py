@@ -1,0 +1,71 @@
+"""`hil bench`: speed of the closed loop in virtual time, and of its parts, each against a baseline
+measured in the same run (real time for the loop; cantools for the codec)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from .codec import Codec
+from .contract import Contract
+
+
+def _codec_ratio(contract: Contract, n: int = 20000) -> dict:
+    codec = Codec(contract)
+    spec = contract.messages["MECH_Clutch"]
+    vals = {"p_Cyl1": 10.0, "p_Cyl2": 2.5, "s_C1": 0.0015, "s_C2": 0.0001}
+    full = {**vals, "MECH_Clutch_CRC": 0, "MECH_Clutch_Counter": 0}
+    t0 = time.perf_counter()
+    for _ in range(n):
+        spec.message.encode(full, strict=True)
+    t_ct_enc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(n):
+        data = codec.encode("MECH_Clutch", vals)
+    t_enc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(n):
+        spec.message.decode(data)
+    t_ct_dec = time.perf_counter() - t0
+    rx = Codec(contract)
+    frames = [codec.encode("MECH_Clutch", vals) for _ in range(n)]
+    t0 = time.perf_counter()
+    for d in frames:
+        rx.decode(spec.frame_id, d)
+    t_dec = time.perf_counter() - t0
+    return {
+        "encode_frames_per_s": round(n / t_enc),
+        "cantools_encode_frames_per_s": round(n / t_ct_enc),
+        "encode_ratio": round(t_ct_enc / t_enc, 2),
+        "decode_frames_per_s": round(n / t_dec),
+        "cantools_decode_frames_per_s": round(n / t_ct_dec),
+        "decode_ratio": round(t_ct_dec / t_dec, 2),
+        "note": "ours include E2E (CRC, counter) and range checks; cantools' do not",
+    }
+
+
+def _plant_alone(seconds: float) -> float:
+    from plant.model import Plant
+
+    plant = Plant("detailed", "upshift")
+    cmd = {"S_CCV1": 0.0, "S_CCV2": 0.0, "S_GA1": 0.0, "S_GA2": 0.0, "S_GA3": 0.0, "S_GA4": 0.0}
+    n = int(seconds * 1000)
+    t0 = time.perf_counter()
+    for k in range(n):
+        plant.step(k * 1e-3, cmd)
+    return seconds / (time.perf_counter() - t0)
+
+
+def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
+    from .session import run_in_virtual_time
+
+    contract = Contract.load()
+    rep = run_in_virtual_time("upshift", out, plots=False, duration=duration)
+    return {
+        "closed_loop_rtf": rep["rtf"],  # simulated seconds per wall second: the baseline is real time (1.0)
+        "simulated_s": rep["duration_s"],
+        "wall_s": rep["wall_s"],
+        "target_rtf": 20.0,
+        "plant_alone_rtf": round(_plant_alone(min(duration, 5.0)), 2),
+        "codec": _codec_ratio(contract),
+    }

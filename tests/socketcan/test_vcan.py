@@ -1,0 +1,192 @@
+"""The SocketCAN suite: real processes on a real vcan0, recorded and attacked with real can-utils.
+
+Runs only with HIL_SOCKETCAN=1 and a vcan0 (`.ci/run` arranges both, in a VM where the kernel has no CAN).
+HIL_SPEED sets the speed factor of the real-time processes (0.1 in the emulated VM, 1.0 on a normal host);
+all assertions are about behaviour, in simulated time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hil.analyze import analyze
+from hil.buses import vcan_exists
+
+pytestmark = [
+    pytest.mark.socketcan,
+    pytest.mark.skipif(
+        os.environ.get("HIL_SOCKETCAN") != "1" or not vcan_exists("vcan0"),
+        reason="needs HIL_SOCKETCAN=1 and vcan0 (see README: SocketCAN suite)",
+    ),
+]
+SPEED = float(os.environ.get("HIL_SPEED", "1.0"))
+ART = Path(os.environ.get("HIL_ARTIFACTS", "socketcan-artifacts"))
+HIL = [sys.executable, "-m", "hil.cli"]
+BUS = ["-i", "socketcan", "-c", "vcan0", "--speed", str(SPEED)]
+
+
+@pytest.fixture(scope="module")
+def art() -> Path:
+    ART.mkdir(parents=True, exist_ok=True)
+    return ART
+
+
+def wall(sim_s: float) -> float:
+    return sim_s / SPEED
+
+
+def start(args, out: Path | None = None):
+    f = open(out, "w") if out else subprocess.DEVNULL
+    return subprocess.Popen(args, stdout=f, stderr=subprocess.PIPE, text=True)
+
+
+def stop(p, sig=signal.SIGTERM, timeout=30):
+    if p.poll() is None:
+        p.send_signal(sig)
+    try:
+        p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+    return p.returncode
+
+
+def decode_lines(path: Path):
+    import cantools
+
+    from hil.contract import Contract
+    from hil.trace_reader import decode_trace, read_candump
+
+    return decode_trace(Contract(cantools.database.load_file("dbc/dct.dbc")), read_candump(path))
+
+
+def test_upshift_two_processes_recorded_by_candump(art):
+    log = art / "upshift_candump.log"
+    dump = start(["candump", "-L", "vcan0"], log)
+    screen = art / "upshift_screen.txt"
+    scr = start(["sh", "-c", "candump vcan0 | cantools decode --single-line dbc/dct.dbc"], screen)
+    time.sleep(0.5)
+    tcu = start(HIL + ["tcu", *BUS, "--stats-json", str(art / "tcu.json")])
+    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--stats-json", str(art / "plant.json")])
+    try:
+        plant.wait(timeout=wall(70) + 60)
+    finally:
+        stop(tcu)
+        time.sleep(0.3)
+        stop(dump)
+        stop(scr)
+    assert plant.returncode == 0, plant.stderr.read()
+    res = analyze(str(log), speed=SPEED)
+    (art / "upshift_analysis.json").write_text(json.dumps(res, indent=2, default=str))
+    done = [(s["from_gear"], s["to_gear"]) for s in res["shifts"] if s["completed"]]
+    assert done == [(str(g), str(g + 1)) for g in range(1, 7)]
+    assert res["e2e_errors"] == 0
+    assert res["timeouts"] == 0
+    # the contract is readable by standard tools: cantools decodes our frames
+    text = screen.read_text()
+    assert "TCU_ClutchCmd(" in text and "MECH_Clutch(" in text and "HIL_Health(" in text
+
+
+def test_killed_tcu_opens_clutches_and_restart_recovers(art):
+    stats = art / "kill_plant.json"
+    tcu = start(HIL + ["tcu", *BUS])
+    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "14", "--stats-json", str(stats)])
+    log = art / "kill_tcu.log"
+    dump = start(["candump", "-L", "vcan0"], log)
+    time.sleep(wall(4.3))  # mid 1->2 shift
+    tcu.send_signal(signal.SIGKILL)
+    tcu.wait()
+    time.sleep(wall(3.0))
+    tcu2 = start(HIL + ["tcu", *BUS])
+    try:
+        plant.wait(timeout=wall(14) + 60)
+    finally:
+        stop(tcu2)
+        stop(dump)
+    assert plant.returncode == 0
+    st = json.loads(stats.read_text())
+    assert st["steps"] == 14000  # the plant kept running through the loss of its controller
+    events = [name for _, name in st["timeout_events"]]
+    assert "TCU_ClutchCmd" in events
+    dec = decode_lines(log)
+    truth, health = dec["HIL_Truth"], dec["HIL_Health"]
+    t_kill = next(t for t, name in st["timeout_events"] if name == "TCU_ClutchCmd")
+    # both clutches open within the documented time: timeout (10 ms) + drain (< 0.3 s); plant times are sim
+    sim_t = (truth["t"] - truth["t"][0]) * SPEED
+    after = (sim_t > t_kill + 0.3) & (sim_t < t_kill + 2.5)
+    assert after.any() and (truth["T_C1_Cap"][after] == 0).all() and (truth["T_C2_Cap"][after] == 0).all()
+    flags = health["FaultFlags"]
+    assert (flags[~(flags != flags)] > 0).any()  # the fault is reported in the health frame
+    # recovery without restarting the plant: clutch capacity again and the car driven on
+    late = sim_t > 12.0
+    assert (truth["T_C1_Cap"][late] + truth["T_C2_Cap"][late] > 50).any()
+
+
+def test_killed_plant_tcu_reports_fault_and_commands_failsafe(art):
+    log = art / "kill_plant.log"
+    dump = start(["candump", "-L", "vcan0"], log)
+    tcu = start(HIL + ["tcu", *BUS])
+    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift"])
+    time.sleep(wall(3.5))
+    plant.send_signal(signal.SIGKILL)
+    plant.wait()
+    time.sleep(wall(1.0))
+    assert tcu.poll() is None  # still alive
+    stop(tcu)
+    stop(dump)
+    dec = decode_lines(log)
+    st, cmd = dec["TCU_Status"], dec["TCU_ClutchCmd"]
+    assert (st["TcuFault"][-5:] == 1).all()  # RX_TIMEOUT
+    assert (cmd["S_CCV1"][-5:] == -1).all() and (cmd["S_CCV2"][-5:] == -1).all()
+
+
+def test_bad_frames_and_flood_are_rejected_and_counted(art):
+    stats = art / "flood_plant.json"
+    plant = start(HIL + ["plant", *BUS, "--scenario", "idle", "--duration", "6", "--stats-json", str(stats)])
+    tcu = start(HIL + ["tcu", *BUS])
+    time.sleep(wall(1.5))
+    sends = [
+        "100#000000000000",  # TCU_ClutchCmd with a wrong CRC
+        "100#00000000",  # wrong DLC
+        "7FF#DEADBEEF",  # unknown ID
+        "100#R",  # remote frame
+    ]
+    for frame in sends:
+        subprocess.run(["cansend", "vcan0", frame], check=True)
+    flood = subprocess.run(["cangen", "vcan0", "-g", "1", "-n", "300", "-I", "r", "-L", "r", "-D", "r"], check=True)
+    assert flood.returncode == 0
+    subprocess.run(["cangen", "vcan0", "-g", "1", "-n", "100", "-I", "100", "-L", "6", "-D", "r"], check=True)
+    plant.wait(timeout=wall(6) + 60)
+    stop(tcu)
+    st = json.loads(stats.read_text())
+    rej = st["rejects"]
+    assert rej["wrongcrc"] >= 100 and rej["wrong_dlc"] >= 1 and rej["unknown_id"] >= 1 and rej["remote_or_error"] >= 1
+    assert st["steps"] == 6000  # kept its fixed step through the flood
+    assert st["last_outputs"]["T_C1_Cap"] == 0.0  # held commands / fail-safe: no clutch closed by garbage
+
+
+def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art):
+    out = art / "sigterm_run"
+    p = subprocess.Popen(
+        HIL + ["run", "upshift", "--bus", "socketcan:vcan0", "--speed", str(SPEED), "--out", str(out), "--no-plots"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(wall(2.0) + 5)
+    p.send_signal(signal.SIGTERM)
+    p.wait(timeout=120)
+    text = (out / "trace.log").read_text()
+    assert text.endswith("\n") and text.count("\n") > 100
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["interrupted"] == "Terminated"
+    left = subprocess.run(["pgrep", "-f", "hil.cli (plant|tcu)"], capture_output=True, text=True)
+    assert left.stdout.strip() == ""
