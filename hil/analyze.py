@@ -42,10 +42,17 @@ def analyze(
     plots_dir: str | None = None,
     signals: list[str] | None = None,
     export: str | None = None,
+    speed: float = 1.0,
 ) -> dict:
+    """Analyse a trace; `speed` is the speed factor it was recorded at (simulated s per wall s), so that
+    times are read as simulated time, starting at the first frame."""
     contract = Contract.load(dbc)
     path = Path(trace_path)
     trace = _read_any(path)
+    if speed != 1.0:
+        t0 = min((float(np.nanmin(f.t)) for f in trace.frames.values() if len(f.t)), default=0.0)
+        for f in trace.frames.values():
+            f.t = (f.t - t0) * speed
     dec = decode_trace(contract, trace)
     unknown = {f"{fid:X}": len(fr.t) for fid, fr in trace.frames.items() if fid not in contract.by_id}
     e2e = kpi.e2e_stats(contract, trace)

@@ -173,7 +173,13 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from .analyze import analyze, print_summary
 
     res = analyze(
-        args.trace, args.dbc, bitrate=args.bitrate, plots_dir=args.plots, signals=args.signal, export=args.export
+        args.trace,
+        args.dbc,
+        bitrate=args.bitrate,
+        plots_dir=args.plots,
+        signals=args.signal,
+        export=args.export,
+        speed=args.speed,
     )
     if args.json:
         print(json.dumps(res, indent=2))
