@@ -50,6 +50,7 @@ class MessageSpec:
     signals: tuple[SignalSpec, ...]
     fast: bool  # all little-endian, not multiplexed: packed by the fast codec
     message: Message = field(repr=False, compare=False)
+    app_signals: tuple[SignalSpec, ...] = field(default=(), repr=False, compare=False)  # without the E2E header
 
     @property
     def crc_signal(self) -> str | None:
@@ -59,11 +60,6 @@ class MessageSpec:
     def counter_signal(self) -> str | None:
         return f"{self.name}_Counter" if self.e2e_data_id is not None else None
 
-    @property
-    def app_signals(self) -> tuple[SignalSpec, ...]:
-        """Signals other than the E2E header."""
-        skip = {self.crc_signal, self.counter_signal}
-        return tuple(s for s in self.signals if s.name not in skip)
 
 
 def _attr(obj, name: str, default=None):
@@ -116,6 +112,9 @@ def _message_spec(msg: Message) -> MessageSpec:
         signals=signals,
         fast=fast,
         message=msg,
+        app_signals=tuple(
+            s for s in signals if data_id is None or s.name not in (f"{msg.name}_CRC", f"{msg.name}_Counter")
+        ),
     )
     if data_id is not None:
         names = {s.name for s in signals}

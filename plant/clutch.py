@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .hydraulics import ClutchValve, Orifice, effective_bulk_modulus
 
 
@@ -96,9 +98,26 @@ class ClutchSpring:
         self.s_tp = cl["touch_point_m"]
         self.k1 = cl["cushion_linear_n_per_m"]
         self.k2 = cl["cushion_quadratic_n_per_m2"]
+        # Almen-Laszlo is a cubic in the deflection: fit it exactly once (4 points), evaluate by Horner
+        pts = [self.s_pre + i * 1e-3 for i in range(4)]
+        self.cubic = [float(c) for c in np.polyfit(pts, [almen_laszlo(x, *self.args) for x in pts], 3)]
 
     def disc(self, s: float) -> float:
-        return almen_laszlo(self.s_pre + s, *self.args)
+        c3, c2, c1, c0 = self.cubic
+        x = self.s_pre + s
+        return ((c3 * x + c2) * x + c1) * x + c0
+
+    def elastic(self, s: float) -> tuple[float, float]:
+        """Plate force without friction and its slope dF/ds, in one evaluation."""
+        c3, c2, c1, c0 = self.cubic
+        x = self.s_pre + s
+        f = ((c3 * x + c2) * x + c1) * x + c0
+        k = (3.0 * c3 * x + 2.0 * c2) * x + c1
+        d = s - self.s_tp
+        if d > 0.0:
+            f += self.k1 * d + self.k2 * d * d
+            k += self.k1 + 2.0 * self.k2 * d
+        return f, k
 
     def clamp(self, s: float) -> float:
         """Clamp force on the friction surfaces (zero before the touch point)."""
@@ -113,8 +132,8 @@ class ClutchSpring:
         """Plate force; direction in -1..1 (+1 engaging: friction adds, -1 releasing: friction subtracts)."""
         return (self.disc(s) + self.clamp(s)) * (1.0 + self.hyst * direction)
 
-    def slope(self, s: float, eps: float = 1e-6) -> float:
-        return (self.disc(s + eps) - self.disc(s - eps)) / (2 * eps) + self.clamp_slope(s)
+    def slope(self, s: float) -> float:
+        return self.elastic(s)[1]
 
 
 def capacity(clamp_n: float, mu: float, surfaces: int, r_m: float) -> float:
@@ -174,23 +193,30 @@ class HydromechanicalClutch:
         vol = self.v_dead + self.area * s
         q_net = q - self.c_leak * p - self.area * v
         th = math.tanh(v / self.v_s)
-        direction = th
-        sp = s * self.r
-        f_load = self.r * self.spring.force(sp, direction)
-        k_load = self.r * self.r * self.spring.slope(sp) * (1.0 + self.spring.hyst * direction)
+        r = self.r
+        f_el, k_el = self.spring.elastic(s * r)
+        hy = self.spring.hyst
+        f_load = r * f_el * (1.0 + hy * th)
+        k_load = r * r * k_el * (1.0 + hy * th)
         sech2 = 1.0 - th * th
-        c_load = self.r * (self.spring.disc(sp) + self.spring.clamp(sp)) * self.spring.hyst * sech2 / self.v_s
+        c_load = r * f_el * hy * sech2 / self.v_s
         f_fric = self.f_c * th + self.c_v * v
         c_fric = self.f_c * sech2 / self.v_s + self.c_v
-        f_p = beta / vol * q_net
-        f_v = (self.area * p - f_load - f_fric) / self.mass
-        a11 = beta / vol * (dq_dp - self.c_leak)
-        a12 = -beta * self.area / (vol * vol) * q_net
-        a13 = -beta * self.area / vol
-        a31 = self.area / self.mass
-        a32 = -k_load / self.mass
-        a33 = -(c_load + c_fric) / self.mass
-        return f_p, v, f_v, a11, a12, a13, a31, a32, a33, q_in, dq_in
+        bv = beta / vol
+        m = self.mass
+        return (
+            bv * q_net,
+            v,
+            (self.area * p - f_load - f_fric) / m,
+            bv * (dq_dp - self.c_leak),
+            -bv * self.area / vol * q_net,
+            -bv * self.area,
+            self.area / m,
+            -k_load / m,
+            -(c_load + c_fric) / m,
+            q_in,
+            dq_in,
+        )
 
     def step(self, h: float, command: float, p_red: float) -> None:
         self.valve.spool.step(h, command)

@@ -47,9 +47,20 @@ class Driveline:
     def __init__(self, inertias: list[float]) -> None:
         self.J = list(inertias)
         self.w = [0.0, 0.0, 0.0, 0.0]
+        self._cache: dict = {}
 
     def _clusters(self, links: list[Link]):
-        """Union the locked links: per body its cluster root and speed factor w_body = k * w_root."""
+        """Union the locked links: per body its cluster root and speed factor w_body = k * w_root.
+
+        Memoised on the locked topology: it changes only at shifts and stick/slip transitions.
+        """
+        key = tuple((ln.a, ln.b, ln.ratio) for ln in links if ln.rigid or ln.stuck)
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._cache[key] = self._union(links)
+        return hit
+
+    def _union(self, links: list[Link]):
         parent = list(range(5))
         factor = [1.0] * 5  # w_body = factor * w_parent
 

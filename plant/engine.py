@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .scenario import Table
+
 RPM_PER_RAD_S = 30.0 / np.pi
 
 
@@ -11,6 +13,7 @@ class Engine:
     def __init__(self, prm: dict) -> None:
         self.map_rpm = np.asarray(prm["full_load_rpm"], dtype=float)
         self.map_nm = np.asarray(prm["full_load_nm"], dtype=float)
+        self._map = Table(self.map_rpm, self.map_nm)
         self.f0 = prm["friction_offset_nm"]
         self.f1 = prm["friction_per_rpm_nm"]
         self.tau = prm["torque_time_constant_s"]
@@ -31,7 +34,7 @@ class Engine:
         self.intervention_active = False
 
     def full_load(self, rpm: float) -> float:
-        return float(np.interp(rpm, self.map_rpm, self.map_nm)) if rpm > 0 else float(self.map_nm[0])
+        return self._map(rpm)
 
     def friction(self, rpm: float) -> float:
         return self.f0 + self.f1 * max(rpm, 0.0) if rpm > 1.0 else 0.0

@@ -51,6 +51,7 @@ class Plant:
             for g, r in gb["ratios"].items()
         }
         self.eff = gb["efficiency"]
+        self.p_nom = prm["reducing_valve"]["set_pressure_pa"]
         self.sync_slip = gb["sync_slip_rad_s"]
         self.engine = Engine(prm["engine"])
         self.vehicle = Vehicle(prm["vehicle"])
@@ -108,24 +109,26 @@ class Plant:
         if self.driver is not None:
             self.ignition, self.pedal, self.brake = self.driver.pedals(t, h, v_kmh)
 
+        # gear actuators: slow (tens of ms per stroke), one step per tick; their flow is drawn during the tick
+        red0, red1 = self.reducers
+        q_ga = self.actuators.step(
+            h,
+            s_ga,
+            (red0.p, red1.p),
+            self.p_nom,
+            (self._synchronised(1), self._synchronised(2)),
+            (self.k_links[0].torque, self.k_links[1].torque),
+        )
         # hydraulics: sub-stepped, implicit pressure nodes
         hs = h / self.n_sub
-        p_nom = self.prm["reducing_valve"]["set_pressure_pa"]
+        c1, c2 = self.clutches
+        dith = amp > 0.0 and freq > 0.0
+        w_d = 2.0 * math.pi * freq
         for j in range(self.n_sub):
-            tj = t + j * hs
-            dither = amp * math.sin(2.0 * math.pi * freq * tj) if amp > 0.0 and freq > 0.0 else 0.0
-            for i in (0, 1):
-                cmd = max(-1.0, min(1.0, s_ccv[i] + dither))
-                self.clutches[i].step(hs, cmd, self.reducers[i].p)
-            sync_ok = tuple(self._synchronised(k) for k in (1, 2))
-            q_ga = self.actuators.step(
-                hs,
-                s_ga,
-                (self.reducers[0].p, self.reducers[1].p),
-                p_nom,
-                sync_ok,
-                (self.k_links[0].torque, self.k_links[1].torque),
-            )
+            dither = amp * math.sin(w_d * (t + j * hs)) if dith else 0.0
+            u1, u2 = s_ccv[0] + dither, s_ccv[1] + dither
+            c1.step(hs, 1.0 if u1 > 1.0 else (-1.0 if u1 < -1.0 else u1), red0.p)
+            c2.step(hs, 1.0 if u2 > 1.0 else (-1.0 if u2 < -1.0 else u2), red1.p)
             q_sup, dq_sup = 0.0, 0.0
             for i in (0, 1):
                 red, cl = self.reducers[i], self.clutches[i]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import csv
 import tomllib
 from dataclasses import dataclass
@@ -20,11 +21,24 @@ class ScenarioError(Exception):
 
 @dataclass
 class Table:
+    """Piecewise-linear table, held constant outside its range."""
+
     t: np.ndarray
     v: np.ndarray
 
+    def __post_init__(self) -> None:
+        self._t = [float(x) for x in self.t]
+        self._v = [float(x) for x in self.v]
+
     def __call__(self, t: float) -> float:
-        return float(np.interp(t, self.t, self.v))
+        ts, vs = self._t, self._v
+        if t <= ts[0]:
+            return vs[0]
+        if t >= ts[-1]:
+            return vs[-1]
+        i = bisect.bisect_right(ts, t)
+        t0, t1 = ts[i - 1], ts[i]
+        return vs[i - 1] + (vs[i] - vs[i - 1]) * (t - t0) / (t1 - t0)
 
 
 @dataclass

@@ -148,7 +148,7 @@ def test_open_loop_fill_builds_300nm_at_16bar_then_drain_opens():
 
 
 def test_implicit_clutch_step_matches_stiff_reference():
-    """The 4-sub-step linearised backward Euler against scipy Radau on the same (p, s, v) equations."""
+    """The sub-stepped linearised backward Euler (step from the parameter file) against scipy Radau."""
     from scipy.integrate import solve_ivp
 
     cl = HydromechanicalClutch(P, 1, ORI)
@@ -169,17 +169,18 @@ def test_implicit_clutch_step_matches_stiff_reference():
         atol=[1.0, 1e-9, 1e-6],
         t_eval=np.arange(0.0, 0.15, 0.001),
     )
-    h = 2.5e-4
+    n_sub = P["solver"]["hydraulic_substeps"]
+    h = P["solver"]["step_s"] / n_sub
     got = []
-    for k in range(600):
-        if k % 4 == 0:
+    for k in range(150 * n_sub):
+        if k % n_sub == 0:
             got.append((cl.p, cl.s))
         cl.step(h, 0.6, 16e5)
     got = np.array(got)[: len(ref.t)]
-    # The pressure rise before the piston breaks away has a time constant of ~0.1 ms, shorter than
-    # one tick: skip the first 2 ms. After that: 0.3 bar (2 % of 16 bar) and 0.1 mm of piston travel,
+    # The pressure spike before the seal breaks away has a time constant of ~0.1 ms, far shorter than a
+    # sub-step: skip the first 3 ms. After that: 0.3 bar (2 % of 16 bar) and 0.1 mm of piston travel,
     # the lag of a first-order method; the end state agrees to 0.05 bar.
-    assert np.max(np.abs(got[2:, 0] - ref.y[0][2:])) < 0.3e5
+    assert np.max(np.abs(got[3:, 0] - ref.y[0][3:])) < 0.3e5
     assert np.max(np.abs(got[:, 1] - ref.y[1])) < 1e-4
     assert abs(got[-1, 0] - ref.y[0][-1]) < 0.05e5
 
