@@ -71,6 +71,7 @@ def analyze(
         "bus_load": kpi.bus_load(contract, trace, bitrate),
         "health": kpi.health(dec),
         "shifts": kpi.shifts(dec),
+        "valve_to_pressure_latency": kpi.valve_latency(dec),
         **kpi.run_summary(dec),
     }
     res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())

@@ -61,7 +61,6 @@ class MessageSpec:
         return f"{self.name}_Counter" if self.e2e_data_id is not None else None
 
 
-
 def _attr(obj, name: str, default=None):
     attrs = obj.dbc.attributes if obj.dbc is not None else {}
     return attrs[name].value if name in attrs else default

@@ -218,3 +218,37 @@ def health(dec: dict) -> dict:
         if len(vals):
             out[name] = float(vals[-1])
     return out
+
+
+def valve_latency(dec: dict, step: float = 0.2, dp_bar: float = 0.1, window_s: float = 0.1) -> dict:
+    """Per clutch: time from a valve command step (|dS| >= step between two frames) to the first
+    cylinder-pressure sample that moved by dp_bar, in ms (median, max, count)."""
+    cmd, cl = dec.get("TCU_ClutchCmd"), dec.get("MECH_Clutch")
+    out = {}
+    if cmd is None or cl is None or len(cmd["t"]) < 2 or len(cl["t"]) < 2:
+        return out
+    for k in (1, 2):
+        s, tc = cmd[f"S_CCV{k}"], cmd["t"]
+        p, tp = cl[f"p_Cyl{k}"], cl["t"]
+        steps = np.flatnonzero(np.abs(np.diff(s)) >= step) + 1
+        lat = []
+        last = -np.inf
+        for i in steps:
+            t0 = tc[i]
+            if t0 - last < window_s:  # one event per burst of changes
+                continue
+            last = t0
+            j0 = np.searchsorted(tp, t0)
+            if j0 >= len(tp):
+                continue
+            p0 = p[j0 - 1] if j0 > 0 else p[j0]
+            sel = (tp >= t0) & (tp <= t0 + window_s) & (np.abs(p - p0) >= dp_bar)
+            hit = np.flatnonzero(sel)
+            if len(hit):
+                lat.append((tp[hit[0]] - t0) * 1000.0)
+        out[f"K{k}"] = (
+            {"median_ms": round(float(np.median(lat)), 3), "max_ms": round(float(np.max(lat)), 3), "events": len(lat)}
+            if lat
+            else {"events": 0}
+        )
+    return out

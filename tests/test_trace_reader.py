@@ -1,6 +1,7 @@
 """candump parsing: a real sample line per form, malformed lines counted, writer round trip, column decoding."""
 
 import gzip
+from pathlib import Path
 
 import can
 import numpy as np
@@ -10,33 +11,11 @@ from hil.codec import Codec
 from hil.trace import CandumpWriter, format_frame
 from hil.trace_reader import TraceError, decode_trace, read_candump
 
-SAMPLES = """(1700000000.123456) vcan0 123#DEADBEEF
-(1700000000.223456) vcan0 12345678#00112233
-(1700000000.323456) vcan0 123#R
-(1700000000.333456) vcan0 123#R4
-(1700000000.423456) vcan0 123#DE.AD.BE.EF
-(1700000000.523456) vcan0 123#0102030405060708_C
-(1700000000.623456) vcan0 123##1DEADBEEF
-(1700000000.723456) vcan0 20000080#0000000000000000
-(1700000000.823456123) vcan0 123#CAFE
-(1700000000.923456) vcan0 123#BEEF R
-(1700000001.023456)  can10 123#ABCD T
-  vcan0  123   [4]  DE AD BE EF
-"""
-
-BAD = """(1700000000.1) vcan0 123#DEADBEEF
-garbage line here
-(17000x0.1) vcan0 123#00
-(1700000000.2) vcan0 123#ZZ
-(1700000000.3) vcan0
-(1700000000.4) vcan0 123#0011
-"""
+DATA = Path(__file__).parent / "data"
 
 
-def test_every_candump_form_is_read(tmp_path):
-    p = tmp_path / "s.log"
-    p.write_text(SAMPLES)
-    tr = read_candump(p)
+def test_every_candump_form_is_read():
+    tr = read_candump(DATA / "candump_forms.log")
     assert tr.bad == {}
     assert tr.remote == 2 and tr.error_frames == 1
     f123 = tr.frames[0x123]
@@ -46,10 +25,8 @@ def test_every_candump_form_is_read(tmp_path):
     assert "can10" in tr.channels
 
 
-def test_malformed_lines_are_counted_with_line_numbers(tmp_path):
-    p = tmp_path / "bad.log"
-    p.write_text(BAD)
-    tr = read_candump(p)
+def test_malformed_lines_are_counted_with_line_numbers():
+    tr = read_candump(DATA / "corrupted.log")
     assert tr.n_frames == 2
     assert sum(tr.bad.values()) == 4
     assert tr.bad_examples[0][0] == 2
@@ -193,3 +170,65 @@ def test_export_round_trip(tmp_path, contract, suffix):
 
         got = MDF(out).get("p_Supply").samples
     assert np.allclose(got, expect)
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf", ".trc"])
+def test_python_can_formats_through_logreader(tmp_path, contract, suffix):
+    from hil.analyze import analyze
+
+    codec = Codec(contract)
+    path = tmp_path / f"t{suffix}"
+    with can.Logger(str(path)) as log:
+        for k in range(30):
+            data = codec.encode("TCU_ClutchCmd", {"S_CCV1": k / 50, "S_CCV2": 0.0})
+            log.on_message_received(
+                can.Message(
+                    timestamp=100.0 + k * 0.002, arbitration_id=0x100, data=data, is_extended_id=False, channel=0
+                )
+            )
+    res = analyze(str(path))
+    assert res["messages"]["TCU_ClutchCmd"]["count"] == 30
+    assert res["e2e"]["TCU_ClutchCmd"]["OK"] == 30
+    assert res["messages"]["TCU_ClutchCmd"]["mean_period_ms"] == pytest.approx(2.0, abs=0.01)
+
+
+def test_period_and_jitter_statistics_analytic(tmp_path, contract):
+    """Frames every 10 ms with a known deterministic jitter: +-1 ms on alternate frames and one 60 ms gap."""
+    from hil import kpi
+
+    codec = Codec(contract)
+    t, times = 0.0, []
+    for k in range(201):
+        times.append(t)
+        t += 0.010 + (0.001 if k % 2 == 0 else -0.001)
+    times[150:] = [x + 0.050 for x in times[150:]]  # one long gap: 9 ms + 50 ms
+    with CandumpWriter(tmp_path / "j.log") as w:
+        for ts in times:
+            data = codec.encode(
+                "TCU_Status",
+                {
+                    "GearCurrent": 1,
+                    "GearTarget": 1,
+                    "PhaseK1": 2,
+                    "PhaseK2": 0,
+                    "ShiftPhase": 0,
+                    "TcuFault": 0,
+                    "T_C1_Target": 10,
+                    "T_C2_Target": 0,
+                    "ShiftCount": 0,
+                },
+            )
+            w.write(ts, can.Message(arbitration_id=0x3A0, data=data, is_extended_id=False))
+    st = kpi.timing_stats(contract, read_candump(tmp_path / "j.log"))["TCU_Status"]
+    assert st["count"] == 201
+    # mean period: (span) / 200 intervals, the span including the extra 50 ms
+    assert st["mean_period_ms"] == pytest.approx((times[-1] - times[0]) / 200 * 1000, abs=1e-3)
+    assert st["jitter_ms"]["p50"] == pytest.approx(1.0, abs=1e-3)  # |period - 10 ms| is 1 ms for all but one
+    assert st["jitter_ms"]["max"] == pytest.approx(49.0, abs=1e-3)  # interval 149 is 9 ms + 50 ms
+    assert st["gaps_over_timeout"] == 1  # RxTimeoutMs 50
+
+
+def test_candump_screen_format_sample():
+    tr = read_candump(DATA / "candump_screen.txt")
+    assert tr.n_frames == 3 and bytes(tr.frames[0x110].data[0]) == bytes.fromhex("3A01A00F2800C012")
+    assert tr.frames[0x12345678].dlc[0] == 2
