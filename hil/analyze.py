@@ -76,11 +76,13 @@ def analyze(
     }
     res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
     if plots_dir:
+        from .plots import bus_load as plot_bus_load
         from .plots import signals as plot_signals
         from .plots import standard_plots
 
         out = Path(plots_dir)
         paths = standard_plots(dec, res["shifts"], out)
+        paths.append(plot_bus_load(res["bus_load"], out / "bus_load.png"))
         if signals:
             paths.append(plot_signals(dec, signals, out / "signals.png"))
         res["plots"] = [str(p) for p in paths]

@@ -202,6 +202,8 @@ def bus_load(contract: Contract, trace: Trace, bitrate: int | None = None, windo
         "window_s": window_s,
         "mean": round(float(total), 4),
         "peak": round(float(per.max()), 4),
+        "t0": float(t0),
+        "series": [round(float(x), 4) for x in per],
     }
 
 

@@ -112,3 +112,17 @@ def standard_plots(dec: dict, shifts: list[dict], out_dir: Path) -> list[Path]:
             )
         )
     return paths
+
+
+def bus_load(load: dict, path: Path) -> Path:
+    series = np.asarray(load.get("series", []))
+    fig, ax = plt.subplots(figsize=(10, 3))
+    ax.plot(np.arange(len(series)) * load.get("window_s", 0.1), series * 100.0)
+    ax.axhline(50, color="r", ls="--", lw=0.8)
+    ax.set_xlabel("time from first frame [s]")
+    ax.set_ylabel(f"bus load at {load['bitrate'] // 1000} kbit/s [%]")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

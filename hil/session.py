@@ -56,7 +56,9 @@ def build_report(contract: Contract, trace_path: Path, base: dict) -> dict:
     report["frames"] = trace.n_frames
     report["shifts"] = kpi.shifts(dec)
     report.update(kpi.run_summary(dec))
-    report["bus_load"] = kpi.bus_load(contract, trace)
+    load = kpi.bus_load(contract, trace)
+    load.pop("series")
+    report["bus_load"] = load
     report["health"] = kpi.health(dec)
     return report, dec
 
