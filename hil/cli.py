@@ -203,6 +203,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench_analyze import run
 
         res = run(args.frames, Path(args.out))
+    elif args.what == "realtime":
+        from .bench_realtime import run as run_rt
+
+        res = run_rt(args.seconds, spin_us=args.spin_us)
     else:
         from .bench import run_bench
 
@@ -272,11 +276,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "what",
         nargs="?",
-        choices=["loop", "analyze"],
+        choices=["loop", "analyze", "realtime"],
         default="loop",
-        help="loop: closed-loop speed; analyze: 1M-frame trace read+decode against python-can+cantools",
+        help="loop: closed-loop speed; analyze: 1M-frame trace vs python-can+cantools; realtime: lateness vs bare loop",
     )
     b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds of the up-shift run")
+    b.add_argument("--seconds", type=float, default=60.0, help="realtime: wall seconds per loop")
+    b.add_argument("--spin-us", type=int, default=0, help="realtime: busy-wait before each deadline")
     b.add_argument("--frames", type=int, default=1_000_000, help="analyze: frames in the generated trace")
     b.add_argument("--out", default="out/bench")
     b.set_defaults(func=cmd_bench)
