@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import gc
 import os
 import signal
 import time
@@ -50,6 +51,7 @@ class RealtimeOptions:
     fifo_priority: int = 0  # >0: SCHED_FIFO with this priority
     mlockall: bool = False
     timer_slack_ns: int = 0  # >0: PR_SET_TIMERSLACK
+    keep_gc: bool = False  # leave Python's cyclic GC running during the loop
 
 
 def apply_realtime_options(opts: RealtimeOptions) -> list[str]:
@@ -102,25 +104,37 @@ def run_realtime(
     spin_ns = opts.spin_us * 1000
     log = LatenessLog(samples=[])
     clock = time.perf_counter_ns
+    # The cyclic garbage collector can pause for tens of ms (much more under emulation); the step's
+    # objects are freed by reference counting, so it stays off for the loop (unless opts.keep_gc).
+    gc_was = gc.isenabled()
+    if not opts.keep_gc:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
     t0 = clock() + period_ns
     k = 0
-    while n_steps is None or k < n_steps:
-        deadline = t0 + k * period_ns
-        remaining = deadline - clock()
-        if remaining > spin_ns:
-            time.sleep((remaining - spin_ns) / 1e9)
-        while clock() < deadline:
-            pass
-        late_us = (clock() - deadline) / 1000
-        if late_us * 1000 > period_ns:
-            log.overruns += 1
-            node.stats.overruns += 1
-        if late_us > node.stats.worst_lateness_us:
-            node.stats.worst_lateness_us = late_us
-        if keep_samples:
-            log.samples.append(late_us)
-        node.tick(k)
-        k += 1
-        if on_step is not None and on_step(k):
-            break
+    try:
+        while n_steps is None or k < n_steps:
+            deadline = t0 + k * period_ns
+            remaining = deadline - clock()
+            if remaining > spin_ns:
+                time.sleep((remaining - spin_ns) / 1e9)
+            while clock() < deadline:
+                pass
+            late_us = (clock() - deadline) / 1000
+            if late_us * 1000 > period_ns:
+                log.overruns += 1
+                node.stats.overruns += 1
+            if late_us > node.stats.worst_lateness_us:
+                node.stats.worst_lateness_us = late_us
+            if keep_samples:
+                log.samples.append(late_us)
+            node.tick(k)
+            k += 1
+            if on_step is not None and on_step(k):
+                break
+    finally:
+        if gc_was and not opts.keep_gc:
+            gc.enable()
+            gc.unfreeze()
     return log

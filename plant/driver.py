@@ -6,11 +6,22 @@ from .scenario import Scenario
 
 
 class Driver:
-    """Speed-following driver: feed-forward from the cycle's slope with a preview, PI on the speed error."""
+    """Speed-following driver: looks `preview_s` ahead on the cycle, feeds forward the road load and the
+    cycle's acceleration, and closes a PI loop on the speed error; brakes when the demand goes negative."""
 
-    def __init__(self, scenario: Scenario, kp: float = 0.08, ki: float = 0.02, preview_s: float = 0.8) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        kp: float = 0.12,
+        ki: float = 0.03,
+        preview_s: float = 1.0,
+        ff_speed: float = 0.0045,
+        ff_accel: float = 0.05,
+        brake_gain: float = 1.2,
+    ) -> None:
         self.sc = scenario
         self.kp, self.ki, self.preview = kp, ki, preview_s
+        self.ff_speed, self.ff_accel, self.brake_gain = ff_speed, ff_accel, brake_gain
         self.integral = 0.0
 
     def pedals(self, t: float, h: float, v_kmh: float) -> tuple[bool, float, float]:
@@ -19,14 +30,17 @@ class Driver:
         ignition = sc.ignition(t) >= 0.5
         if sc.speed_kmh is None:
             return ignition, sc.accelerator(t), sc.brake(t)
-        target = sc.speed_kmh(t + self.preview)
-        slope = sc.speed_kmh(t + self.preview + 0.5) - sc.speed_kmh(t + self.preview - 0.5)  # km/h per s
-        err = target - v_kmh
-        if target < 0.5 and v_kmh < 2.0:
+        cyc = sc.speed_kmh
+        tp = t + self.preview
+        target = cyc(tp)
+        accel = cyc(tp + 0.5) - cyc(tp - 0.5)  # km/h per s around the preview point
+        if target < 0.5 and cyc(t) < 0.5 and v_kmh < 3.0:
             self.integral = 0.0
-            return ignition, 0.0, 0.4  # hold the car at standstill
-        self.integral = min(max(self.integral + self.ki * err * h, -0.3), 0.5)
-        u = 0.03 * slope + 0.004 * target + self.kp * err + self.integral
+            return ignition, 0.0, 0.5  # hold the car at standstill
+        err = target - v_kmh
+        u = self.ff_speed * target + self.ff_accel * accel + self.kp * err + self.integral
+        if 0.0 < u < 1.0:  # integrate only while the pedal is not saturated
+            self.integral = min(max(self.integral + self.ki * err * h, -0.3), 0.4)
         if u >= 0.0:
             return ignition, min(u, 1.0), 0.0
-        return ignition, 0.0, min(-1.5 * u, 1.0)
+        return ignition, 0.0, min(-self.brake_gain * u, 1.0)

@@ -80,6 +80,7 @@ class Tcu:
         self.intervention = (False, 1000.0)
         self.stopped = True
         self.off_shaft = 0
+        self.slip0: float | None = None
         self.shift_up = True
 
     # -- helpers ------------------------------------------------------------
@@ -219,6 +220,7 @@ class Tcu:
             self.preselect[shaft_of(want)] = want
             self.t_before = max(t_in, 0.0)
             self.off_shaft = a
+            self.slip0 = None
             self.shift_up = GEARS.index(want) > GEARS.index(g)
             self._enter(ShiftPhase.PRESELECT, t)
         return targets
@@ -272,9 +274,12 @@ class Tcu:
             alpha = min(1.0, (t - self.t_phase) / self.sh["torque_phase_s"])
             t_ref = max(self.t_before, 10.0)
             if up:
-                targets[b] = alpha * t_ref
+                targets[b] = alpha * t_ref * self.sh["handover_lead"]
                 targets[a] = (1.0 - alpha) * t_hold
-                if alpha >= 1.0:
+                # hand over when the on-coming clutch carries the torque (capacity from its position), not by time
+                carried = on.char.capacity(inp.get(f"s_C{b + 1}", 0.0))
+                late = t - self.t_phase > self.sh["torque_phase_s"] + self.sh["handover_wait_s"]
+                if alpha >= 1.0 and (carried >= self.sh["handover_fraction"] * t_ref or late):
                     off.request_open(t)
                     self._enter(ShiftPhase.INERTIA, t)
             else:
@@ -288,8 +293,14 @@ class Tcu:
             boost = self.j_e * abs(slip) * 0.10472 / self.sh["inertia_target_s"]
             t_ref = max(self.t_before, 10.0)
             if up:
+                if self.slip0 is None:
+                    self.slip0 = max(slip, 1.0)
                 targets[b] = t_ref + boost
-                self.intervention = (True, self.sh["intervention_fraction"] * t_ref)
+                # soft landing: give the engine its torque back as the slip closes, so that locking up
+                # does not cut the engine's inertia torque from the output at once
+                land = min(max(1.0 - slip / (self.sh["landing_fraction"] * self.slip0), 0.0), 1.0)
+                frac = self.sh["intervention_fraction"]
+                self.intervention = (True, (frac + (1.0 - frac) * land) * t_ref)
                 if slip < self.sh["sync_rpm"]:
                     self._finish(t)
             elif power_on:
@@ -302,7 +313,7 @@ class Tcu:
                 if abs(slip) < self.sh["sync_rpm"]:
                     self._finish(t)
         if self.phase is ShiftPhase.FINISH:
-            targets[b] = self._closed_target(t_in)
+            targets[b] = self._closed_target(max(t_in, self.t_before))
             # hold FINISH for at least two status cycles so every trace shows it
             if off.phase is Phase.OPEN and t - self.t_phase >= 0.02:
                 self.preselect[a] = None

@@ -25,17 +25,17 @@ def in_netns(cmd: str, timeout: float = 180) -> subprocess.CompletedProcess:
 def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     out = tmp_path / "udp"
     r = in_netns(
-        f"{sys.executable} -m hil.cli run upshift --bus udp_multicast:{GROUP} --duration 6 --out {out} --no-plots"
+        f"{sys.executable} -m hil.cli run upshift --bus udp_multicast:{GROUP} --duration 8 --out {out} --no-plots"
     )
     assert r.returncode == 0, r.stderr
     rep = json.loads((out / "report.json").read_text())
     assert rep["exit_codes"] == {"tcu": 0, "plant": 0}
     done = [(s["from_gear"], s["to_gear"]) for s in rep["shifts"] if s["completed"]]
-    assert ("1", "2") in done  # the same first shift as in virtual time
+    assert ("1", "2") in done, rep["shifts"]  # the same first shift as in virtual time
     assert rep["e2e_errors"] == 0
     assert rep["frames"] > 5000
     # timing counters are reported (a loaded machine may show late steps; they are counted, not hidden)
-    assert rep["plant_stats"]["steps"] >= 5900 and "worst_lateness_us" in rep["plant_stats"]
+    assert rep["plant_stats"]["steps"] >= 7900 and "worst_lateness_us" in rep["plant_stats"]
 
 
 @needs_netns

@@ -30,7 +30,8 @@ pytestmark = [
 SPEED = float(os.environ.get("HIL_SPEED", "1.0"))
 ART = Path(os.environ.get("HIL_ARTIFACTS", "socketcan-artifacts"))
 HIL = [sys.executable, "-m", "hil.cli"]
-BUS = ["-i", "socketcan", "-c", "vcan0", "--speed", str(SPEED)]
+# extra real-time options for the processes, e.g. "--fifo 10 --mlockall" in the VM (root there)
+BUS = ["-i", "socketcan", "-c", "vcan0", "--speed", str(SPEED), *os.environ.get("HIL_RT_ARGS", "").split()]
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +42,54 @@ def art() -> Path:
 
 def wall(sim_s: float) -> float:
     return sim_s / SPEED
+
+
+class BusWatch:
+    """Watches vcan0 from the test process: the plant's simulated time (HIL_Health StepCounter) and the
+    TCU status, so the tests synchronise on what the processes do, not on wall-clock guesses (a Python
+    start-up in the emulated VM takes ~15 s)."""
+
+    def __init__(self) -> None:
+        import can
+
+        from hil.contract import Contract
+
+        self.db = Contract.load().db
+        self.bus = can.Bus(interface="socketcan", channel="vcan0")
+        self.sim_s = -1.0
+        self.tcu_fault = None
+
+    def poll(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            msg = self.bus.recv(0.05)
+            if msg is None:
+                continue
+            if msg.arbitration_id == 0x3E0 and msg.data[0] == 0:
+                d = self.db.decode_message(0x3E0, msg.data, decode_choices=False)
+                self.sim_s = d["StepCounter"] * d["StepSize"] / 1e6
+            elif msg.arbitration_id == 0x3A0:
+                self.tcu_fault = self.db.decode_message(0x3A0, msg.data, decode_choices=False)["TcuFault"]
+
+    def until(self, cond, timeout: float, what: str) -> None:
+        end = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > end:
+                raise AssertionError(f"timed out waiting for {what} (plant at {self.sim_s:.2f} s)")
+            self.poll(0.2)
+
+    def until_sim(self, t_sim: float, timeout: float | None = None) -> None:
+        self.until(lambda: self.sim_s >= t_sim, timeout or wall(t_sim) + 120, f"plant time {t_sim} s")
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def watch():
+    w = BusWatch()
+    yield w
+    w.close()
 
 
 def start(args, out: Path | None = None):
@@ -71,8 +120,6 @@ def decode_lines(path: Path):
 def test_upshift_two_processes_recorded_by_candump(art):
     log = art / "upshift_candump.log"
     dump = start(["candump", "-L", "vcan0"], log)
-    screen = art / "upshift_screen.txt"
-    scr = start(["sh", "-c", "candump vcan0 | cantools decode --single-line dbc/dct.dbc"], screen)
     time.sleep(0.5)
     tcu = start(HIL + ["tcu", *BUS, "--stats-json", str(art / "tcu.json")])
     plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--stats-json", str(art / "plant.json")])
@@ -82,7 +129,6 @@ def test_upshift_two_processes_recorded_by_candump(art):
         stop(tcu)
         time.sleep(0.3)
         stop(dump)
-        stop(scr)
     assert plant.returncode == 0, plant.stderr.read()
     res = analyze(str(log), speed=SPEED)
     (art / "upshift_analysis.json").write_text(json.dumps(res, indent=2, default=str))
@@ -90,21 +136,39 @@ def test_upshift_two_processes_recorded_by_candump(art):
     assert done == [(str(g), str(g + 1)) for g in range(1, 7)]
     assert res["e2e_errors"] == 0
     assert res["timeouts"] == 0
-    # the contract is readable by standard tools: cantools decodes our frames
-    text = screen.read_text()
-    assert "TCU_ClutchCmd(" in text and "MECH_Clutch(" in text and "HIL_Health(" in text
+    # the contract is readable by standard tools: `cantools decode` (candump screen format on stdin)
+    # decodes the recorded traffic; done afterwards so it does not load the emulated CPU during the run
+    screen = []
+    for line in log.read_text().splitlines()[:3000]:
+        _ts, chan, frame = line.split()
+        ident, _, data = frame.partition("#")
+        screen.append(
+            f"  {chan}  {ident}   [{len(data) // 2}]  " + " ".join(data[i : i + 2] for i in range(0, len(data), 2))
+        )
+    r = subprocess.run(
+        ["cantools", "decode", "--single-line", "dbc/dct.dbc"],
+        input="\n".join(screen) + "\n",
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    (art / "upshift_cantools_decode.txt").write_text(r.stdout)
+    assert r.returncode == 0
+    for name in ("TCU_ClutchCmd(", "MECH_Clutch(", "TCU_Status(", "HIL_Health("):
+        assert name in r.stdout
+    assert "Unknown frame" not in r.stdout
 
 
-def test_killed_tcu_opens_clutches_and_restart_recovers(art):
+def test_killed_tcu_opens_clutches_and_restart_recovers(art, watch):
     stats = art / "kill_plant.json"
-    tcu = start(HIL + ["tcu", *BUS])
-    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "14", "--stats-json", str(stats)])
     log = art / "kill_tcu.log"
     dump = start(["candump", "-L", "vcan0"], log)
-    time.sleep(wall(4.3))  # mid 1->2 shift
+    tcu = start(HIL + ["tcu", *BUS])
+    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "14", "--stats-json", str(stats)])
+    watch.until_sim(4.3)  # mid 1->2 shift
     tcu.send_signal(signal.SIGKILL)
     tcu.wait()
-    time.sleep(wall(3.0))
+    watch.until_sim(7.0)
     tcu2 = start(HIL + ["tcu", *BUS])
     try:
         plant.wait(timeout=wall(14) + 60)
@@ -130,15 +194,16 @@ def test_killed_tcu_opens_clutches_and_restart_recovers(art):
     assert (truth["T_C1_Cap"][late] + truth["T_C2_Cap"][late] > 50).any()
 
 
-def test_killed_plant_tcu_reports_fault_and_commands_failsafe(art):
+def test_killed_plant_tcu_reports_fault_and_commands_failsafe(art, watch):
     log = art / "kill_plant.log"
     dump = start(["candump", "-L", "vcan0"], log)
     tcu = start(HIL + ["tcu", *BUS])
     plant = start(HIL + ["plant", *BUS, "--scenario", "upshift"])
-    time.sleep(wall(3.5))
+    watch.until_sim(3.5)
     plant.send_signal(signal.SIGKILL)
     plant.wait()
-    time.sleep(wall(1.0))
+    watch.until(lambda: watch.tcu_fault == 1, 120, "TCU fault RX_TIMEOUT")
+    watch.poll(wall(0.2))
     assert tcu.poll() is None  # still alive
     stop(tcu)
     stop(dump)
@@ -148,11 +213,11 @@ def test_killed_plant_tcu_reports_fault_and_commands_failsafe(art):
     assert (cmd["S_CCV1"][-5:] == -1).all() and (cmd["S_CCV2"][-5:] == -1).all()
 
 
-def test_bad_frames_and_flood_are_rejected_and_counted(art):
+def test_bad_frames_and_flood_are_rejected_and_counted(art, watch):
     stats = art / "flood_plant.json"
     plant = start(HIL + ["plant", *BUS, "--scenario", "idle", "--duration", "6", "--stats-json", str(stats)])
     tcu = start(HIL + ["tcu", *BUS])
-    time.sleep(wall(1.5))
+    watch.until_sim(1.5)
     sends = [
         "100#000000000000",  # TCU_ClutchCmd with a wrong CRC
         "100#00000000",  # wrong DLC
@@ -173,7 +238,7 @@ def test_bad_frames_and_flood_are_rejected_and_counted(art):
     assert st["last_outputs"]["T_C1_Cap"] == 0.0  # held commands / fail-safe: no clutch closed by garbage
 
 
-def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art):
+def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art, watch):
     out = art / "sigterm_run"
     p = subprocess.Popen(
         HIL + ["run", "upshift", "--bus", "socketcan:vcan0", "--speed", str(SPEED), "--out", str(out), "--no-plots"],
@@ -181,7 +246,7 @@ def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art):
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(wall(2.0) + 5)
+    watch.until_sim(2.0)
     p.send_signal(signal.SIGTERM)
     p.wait(timeout=120)
     text = (out / "trace.log").read_text()
