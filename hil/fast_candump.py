@@ -33,17 +33,122 @@ def _first_per_line(pos: np.ndarray, starts: np.ndarray, n: int) -> tuple[np.nda
 
 def _digits_value(arr: np.ndarray, start: np.ndarray, width: int, table: np.ndarray, base: int):
     """Integer value of `width` digits from each start position (rows share the width); and a bad mask."""
-    idx = start[:, None] + np.arange(width)
-    d = table[arr[idx]]
-    bad = np.any(d == 255, axis=1)
-    weights = base ** np.arange(width - 1, -1, -1, dtype=np.int64)
-    return d.astype(np.int64) @ weights, bad
+    value = np.zeros(len(start), dtype=np.int64)
+    bad = np.zeros(len(start), dtype=bool)
+    for j in range(width):  # column by column: n-sized temporaries only
+        d = table[arr[start + j]]
+        bad |= d == 255
+        value = value * base + d
+    return value, bad
+
+
+CHUNK_LINES = 1 << 16  # ~3 MB of text per block: the temporaries stay in cache
 
 
 def parse(buf: bytes):
     """Returns (line_no, t, can_id, data[n, 8], dlc) for fast-path lines and the line numbers (1-based)
-    of all other non-empty lines."""
+    of all other non-empty lines. Works through the file in blocks of whole lines."""
+    whole = np.frombuffer(buf, dtype=np.uint8)
+    nl = np.flatnonzero(whole == 10)
+    cuts = [0, *(nl[CHUNK_LINES - 1 :: CHUNK_LINES] + 1).tolist()]
+    if cuts[-1] < len(whole):
+        cuts.append(len(whole))
+    parts = []
+    line0 = 0
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        res = _parse_block(buf[a:b])
+        parts.append((res[0] + line0, *res[1:5], res[5] + line0))
+        line0 += int(np.count_nonzero(whole[a:b] == 10)) + (0 if buf[b - 1 : b] == b"\n" else 1)
+    if not parts:
+        return _parse_block(b"")
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(6))
+
+
+def _template(arr: np.ndarray, start: int, end: int):
+    """Column offsets of one line `(<int>.<frac>) <chan> <ID>#...`: (close, dot, hash) or None."""
+    line = bytes(arr[start:end])
+    try:
+        close = line.index(b")")
+        dot = line.index(b".")
+        hash_ = line.index(b"#")
+    except ValueError:
+        return None
+    head = line[:hash_].split()
+    if line[:1] != b"(" or not dot < close < hash_ or len(head) != 3 or len(head[2]) not in (3, 8):
+        return None
+    return close, dot, hash_
+
+
+def _parse_fixed(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, tpl):
+    """Lines that share the first line's column layout (the usual case for one recorder): everything
+    at fixed offsets from the line start, so it is gathered column by column without scanning."""
+    close, dot, hash_ = tpl
+    last = len(arr) - 1
+    n = len(starts)
+    ok = (ends - starts > hash_) & (arr[np.minimum(starts, last)] == ord("("))
+    for off, ch in ((close, ")"), (dot, "."), (hash_, "#")):
+        ok &= arr[np.minimum(starts + off, last)] == ord(ch)
+    id_len = 3 if arr[np.minimum(starts[0] + hash_ - 4, last)] == ord(" ") else 8
+    ok &= arr[np.minimum(starts + hash_ - id_len - 1, last)] == ord(" ")
+    # direction marker " R" / " T" after the data
+    marker = (ends - starts > hash_ + 2) & (arr[np.maximum(ends - 2, 0)] == ord(" "))
+    d_end = np.where(marker, ends - 2, ends)
+    d_len = d_end - starts - hash_ - 1
+    ok &= (d_len >= 0) & (d_len <= 16) & (d_len % 2 == 0)
+    ip, b1 = _digits_value(arr, np.minimum(starts + 1, last), dot - 1, _DIGIT, 10)
+    fp, b2 = _digits_value(arr, np.minimum(starts + dot + 1, last), close - dot - 1, _DIGIT, 10)
+    can_id, b3 = _digits_value(arr, np.minimum(starts + hash_ - id_len, last), id_len, _HEX, 16)
+    ok &= ~(b1 | b2 | b3)
+    if id_len == 8:
+        ok &= (can_id & 0x20000000) == 0  # error frames go to the line parser
+    t = ip + fp / 10.0 ** (close - dot - 1)
+    data = np.zeros((n, 8), dtype=np.uint8)
+    d0 = starts + hash_ + 1
+    for j in range(8):
+        valid = d_len > 2 * j
+        if not valid.any():
+            break
+        hi = _HEX[arr[np.minimum(d0 + 2 * j, last)]]
+        lo = _HEX[arr[np.minimum(d0 + 2 * j + 1, last)]]
+        ok &= ~(valid & ((hi == 255) | (lo == 255)))
+        data[:, j] = np.where(valid, (hi << 4) | (lo & 15), 0)
+    return ok, t, can_id, data, (d_len // 2).astype(np.int16)
+
+
+def _parse_block(buf: bytes):
     arr = np.frombuffer(buf, dtype=np.uint8)
+    nl = np.flatnonzero(arr == 10)
+    starts = np.r_[0, nl + 1]
+    ends = np.r_[nl, len(arr)]
+    if len(starts) and starts[-1] >= len(arr):
+        starts, ends = starts[:-1], ends[:-1]
+    if len(starts):
+        ends = ends - ((ends > starts) & (arr[np.maximum(ends - 1, 0)] == 13))
+        tpl = _template(arr, int(starts[0]), int(ends[0]))
+        if tpl is not None:
+            ok, t, can_id, data, dlc = _parse_fixed(arr, starts, ends, tpl)
+            if ok.all():
+                empty = np.zeros(0, dtype=np.int64)
+                return np.arange(1, len(starts) + 1), t, can_id, data, dlc, empty
+            rest = np.flatnonzero(~ok)
+            g = _parse_generic(arr)
+            # generic results for the lines the template did not cover, merged in line order
+            keep = np.isin(g[0] - 1, rest)
+            rows = np.flatnonzero(ok)
+            line_no = np.r_[rows + 1, g[0][keep]]
+            order = np.argsort(line_no, kind="stable")
+            return (
+                line_no[order],
+                np.r_[t[rows], g[1][keep]][order],
+                np.r_[can_id[rows], g[2][keep]][order],
+                np.vstack([data[rows], g[3][keep]])[order],
+                np.r_[dlc[rows], g[4][keep]][order],
+                g[5],
+            )
+    return _parse_generic(arr)
+
+
+def _parse_generic(arr: np.ndarray):
     nl = np.flatnonzero(arr == 10)
     starts = np.r_[0, nl + 1]
     ends = np.r_[nl, len(arr)]
@@ -89,15 +194,20 @@ def parse(buf: bytes):
             can_id[sel], bad[sel] = v, b
     # error frames carry the CAN_ERR_FLAG in an 8-digit ID: leave them to the line parser
     bad |= (id_len[rows] == 8) & ((can_id & 0x20000000) != 0)
-    # data: hex pairs, padded with zeros beyond the DLC
-    cols16 = np.arange(16)
-    didx = np.minimum(hashes[rows, None] + 1 + cols16, len(arr) - 1)
-    dvals = _HEX[arr[didx]]
-    dvalid = cols16 < d_len[rows, None]
-    bad |= np.any(dvalid & (dvals == 255), axis=1)
-    dv = np.where(dvalid, dvals, 0).astype(np.uint8)
-    data = (dv[:, 0::2] << 4) | dv[:, 1::2]
-    dlc = (d_len[rows] // 2).astype(np.int16)
+    # data: hex pairs, padded with zeros beyond the DLC; byte by byte to keep temporaries n-sized
+    data = np.zeros((m, 8), dtype=np.uint8)
+    d0 = hashes[rows] + 1
+    dl = d_len[rows]
+    last = len(arr) - 1
+    for j in range(8):
+        valid = dl > 2 * j
+        if not valid.any():
+            break
+        hi = _HEX[arr[np.minimum(d0 + 2 * j, last)]]
+        lo = _HEX[arr[np.minimum(d0 + 2 * j + 1, last)]]
+        bad |= valid & ((hi == 255) | (lo == 255))
+        data[:, j] = np.where(valid, (hi << 4) | (lo & 15), 0)
+    dlc = (dl // 2).astype(np.int16)
     # timestamps: rows grouped by (length, dot position), usually one group; exact integer arithmetic
     t_start = starts[rows] + 1
     t_len = close[rows] - t_start

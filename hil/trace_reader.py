@@ -149,7 +149,10 @@ def read_candump(path: str | Path, max_examples: int = 5) -> Trace:
         ids = np.r_[ids, s_id]
         dlc = np.r_[dlc, s_dlc]
         data = np.vstack([data, s_data])
-    order = np.lexsort((line_no, ids))  # by ID, then file order
+    if slow:
+        order = np.lexsort((line_no, ids))  # by ID, then file order
+    else:
+        order = np.argsort(ids, kind="stable")  # the fast path is already in file order
     ids_sorted = ids[order]
     bounds = np.flatnonzero(np.diff(ids_sorted)) + 1
     frames = {}
@@ -173,36 +176,38 @@ def _channels(buf: bytes, sample: int = 2000) -> set[str]:
     return out
 
 
-def _extract(mat: np.ndarray, start: int, length: int, little: bool) -> np.ndarray:
+def _words(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's first 8 bytes as a little-endian and a big-endian 64-bit word."""
+    m8 = np.zeros((len(mat), 8), dtype=np.uint8)
+    m8[:, : min(8, mat.shape[1])] = mat[:, :8]
+    le = m8.view("<u8").reshape(-1)
+    be = m8.view(">u8").reshape(-1).astype(np.uint64)
+    return le, be
+
+
+def _extract(words: tuple[np.ndarray, np.ndarray], start: int, length: int, little: bool) -> np.ndarray:
     """Raw unsigned values of one signal for all rows at once."""
-    width = mat.shape[1]
+    mask = np.uint64((1 << length) - 1)
     if little:
-        word = np.zeros(len(mat), dtype=np.uint64)
-        for i in range(min(width, 8)):
-            word |= mat[:, i].astype(np.uint64) << np.uint64(8 * i)
-        return (word >> np.uint64(start)) & np.uint64((1 << length) - 1)
+        return (words[0] >> np.uint64(start)) & mask
     # Motorola: DBC start bit is the MSB in sawtooth numbering
-    word = np.zeros(len(mat), dtype=np.uint64)
-    for i in range(min(width, 8)):
-        word = (word << np.uint64(8)) | mat[:, i].astype(np.uint64)
     msb = (start // 8) * 8 + (7 - start % 8)  # position from the first byte's MSB
-    shift = 64 - (msb + length)
-    return (word >> np.uint64(shift)) & np.uint64((1 << length) - 1)
+    return (words[1] >> np.uint64(64 - (msb + length))) & mask
 
 
 def decode_frames(contract: Contract, frames: Frames, frame_id: int) -> dict[str, np.ndarray]:
     """Decode all frames of one message column-wise; multiplexed signals are NaN where another page is sent."""
     msg = contract.db.get_message_by_frame_id(frame_id)
-    mat = frames.data
+    words = _words(frames.data)
     out: dict[str, np.ndarray] = {"t": frames.t}
     mux_values: dict[str, np.ndarray] = {}
     for sig in msg.signals:
         if sig.is_multiplexer:
-            mux_values[sig.name] = _extract(mat, sig.start, sig.length, sig.byte_order == "little_endian").astype(
+            mux_values[sig.name] = _extract(words, sig.start, sig.length, sig.byte_order == "little_endian").astype(
                 np.int64
             )
     for sig in msg.signals:
-        raw = _extract(mat, sig.start, sig.length, sig.byte_order == "little_endian").astype(np.int64)
+        raw = _extract(words, sig.start, sig.length, sig.byte_order == "little_endian").astype(np.int64)
         if sig.is_signed:
             raw = np.where(raw >= (1 << (sig.length - 1)), raw - (1 << sig.length), raw)
         val = raw * float(sig.scale) + float(sig.offset)
