@@ -232,3 +232,13 @@ def test_candump_screen_format_sample():
     tr = read_candump(DATA / "candump_screen.txt")
     assert tr.n_frames == 3 and bytes(tr.frames[0x110].data[0]) == bytes.fromhex("3A01A00F2800C012")
     assert tr.frames[0x12345678].dlc[0] == 2
+
+
+@pytest.mark.parametrize("name", ["sample.asc", "sample.blf", "sample.trc"])
+def test_stored_python_can_samples(name):
+    from hil.analyze import analyze
+
+    res = analyze(str(DATA / name))
+    assert res["messages"]["TCU_ClutchCmd"]["count"] == 10
+    assert res["e2e"]["TCU_ClutchCmd"]["OK"] == 10
+    assert res["unknown_ids"] == {"1ABCDEF": 1}
