@@ -1,8 +1,9 @@
 """Real-time quality: the plant's fixed-step loop against a bare sleep loop, measured the same way.
 
 Both loops wait for absolute deadlines t0 + k*dt (time.sleep, optional spin) and record how late each
-step starts. The plant loop runs the real node (plant model + codec + E2E) on an in-process bus with
-a TCU peer fed in the same process, so the work per step is the real one; the bare loop does nothing.
+step starts. The plant loop runs the real plant node (model + codec + E2E + health) on an in-process
+bus, as `hil plant` does; with `with_tcu` a TCU node shares the process and the step. The bare loop
+does nothing.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def _summary(log: LatenessLog, period_us: float) -> dict:
     }
 
 
-def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0) -> dict:
+def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0, with_tcu: bool = False) -> dict:
     from plant.model import Plant
     from tcu_stub.tcu import Tcu
 
@@ -60,7 +61,8 @@ def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0) -> dict:
             def tick(k: int) -> None:
                 hub.advance(k * dt_us * 1000)
                 plant.tick(k)
-                tcu.tick(k)
+                if with_tcu:
+                    tcu.tick(k)
 
         loaded = run_realtime(Both(), n, dt_us, opts, keep_samples=True)
     b, p = _summary(bare, dt_us), _summary(loaded, dt_us)
@@ -68,7 +70,7 @@ def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0) -> dict:
         "seconds": seconds,
         "dt_us": dt_us,
         "bare_sleep_loop": b,
-        "plant_and_tcu_loop": p,
+        "plant_and_tcu_loop" if with_tcu else "plant_loop": p,
         "p99_ratio": round(p["p99_us"] / b["p99_us"], 2) if b["p99_us"] > 0 else None,
         "target_p99_ratio": 1.5,
     }

@@ -206,7 +206,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "realtime":
         from .bench_realtime import run as run_rt
 
-        res = run_rt(args.seconds, spin_us=args.spin_us)
+        res = run_rt(args.seconds, spin_us=args.spin_us, with_tcu=args.with_tcu)
     else:
         from .bench import run_bench
 
@@ -283,6 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds of the up-shift run")
     b.add_argument("--seconds", type=float, default=60.0, help="realtime: wall seconds per loop")
     b.add_argument("--spin-us", type=int, default=0, help="realtime: busy-wait before each deadline")
+    b.add_argument("--with-tcu", action="store_true", help="realtime: run the TCU node in the same loop")
     b.add_argument("--frames", type=int, default=1_000_000, help="analyze: frames in the generated trace")
     b.add_argument("--out", default="out/bench")
     b.set_defaults(func=cmd_bench)
