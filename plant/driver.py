@@ -14,13 +14,14 @@ class Driver:
         scenario: Scenario,
         kp: float = 0.12,
         ki: float = 0.03,
-        preview_s: float = 1.0,
+        preview_s: float = 0.3,
+        accel_preview_s: float = 0.8,
         ff_speed: float = 0.0045,
         ff_accel: float = 0.05,
         brake_gain: float = 1.2,
     ) -> None:
         self.sc = scenario
-        self.kp, self.ki, self.preview = kp, ki, preview_s
+        self.kp, self.ki, self.preview, self.accel_preview = kp, ki, preview_s, accel_preview_s
         self.ff_speed, self.ff_accel, self.brake_gain = ff_speed, ff_accel, brake_gain
         self.integral = 0.0
 
@@ -31,10 +32,10 @@ class Driver:
         if sc.speed_kmh is None:
             return ignition, sc.accelerator(t), sc.brake(t)
         cyc = sc.speed_kmh
-        tp = t + self.preview
-        target = cyc(tp)
-        accel = cyc(tp + 0.5) - cyc(tp - 0.5)  # km/h per s around the preview point
-        if target < 0.5 and cyc(t) < 0.5 and v_kmh < 3.0:
+        target = cyc(t + self.preview)
+        ta = t + self.accel_preview
+        accel = cyc(ta + 0.5) - cyc(ta - 0.5)  # km/h per s, looked at ahead: pedals act with a lag
+        if cyc(t + self.accel_preview) < 0.5 and cyc(t) < 0.5 and v_kmh < 3.0:
             self.integral = 0.0
             return ignition, 0.0, 0.5  # hold the car at standstill
         err = target - v_kmh
