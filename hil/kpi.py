@@ -254,3 +254,23 @@ def valve_latency(dec: dict, step: float = 0.2, dp_bar: float = 0.1, window_s: f
             else {"events": 0}
         )
     return out
+
+
+def cycle_following(dec: dict, name: str, speed_t: np.ndarray, speed_v: np.ndarray, tol_kmh: float = 2.0) -> dict:
+    """How closely the vehicle speed in the trace followed a drive cycle (regulation band +-2 km/h)."""
+    v = dec.get("ESC_Vehicle")
+    if v is None or len(v["t"]) < 2:
+        return {"name": name}
+    t = v["t"] - v["t"][0]
+    sel = t <= speed_t[-1]
+    err = v["v_Vehicle"][sel] - np.interp(t[sel], speed_t, speed_v)
+    dist = float(np.trapezoid(np.maximum(v["v_Vehicle"][sel], 0.0) / 3.6, t[sel]) / 1000.0)
+    return {
+        "name": name,
+        "within_2kmh_fraction": round(float(np.mean(np.abs(err) <= tol_kmh)), 4),
+        "max_error_kmh": round(float(np.max(np.abs(err))), 3),
+        "rms_error_kmh": round(float(np.sqrt(np.mean(err * err))), 3),
+        "distance_km": round(dist, 3),
+        # the cycle's own distance over the same time span (the whole cycle for a full run)
+        "cycle_distance_km": round(float(np.trapezoid(np.interp(t[sel], speed_t, speed_v) / 3.6, t[sel]) / 1000.0), 3),
+    }

@@ -49,10 +49,12 @@ class RunEnd:
         return False
 
 
-def build_report(contract: Contract, trace_path: Path, base: dict) -> dict:
+def build_report(contract: Contract, trace_path: Path, base: dict, scenario: Scenario | None = None) -> dict:
     trace = read_candump(trace_path)
     dec = decode_trace(contract, trace)
     report = dict(base)
+    if scenario is not None and scenario.speed_kmh is not None:
+        report["cycle"] = kpi.cycle_following(dec, scenario.name, scenario.speed_kmh.t, scenario.speed_kmh.v)
     report["frames"] = trace.n_frames
     report["shifts"] = kpi.shifts(dec)
     report.update(kpi.run_summary(dec))
@@ -132,7 +134,7 @@ def run_in_virtual_time(
         "plant_nonfinite": plant.nonfinite,
         "interrupted": interrupted,
     }
-    report, dec = build_report(contract, trace_path, base)
+    report, dec = build_report(contract, trace_path, base, sc)
     if plots:
         from .plots import standard_plots
 
@@ -256,7 +258,7 @@ def run_on_bus(
         "interrupted": interrupted,
         "t_start_epoch": t_start,
     }
-    report, dec = build_report(contract, trace_path, base)
+    report, dec = build_report(contract, trace_path, base, sc)
     if plots:
         from .plots import standard_plots
 

@@ -51,3 +51,17 @@ def test_trace_is_complete_and_deterministic(tmp_path):
     assert ta == tb
     assert a["frames"] == b["frames"] == ta.count(b"\n")
     assert a["duration_s"] == pytest.approx(3.0, abs=0.002)  # times from the step counter, atol one step
+
+
+@pytest.mark.slow
+def test_nedc_first_ece_segment_follows_the_cycle(tmp_path):
+    """First 60 s of the NEDC: launch, up-shifts, down-shifts, stop; the report's cycle block."""
+    rep = run_in_virtual_time("nedc", tmp_path, plots=False, duration=60.0)
+    cyc = rep["cycle"]
+    assert cyc["name"] == "nedc"
+    assert cyc["within_2kmh_fraction"] > 0.9
+    assert cyc["max_error_kmh"] < 5.0
+    assert abs(cyc["distance_km"] - cyc["cycle_distance_km"]) < 0.05
+    gears = {s["to_gear"] for s in rep["shifts"] if s["completed"]}
+    assert {"2", "1"} <= gears  # up- and down-shifts
+    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0
