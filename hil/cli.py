@@ -165,8 +165,10 @@ def _summary(rep: dict, out: Path) -> None:
         print(f"  final gear {rep['final_gear']}")
     if "cycle" in rep and "within_2kmh_fraction" in rep["cycle"]:
         c = rep["cycle"]
-        print(f"  cycle {c['name']}: {c['within_2kmh_fraction']:.1%} of samples within +-2 km/h, "
-              f"max error {c['max_error_kmh']} km/h, {c['distance_km']} km of {c['cycle_distance_km']} km")
+        print(
+            f"  cycle {c['name']}: {c['within_2kmh_fraction']:.1%} of samples within +-2 km/h, "
+            f"max error {c['max_error_kmh']} km/h, {c['distance_km']} km of {c['cycle_distance_km']} km"
+        )
     print(
         f"wrote {out / 'trace.log'}, {out / 'report.json'}"
         + (f", {len(rep.get('plots', []))} plots" if rep.get("plots") else "")

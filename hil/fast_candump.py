@@ -64,6 +64,23 @@ def parse(buf: bytes):
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(6))
 
 
+def _hex_bytes(arr: np.ndarray, d0: np.ndarray, d_len: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Data bytes from `d_len` hex digits at `d0` per row, zero-padded to 8; byte by byte so that the
+    temporaries stay n-sized. Returns (data[n, 8], bad mask)."""
+    data = np.zeros((len(d0), 8), dtype=np.uint8)
+    bad = np.zeros(len(d0), dtype=bool)
+    last = len(arr) - 1
+    for j in range(8):
+        valid = d_len > 2 * j
+        if not valid.any():
+            break
+        hi = _HEX[arr[np.minimum(d0 + 2 * j, last)]]
+        lo = _HEX[arr[np.minimum(d0 + 2 * j + 1, last)]]
+        bad |= valid & ((hi == 255) | (lo == 255))
+        data[:, j] = np.where(valid, (hi << 4) | (lo & 15), 0)
+    return data, bad
+
+
 def _template(arr: np.ndarray, start: int, end: int):
     """Column offsets of one line `(<int>.<frac>) <chan> <ID>#...`: (close, dot, hash) or None."""
     line = bytes(arr[start:end])
@@ -84,7 +101,6 @@ def _parse_fixed(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, tpl):
     at fixed offsets from the line start, so it is gathered column by column without scanning."""
     close, dot, hash_ = tpl
     last = len(arr) - 1
-    n = len(starts)
     ok = (ends - starts > hash_) & (arr[np.minimum(starts, last)] == ord("("))
     for off, ch in ((close, ")"), (dot, "."), (hash_, "#")):
         ok &= arr[np.minimum(starts + off, last)] == ord(ch)
@@ -102,17 +118,8 @@ def _parse_fixed(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, tpl):
     if id_len == 8:
         ok &= (can_id & 0x20000000) == 0  # error frames go to the line parser
     t = ip + fp / 10.0 ** (close - dot - 1)
-    data = np.zeros((n, 8), dtype=np.uint8)
-    d0 = starts + hash_ + 1
-    for j in range(8):
-        valid = d_len > 2 * j
-        if not valid.any():
-            break
-        hi = _HEX[arr[np.minimum(d0 + 2 * j, last)]]
-        lo = _HEX[arr[np.minimum(d0 + 2 * j + 1, last)]]
-        ok &= ~(valid & ((hi == 255) | (lo == 255)))
-        data[:, j] = np.where(valid, (hi << 4) | (lo & 15), 0)
-    return ok, t, can_id, data, (d_len // 2).astype(np.int16)
+    data, bad = _hex_bytes(arr, starts + hash_ + 1, d_len)
+    return ok & ~bad, t, can_id, data, (d_len // 2).astype(np.int16)
 
 
 def _parse_block(buf: bytes):
@@ -194,19 +201,9 @@ def _parse_generic(arr: np.ndarray):
             can_id[sel], bad[sel] = v, b
     # error frames carry the CAN_ERR_FLAG in an 8-digit ID: leave them to the line parser
     bad |= (id_len[rows] == 8) & ((can_id & 0x20000000) != 0)
-    # data: hex pairs, padded with zeros beyond the DLC; byte by byte to keep temporaries n-sized
-    data = np.zeros((m, 8), dtype=np.uint8)
-    d0 = hashes[rows] + 1
     dl = d_len[rows]
-    last = len(arr) - 1
-    for j in range(8):
-        valid = dl > 2 * j
-        if not valid.any():
-            break
-        hi = _HEX[arr[np.minimum(d0 + 2 * j, last)]]
-        lo = _HEX[arr[np.minimum(d0 + 2 * j + 1, last)]]
-        bad |= valid & ((hi == 255) | (lo == 255))
-        data[:, j] = np.where(valid, (hi << 4) | (lo & 15), 0)
+    data, bad_data = _hex_bytes(arr, hashes[rows] + 1, dl)
+    bad |= bad_data
     dlc = (dl // 2).astype(np.int16)
     # timestamps: rows grouped by (length, dot position), usually one group; exact integer arithmetic
     t_start = starts[rows] + 1

@@ -65,6 +65,17 @@ def build_report(contract: Contract, trace_path: Path, base: dict, scenario: Sce
     return report, dec
 
 
+def write_report(contract: Contract, trace_path: Path, base: dict, sc: Scenario, out_dir: Path, plots: bool) -> dict:
+    """KPIs from the run's own trace (so `hil analyze` on it agrees), plots, and report.json."""
+    report, dec = build_report(contract, trace_path, base, sc)
+    if plots:
+        from .plots import standard_plots
+
+        report["plots"] = [p.name for p in standard_plots(dec, report["shifts"], out_dir)]
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
 def _progress(enabled: bool, t: float, total: float, gear) -> None:
     if enabled:
         sys.stderr.write(f"\r  t = {t:7.2f} s of {total:.0f} s   gear {int(gear)}   ")
@@ -134,13 +145,7 @@ def run_in_virtual_time(
         "plant_nonfinite": plant.nonfinite,
         "interrupted": interrupted,
     }
-    report, dec = build_report(contract, trace_path, base, sc)
-    if plots:
-        from .plots import standard_plots
-
-        report["plots"] = [p.name for p in standard_plots(dec, report["shifts"], out_dir)]
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2))
-    return report
+    return write_report(contract, trace_path, base, sc, out_dir, plots)
 
 
 def run_on_bus(
@@ -258,10 +263,4 @@ def run_on_bus(
         "interrupted": interrupted,
         "t_start_epoch": t_start,
     }
-    report, dec = build_report(contract, trace_path, base, sc)
-    if plots:
-        from .plots import standard_plots
-
-        report["plots"] = [p.name for p in standard_plots(dec, report["shifts"], out_dir)]
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2))
-    return report
+    return write_report(contract, trace_path, base, sc, out_dir, plots)
