@@ -321,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except USER_ERRORS as exc:
         hint = next((h for cls, h in HINTS.items() if isinstance(exc, cls)), None)
+        if "hint" in str(exc).lower() or "`hil vcan" in str(exc):
+            hint = None  # the message carries its own
         print(f"hil: error: {exc}" + (f" (hint: {hint})" if hint else ""), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
