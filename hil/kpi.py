@@ -18,6 +18,7 @@ from .trace_reader import Trace
 SHIFT_NONE, PRESELECT, PREFILL, TORQUE, INERTIA, FINISH, LAUNCH = range(7)
 GEAR_NAMES = {0: "N", 1: "1", 2: "2", 3: "3", 4: "4", 5: "5", 6: "6", 7: "7", 8: "R"}
 E_SLIP_WRAP = 1 << 20
+MIN_DRIVE_TORQUE_NM = 50.0  # output torque before a shift below which min_output_torque_ratio is not defined
 
 
 def _interp(t: np.ndarray, ts: np.ndarray, vs: np.ndarray) -> np.ndarray:
@@ -75,7 +76,8 @@ def shifts(dec: dict) -> list[dict]:
             entry["peak_jerk_mps3"] = round(float(np.max(np.abs(jerk[win]))) if win.any() else 0.0, 3)
             t_before = float(np.mean(truth["T_Output"][before])) if before.any() else float("nan")
             t_min = float(np.min(truth["T_Output"][win])) if win.any() else float("nan")
-            ratio = t_min / t_before if t_before and abs(t_before) > 1e-6 else float("nan")
+            # a ratio only means something under drive torque: coast shifts (|T| small) report None
+            ratio = t_min / t_before if t_before > MIN_DRIVE_TORQUE_NM else float("nan")
             entry["min_output_torque_ratio"] = round(ratio, 4) if math.isfinite(ratio) else None
         if truth2 is not None and len(truth2["t"]) > 1:
             t2 = truth2["t"]
