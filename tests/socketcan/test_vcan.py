@@ -235,7 +235,9 @@ def test_bad_frames_and_flood_are_rejected_and_counted(art, watch):
     rej = st["rejects"]
     assert rej["wrongcrc"] >= 100 and rej["wrong_dlc"] >= 1 and rej["unknown_id"] >= 1 and rej["remote_or_error"] >= 1
     assert st["steps"] == 6000  # kept its fixed step through the flood
-    assert st["last_outputs"]["T_C1_Cap"] == 0.0  # held commands / fail-safe: no clutch closed by garbage
+    # the valid TCU commands kept driving the plant (creep at idle, ~25 Nm): no garbage frame closed a clutch
+    assert st["last_outputs"]["T_C1_Cap"] < 60.0 and st["last_outputs"]["T_C2_Cap"] == 0.0
+    assert st["timeouts"] == 0
 
 
 def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art, watch):
