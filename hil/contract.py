@@ -152,10 +152,3 @@ class Contract:
 
     def received_by(self, ecus: frozenset[str]) -> list[MessageSpec]:
         return [m for m in self.messages.values() if ecus & m.receivers and not ecus.intersection(m.senders)]
-
-    def signal(self, name: str) -> tuple[MessageSpec, SignalSpec]:
-        for msg in self.messages.values():
-            for sig in msg.signals:
-                if sig.name == name:
-                    return msg, sig
-        raise KeyError(name)

@@ -124,10 +124,6 @@ class ClutchSpring:
         d = s - self.s_tp
         return self.k1 * d + self.k2 * d * d if d > 0.0 else 0.0
 
-    def clamp_slope(self, s: float) -> float:
-        d = s - self.s_tp
-        return self.k1 + 2.0 * self.k2 * d if d > 0.0 else 0.0
-
     def force(self, s: float, direction: float) -> float:
         """Plate force; direction in -1..1 (+1 engaging: friction adds, -1 releasing: friction subtracts)."""
         return (self.disc(s) + self.clamp(s)) * (1.0 + self.hyst * direction)
