@@ -18,6 +18,19 @@ def _get(dec: dict, msg: str, sig: str):
     return m["t"], m[sig]
 
 
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _window(dec: dict, msg: str, sig: str, t_lo: float, t_hi: float):
+    t, v = _get(dec, msg, sig)
+    sel = (t >= t_lo) & (t <= t_hi)
+    return t[sel], v[sel]
+
+
 def figure9(dec: dict, path: Path) -> Path:
     fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
     for sig, lab in (("AccelPedal", "accelerator [%]"), ("Throttle", "throttle [%]")):
@@ -43,13 +56,10 @@ def figure9(dec: dict, path: Path) -> Path:
         a.legend(loc="upper left", fontsize=8)
         a.grid(True, alpha=0.3)
     fig.suptitle("Up-shift run (cf. paper figure 9)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
-def figure10(dec: dict, path: Path, t_lo: float, t_hi: float, cmd: dict | None = None) -> Path:
+def figure10(dec: dict, path: Path, t_lo: float, t_hi: float) -> Path:
     """Per clutch: S_CCVx, p_Cylx, s_Cx, target and actual capacity over [t_lo, t_hi]."""
     fig, ax = plt.subplots(4, 2, figsize=(11, 10), sharex=True)
     for col, k in enumerate((1, 2)):
@@ -59,16 +69,10 @@ def figure10(dec: dict, path: Path, t_lo: float, t_hi: float, cmd: dict | None =
             ("MECH_Clutch", f"s_C{k}", "s_C [m]"),
         ]
         for r, (msg, sig, lab) in enumerate(rows):
-            t, v = _get(dec, msg, sig)
-            sel = (t >= t_lo) & (t <= t_hi)
-            ax[r, col].plot(t[sel], v[sel])
+            ax[r, col].plot(*_window(dec, msg, sig, t_lo, t_hi))
             ax[r, col].set_ylabel(lab)
-        t, v = _get(dec, "TCU_Status", f"T_C{k}_Target")
-        sel = (t >= t_lo) & (t <= t_hi)
-        ax[3, col].plot(t[sel], v[sel], "--", label="target")
-        t, v = _get(dec, "HIL_Truth", f"T_C{k}_Cap")
-        sel = (t >= t_lo) & (t <= t_hi)
-        ax[3, col].plot(t[sel], v[sel], label="actual")
+        ax[3, col].plot(*_window(dec, "TCU_Status", f"T_C{k}_Target", t_lo, t_hi), "--", label="target")
+        ax[3, col].plot(*_window(dec, "HIL_Truth", f"T_C{k}_Cap", t_lo, t_hi), label="actual")
         ax[3, col].set_ylabel("capacity [Nm]")
         ax[3, col].legend(fontsize=8)
         ax[0, col].set_title(f"clutch {k}")
@@ -76,10 +80,7 @@ def figure10(dec: dict, path: Path, t_lo: float, t_hi: float, cmd: dict | None =
         for a in ax[:, col]:
             a.grid(True, alpha=0.3)
     fig.suptitle("Shift detail (cf. paper figure 10)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def signals(dec: dict, names: list[str], path: Path) -> Path:
@@ -91,10 +92,7 @@ def signals(dec: dict, names: list[str], path: Path) -> Path:
                 break
         a.set_ylabel(name)
         a.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def standard_plots(dec: dict, shifts: list[dict], out_dir: Path) -> list[Path]:
@@ -122,7 +120,4 @@ def bus_load(load: dict, path: Path) -> Path:
     ax.set_xlabel("time from first frame [s]")
     ax.set_ylabel(f"bus load at {load['bitrate'] // 1000} kbit/s [%]")
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

@@ -76,10 +76,9 @@ def write_report(contract: Contract, trace_path: Path, base: dict, sc: Scenario,
     return report
 
 
-def _progress(enabled: bool, t: float, total: float, gear) -> None:
-    if enabled:
-        sys.stderr.write(f"\r  t = {t:7.2f} s of {total:.0f} s   gear {int(gear)}   ")
-        sys.stderr.flush()
+def _progress(t: float, total: float, gear) -> None:
+    sys.stderr.write(f"\r  t = {t:7.2f} s of {total:.0f} s   gear {int(gear)}   ")
+    sys.stderr.flush()
 
 
 def run_in_virtual_time(
@@ -114,7 +113,7 @@ def run_in_virtual_time(
         def on_step(k: int) -> bool:
             gear = pn.inputs.get("GearCurrent", 0.0)
             if tty and k % 500 == 0:
-                _progress(True, k * dt_us / 1e6, sc.duration_s, gear)
+                _progress(k * dt_us / 1e6, sc.duration_s, gear)
             return end.done(k + 1, gear)
 
         wall0 = time.perf_counter()
@@ -157,7 +156,6 @@ def run_on_bus(
     params: str = "detailed",
     dbc: str | None = None,
     plots: bool = True,
-    progress: bool = False,
     duration: float | None = None,
 ) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
