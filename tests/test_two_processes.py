@@ -10,6 +10,9 @@ import sys
 import pytest
 
 GROUP = "239.74.163.2"
+# Half real time: three busy processes (plant, TCU, recorder) share two cores here, and python-can's
+# udp_multicast pays msgpack per frame and receiver; the behaviour checked is the same at any speed.
+SPEED = 0.5
 
 needs_netns = pytest.mark.skipif(
     os.geteuid() != 0 or shutil.which("unshare") is None, reason="needs root and unshare for a private netns"
@@ -25,7 +28,8 @@ def in_netns(cmd: str, timeout: float = 180) -> subprocess.CompletedProcess:
 def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     out = tmp_path / "udp"
     r = in_netns(
-        f"{sys.executable} -m hil.cli run upshift --bus udp_multicast:{GROUP} --duration 8 --out {out} --no-plots"
+        f"{sys.executable} -m hil.cli run upshift --bus udp_multicast:{GROUP} --speed {SPEED} --duration 8 "
+        f"--out {out} --no-plots"
     )
     assert r.returncode == 0, r.stderr
     rep = json.loads((out / "report.json").read_text())
@@ -44,10 +48,10 @@ def test_killed_tcu_drives_clutches_open(tmp_path):
     stats = tmp_path / "plant.json"
     py = sys.executable
     cmd = (
-        f"{py} -m hil.cli tcu -i udp_multicast -c {GROUP} & TCU=$!; "
-        f"{py} -m hil.cli plant -i udp_multicast -c {GROUP} --scenario upshift --duration 9 "
+        f"{py} -m hil.cli tcu -i udp_multicast -c {GROUP} --speed {SPEED} & TCU=$!; "
+        f"{py} -m hil.cli plant -i udp_multicast -c {GROUP} --speed {SPEED} --scenario upshift --duration 9 "
         f"--stats-json {stats} & PLANT=$!; "
-        f"sleep 6.5; kill -9 $TCU; wait $PLANT"
+        f"sleep {6.5 / SPEED}; kill -9 $TCU; wait $PLANT"
     )
     r = in_netns(cmd)
     assert r.returncode == 0, r.stderr
