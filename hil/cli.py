@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -36,6 +37,12 @@ def _rt_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mlockall", action="store_true", help="lock memory (needs root or RLIMIT_MEMLOCK)")
     p.add_argument("--timer-slack-ns", type=int, default=0, help="PR_SET_TIMERSLACK, e.g. 1")
     p.add_argument("--spin-us", type=int, default=0, help="busy-wait this long before each deadline")
+    p.add_argument(
+        "--max-lag-ms",
+        type=float,
+        default=0.0,
+        help="re-anchor the schedule after a stall of more than this many wall ms (default 0: always catch up)",
+    )
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     p.add_argument("--stats-json", default=None, help="write node statistics here on exit")
     can.cli.add_bus_arguments(p)
@@ -62,6 +69,7 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
         fifo_priority=args.fifo,
         mlockall=args.mlockall,
         timer_slack_ns=args.timer_slack_ns,
+        max_lag_ms=args.max_lag_ms,
     )
     for note in apply_realtime_options(opts):
         print(f"hil {role}: note: {note}", file=sys.stderr)
@@ -98,6 +106,9 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
                             "timeout_events": st.timeout_events[:50],
                             "overruns": st.overruns,
                             "worst_lateness_us": st.worst_lateness_us,
+                            "late_events": st.late_events,
+                            "stalls": st.stalls,
+                            "stalled_wall_s": round(st.stalled_wall_s, 3),
                             "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS),
                             "rejects": node.rejects,
                             "send_errors": st.send_errors,
@@ -144,6 +155,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             args.dbc,
             not args.no_plots,
             duration=args.duration,
+            rt_args=shlex.split(args.rt_args),
         )
     _summary(rep, out)
     return {None: 0, "KeyboardInterrupt": 130}.get(rep.get("interrupted"), 143)
@@ -244,6 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out", help="output directory (default ./out)")
     r.add_argument("--params", default="detailed", help="plant parameter file: detailed, ideal or a path")
     r.add_argument("--speed", type=float, default=1.0, help="real bus only: simulated seconds per wall second")
+    r.add_argument(
+        "--rt-args",
+        default="",
+        help="real bus only: extra options for both processes, e.g. '--fifo 10 --max-lag-ms 50'",
+    )
     r.add_argument("--dbc", default=None)
     r.add_argument("--duration", type=float, default=None, help="cut the scenario to this many simulated seconds")
     r.add_argument("--no-plots", action="store_true")

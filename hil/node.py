@@ -35,9 +35,12 @@ class NodeStats:
     timeouts: int = 0  # fresh -> timed out transitions
     overruns: int = 0
     worst_lateness_us: float = 0.0
+    stalls: int = 0  # schedule re-anchored after a stall longer than --max-lag-ms
+    stalled_wall_s: float = 0.0
     clamped: int = 0  # transmitted values clipped to their signal range
     send_errors: int = 0
     timeout_events: list[tuple[float, str]] = field(default_factory=list)
+    late_events: list[tuple[float, float, float]] = field(default_factory=list)  # (monotonic s, sim s, late ms)
 
 
 _HEALTH = "HIL_Health"

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from .node import Node
 from .virtual_bus import VirtualCanHub
 
+_MAX_LATE_EVENTS = 200  # steps more than two periods late, kept for diagnosis
+
 
 class Terminated(Exception):
     """Raised in the main thread by SIGTERM so that `finally` blocks flush traces."""
@@ -52,6 +54,9 @@ class RealtimeOptions:
     mlockall: bool = False
     timer_slack_ns: int = 0  # >0: PR_SET_TIMERSLACK
     keep_gc: bool = False  # leave Python's cyclic GC running during the loop
+    # >0: a step that starts more than this many wall ms late re-anchors the schedule instead of being
+    # caught up at full speed (simulated time pauses for the stall; counted as a stall)
+    max_lag_ms: float = 0.0
 
 
 def apply_realtime_options(opts: RealtimeOptions) -> list[str]:
@@ -84,6 +89,7 @@ class LatenessLog:
 
     samples: list[float]
     overruns: int = 0
+    stalls: int = 0
 
 
 def run_realtime(
@@ -97,11 +103,16 @@ def run_realtime(
     """Run one node against absolute wall-clock deadlines t0 + k * dt / speed.
 
     A step that starts more than one period late is an overrun; late steps are
-    run at once (never skipped) so simulated time stays tied to the schedule.
+    run at once (never skipped) so simulated time stays tied to the schedule. With
+    opts.max_lag_ms, a longer stall (a descheduled process, a paused VM) shifts the
+    schedule instead: racing through the missed steps would send a burst of frames
+    with stale simulated times, and two processes that stalled together would
+    catch up at different rates and time each other out.
     """
     opts = opts or RealtimeOptions()
     period_ns = round(dt_us * 1000 / opts.speed)
     spin_ns = opts.spin_us * 1000
+    max_lag_ns = round(opts.max_lag_ms * 1e6)
     log = LatenessLog(samples=[])
     clock = time.perf_counter_ns
     # The cyclic garbage collector can pause for tens of ms (much more under emulation); the step's
@@ -122,9 +133,16 @@ def run_realtime(
             while clock() < deadline:
                 pass
             late_us = (clock() - deadline) / 1000
+            if max_lag_ns and late_us * 1000 > max_lag_ns:
+                t0 += round(late_us * 1000)
+                log.stalls += 1
+                node.stats.stalls += 1
+                node.stats.stalled_wall_s += late_us / 1e6
             if late_us * 1000 > period_ns:
                 log.overruns += 1
                 node.stats.overruns += 1
+                if late_us * 1000 > 2 * period_ns and len(node.stats.late_events) < _MAX_LATE_EVENTS:
+                    node.stats.late_events.append((time.monotonic(), k * dt_us / 1e6, late_us / 1000))
             if late_us > node.stats.worst_lateness_us:
                 node.stats.worst_lateness_us = late_us
             if keep_samples:

@@ -157,6 +157,7 @@ def run_on_bus(
     dbc: str | None = None,
     plots: bool = True,
     duration: float | None = None,
+    rt_args: list[str] | None = None,
 ) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
     from .buses import open_bus
@@ -166,7 +167,7 @@ def run_on_bus(
     out_dir.mkdir(parents=True, exist_ok=True)
     trace_path = out_dir / "trace.log"
     writer = CandumpWriter(trace_path, channel=channel)
-    common = ["--interface", interface, "--channel", channel, "--speed", str(speed)]
+    common = ["--interface", interface, "--channel", channel, "--speed", str(speed), *(rt_args or [])]
     if dbc:
         common += ["--dbc", dbc]
     exe = [sys.executable, "-m", "hil.cli"]
@@ -251,6 +252,7 @@ def run_on_bus(
         "e2e_errors": stats.get("e2e_errors", 0) + tstats.get("e2e_errors", 0),
         "timeouts": stats.get("timeouts", 0) + tstats.get("timeouts", 0),
         "overruns": stats.get("overruns", 0) + tstats.get("overruns", 0),
+        "stalls": stats.get("stalls", 0) + tstats.get("stalls", 0),
         "plant_stats": stats,
         "tcu_stats": tstats,
         "exit_codes": {

@@ -79,5 +79,8 @@ def vcan_exec(cmd: list[str], rwdir: str = ".") -> int:
         f"{GUEST_SETUP} && cd {shlex.quote(os.getcwd())} && export PATH={shlex.quote(env['PATH'])} && "
         + shlex.join(cmd)
     )
-    argv = [vng, "--run", kernel, "--disable-kvm", "--force-9p", "--rwdir", rw, "--memory", "2G", "--exec", inner]
+    # TCG has no kvm-clock; the default HPET costs an emulated MMIO access per clock read (~8 us in the
+    # guest, several per step), the TSC about a third of that
+    argv = [vng, "--run", kernel, "--disable-kvm", "--force-9p", "--rwdir", rw, "--memory", "2G"]
+    argv += ["--append", "clocksource=tsc tsc=reliable", "--exec", inner]
     return subprocess.call(argv, env=env)

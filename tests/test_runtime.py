@@ -1,11 +1,13 @@
 """Runtime: virtual bus, nodes, timeouts and fail-safe, rejections, deterministic traces."""
 
+import time
+
 import can
 
 from hil.codec import Reject
 from hil.contract import PLANT_ECUS, TCU_ECUS
 from hil.node import Node
-from hil.runners import run_virtual
+from hil.runners import RealtimeOptions, run_realtime, run_virtual
 from hil.trace import CandumpWriter
 from hil.virtual_bus import VirtualBus, VirtualCanHub
 
@@ -153,3 +155,30 @@ def test_run_virtual_stops_on_request(contract):
         node = Node("tcu", contract, TCU_ECUS, EchoTcu(), b)
         done = run_virtual([node], hub, 1000, on_step=lambda k: k == 9)
     assert done == 10 and node.stats.steps == 10
+
+
+class _Sleeper:
+    """A node whose step 10 stalls for 60 periods (a descheduled process, a paused VM)."""
+
+    def __init__(self, period_s: float) -> None:
+        from hil.node import NodeStats
+
+        self.stats = NodeStats()
+        self.period_s = period_s
+
+    def tick(self, k: int) -> None:
+        if k == 10:
+            time.sleep(60 * self.period_s)
+
+
+def test_realtime_catches_up_after_a_stall_by_default():
+    log = run_realtime(_Sleeper(0.005), 100, 5000)
+    # the 59 steps missed during the stall run back to back, each more than a period late
+    assert log.overruns >= 55 and log.stalls == 0
+
+
+def test_realtime_re_anchors_after_a_stall_with_max_lag():
+    node = _Sleeper(0.005)
+    log = run_realtime(node, 100, 5000, RealtimeOptions(max_lag_ms=50))
+    assert log.stalls == 1 and node.stats.stalls == 1 and node.stats.stalled_wall_s >= 0.25
+    assert log.overruns < 20  # no burst of catch-up steps

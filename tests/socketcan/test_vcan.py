@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -30,8 +31,12 @@ pytestmark = [
 SPEED = float(os.environ.get("HIL_SPEED", "1.0"))
 ART = Path(os.environ.get("HIL_ARTIFACTS", "socketcan-artifacts"))
 HIL = [sys.executable, "-m", "hil.cli"]
-# extra real-time options for the processes, e.g. "--fifo 10 --mlockall" in the VM (root there)
-BUS = ["-i", "socketcan", "-c", "vcan0", "--speed", str(SPEED), *os.environ.get("HIL_RT_ARGS", "").split()]
+# real-time options for the processes: extra ones from HIL_RT_ARGS (e.g. "--fifo 10 --mlockall" in the VM,
+# root there), and a stall guard of 5 ms simulated (half the RX timeout): a longer stall of the whole
+# machine (the emulated VM pauses for up to ~1 s) pauses simulated time in both processes alike instead
+# of a race to catch up in which the faster one times the slower one out
+RT = ["--speed", str(SPEED), "--max-lag-ms", str(5.0 / SPEED), *os.environ.get("HIL_RT_ARGS", "").split()]
+BUS = ["-i", "socketcan", "-c", "vcan0", *RT]
 
 
 @pytest.fixture(scope="module")
@@ -164,20 +169,20 @@ def test_killed_tcu_opens_clutches_and_restart_recovers(art, watch):
     log = art / "kill_tcu.log"
     dump = start(["candump", "-L", "vcan0"], log)
     tcu = start(HIL + ["tcu", *BUS])
-    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "14", "--stats-json", str(stats)])
+    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "12", "--stats-json", str(stats)])
     watch.until_sim(4.3)  # mid 1->2 shift
     tcu.send_signal(signal.SIGKILL)
     tcu.wait()
-    watch.until_sim(7.0)
+    watch.until_sim(5.0)  # timed out and drained
     tcu2 = start(HIL + ["tcu", *BUS])
     try:
-        plant.wait(timeout=wall(14) + 60)
+        plant.wait(timeout=wall(12) + 60)
     finally:
         stop(tcu2)
         stop(dump)
     assert plant.returncode == 0
     st = json.loads(stats.read_text())
-    assert st["steps"] == 14000  # the plant kept running through the loss of its controller
+    assert st["steps"] == 12000  # the plant kept running through the loss of its controller
     events = [name for _, name in st["timeout_events"]]
     assert "TCU_ClutchCmd" in events
     dec = decode_lines(log)
@@ -190,7 +195,7 @@ def test_killed_tcu_opens_clutches_and_restart_recovers(art, watch):
     flags = health["FaultFlags"]
     assert (flags[~(flags != flags)] > 0).any()  # the fault is reported in the health frame
     # recovery without restarting the plant: clutch capacity again and the car driven on
-    late = sim_t > 12.0
+    late = sim_t > 10.5
     assert (truth["T_C1_Cap"][late] + truth["T_C2_Cap"][late] > 50).any()
 
 
@@ -242,8 +247,24 @@ def test_bad_frames_and_flood_are_rejected_and_counted(art, watch):
 
 def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art, watch):
     out = art / "sigterm_run"
+    # `cantools monitor` (a curses UI: run on a pty by `script`, quit with its 'q' key) watches the traffic
+    mon_log = art / "cantools_monitor.txt"
+    mon = subprocess.Popen(
+        [
+            "script",
+            "-qec",
+            "stty rows 400 cols 200; exec cantools monitor -i socketcan -c vcan0 dbc/dct.dbc",
+            "/dev/null",
+        ],
+        stdin=subprocess.PIPE,
+        stdout=open(mon_log, "w"),
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "TERM": "xterm"},
+    )
     p = subprocess.Popen(
-        HIL + ["run", "upshift", "--bus", "socketcan:vcan0", "--speed", str(SPEED), "--out", str(out), "--no-plots"],
+        HIL
+        + ["run", "upshift", "--bus", "socketcan:vcan0", "--speed", str(SPEED), "--rt-args", " ".join(RT[2:])]
+        + ["--out", str(out), "--no-plots"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -251,6 +272,14 @@ def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art, watch):
     watch.until_sim(2.0)
     p.send_signal(signal.SIGTERM)
     p.wait(timeout=120)
+    mon.stdin.write(b"q")
+    mon.stdin.close()
+    assert mon.wait(timeout=120) == 0
+    screen = mon_log.read_text(errors="replace")
+    received, discarded, errors = map(int, re.findall(r"Received: (\d+), Discarded: (\d+), Errors: (\d+)", screen)[-1])
+    assert received > 500 and discarded == 0 and errors == 0
+    for name in ("TCU_ClutchCmd", "MECH_Clutch", "HIL_Health"):
+        assert name in screen
     text = (out / "trace.log").read_text()
     assert text.endswith("\n") and text.count("\n") > 100
     rep = json.loads((out / "report.json").read_text())
