@@ -35,6 +35,23 @@ def _read_any(path: Path):
     return read_candump(path)
 
 
+def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
+    """Read a trace with its times as simulated time: (trace, bus pauses).
+
+    A trace recorded at `speed` != 1 is rescaled from its first frame; bus-wide silences longer than the
+    shortest RX timeout are closed (see kpi.remove_bus_pauses) so that a paused emulator does not read
+    as timeouts.
+    """
+    trace = _read_any(path)
+    if speed != 1.0:
+        t0 = min((float(np.nanmin(f.t)) for f in trace.frames.values() if len(f.t)), default=0.0)
+        for f in trace.frames.values():
+            f.t = (f.t - t0) * speed
+    timeouts = [m.timeout_ms for m in contract.messages.values() if m.timeout_ms]
+    pauses = kpi.remove_bus_pauses(trace, min(timeouts) / 1000.0) if timeouts else {"count": 0, "total_s": 0.0}
+    return trace, pauses
+
+
 def analyze(
     trace_path: str,
     dbc: str | None = None,
@@ -48,11 +65,7 @@ def analyze(
     times are read as simulated time, starting at the first frame."""
     contract = Contract.load(dbc)
     path = Path(trace_path)
-    trace = _read_any(path)
-    if speed != 1.0:
-        t0 = min((float(np.nanmin(f.t)) for f in trace.frames.values() if len(f.t)), default=0.0)
-        for f in trace.frames.values():
-            f.t = (f.t - t0) * speed
+    trace, pauses = read_in_sim_time(path, contract, speed)
     dec = decode_trace(contract, trace)
     unknown = {f"{fid:X}": len(fr.t) for fid, fr in trace.frames.items() if fid not in contract.by_id}
     e2e = kpi.e2e_stats(contract, trace)
@@ -69,6 +82,7 @@ def analyze(
         "e2e": e2e,
         "e2e_errors": sum(v["WRONGCRC"] + v["WRONGSEQUENCE"] + v["REPEATED"] for v in e2e.values()),
         "bus_load": kpi.bus_load(contract, trace, bitrate),
+        "bus_pauses": pauses,
         "health": kpi.health(dec),
         "shifts": kpi.shifts(dec),
         "valve_to_pressure_latency": kpi.valve_latency(dec),
@@ -104,6 +118,9 @@ def print_summary(res: dict) -> None:
     bl = res["bus_load"]
     print(f"  bus load at {bl['bitrate']} bit/s: mean {bl['mean']:.1%}, peak {bl['peak']:.1%}")
     print(f"  E2E errors: {res['e2e_errors']}, gaps over timeout: {res['timeouts']}")
+    if res["bus_pauses"]["count"]:
+        bp = res["bus_pauses"]
+        print(f"  bus-wide pauses (every sender silent, closed up): {bp['count']}, {bp['total_s']:.3f} s in all")
     for name, m in res["messages"].items():
         if m.get("count"):
             j = m.get("jitter_ms", {})

@@ -1,43 +1,54 @@
 """Real-time quality: the plant's fixed-step loop against a bare sleep loop, measured the same way.
 
-Both loops wait for absolute deadlines t0 + k*dt (time.sleep, optional spin) and record how late each
-step starts. The plant loop runs the real plant node (model + codec + E2E + health) on an in-process
-bus, as `hil plant` does; with `with_tcu` a TCU node shares the process and the step. The bare loop
-does nothing.
+Both wait for absolute deadlines t0 + k*dt (time.sleep, optional spin) in one `run_realtime` schedule
+and record how late each step starts. The steps alternate in blocks (`block` steps of the plant, then
+`block` bare steps, ...), so both loops see the same machine: a noisy neighbour or a frequency change
+during the run falls on both, not on whichever happened to run second. The plant steps run the real
+plant node (model + codec + E2E + health) on an in-process bus, as `hil plant` does; with `with_tcu` a
+TCU node shares the step. The plant's simulated time advances only in its own blocks.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .runners import LatenessLog, RealtimeOptions, run_realtime
+from .runners import RealtimeOptions, run_realtime
 
 
-class _Idle:
-    stats = None
-
-    def __init__(self) -> None:
-        from .node import NodeStats
-
-        self.stats = NodeStats()
-
-    def tick(self, k: int) -> None:
-        pass
-
-
-def _summary(log: LatenessLog, period_us: float) -> dict:
-    s = np.asarray(log.samples)
+def _summary(samples: list[float], period_us: float) -> dict:
+    s = np.asarray(samples)
     return {
         "steps": int(len(s)),
         "p50_us": round(float(np.percentile(s, 50)), 1),
         "p99_us": round(float(np.percentile(s, 99)), 1),
         "max_us": round(float(s.max()), 1),
-        "overruns": int(log.overruns),
+        "overruns": int(np.sum(s > period_us)),
         "late_over_half_period": int(np.sum(s > period_us / 2)),
     }
 
 
-def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0, with_tcu: bool = False) -> dict:
+class _Alternating:
+    """One schedule, two loops: blocks of plant steps and blocks of bare (empty) steps."""
+
+    def __init__(self, plant_tick, block: int) -> None:
+        from .node import NodeStats
+
+        self.stats = NodeStats()
+        self.plant_tick = plant_tick
+        self.block = block
+        self.k_plant = 0
+        self.kinds: list[bool] = []  # per step: True = a plant step
+
+    def tick(self, k: int) -> None:
+        is_plant = (k // self.block) % 2 == 0
+        self.kinds.append(is_plant)
+        if is_plant:
+            self.plant_tick(self.k_plant)
+            self.k_plant += 1
+
+
+def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0, with_tcu: bool = False, block: int = 500) -> dict:
+    """`seconds` of wall time per loop (so twice that in all)."""
     from plant.model import Plant
     from tcu_stub.tcu import Tcu
 
@@ -45,32 +56,35 @@ def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0, with_tcu: bo
     from .node import Node
     from .virtual_bus import VirtualBus, VirtualCanHub
 
-    n = int(seconds * 1e6 / dt_us)
+    n = 2 * int(seconds * 1e6 / dt_us)
     opts = RealtimeOptions(speed=1.0, spin_us=spin_us)
-    bare = run_realtime(_Idle(), n, dt_us, opts, keep_samples=True)
     contract = Contract.load()
     hub = VirtualCanHub(bitrate=contract.bitrate)
     with VirtualBus(hub) as pb, VirtualBus(hub) as tb:
         plant = Node("plant", contract, PLANT_ECUS, Plant("detailed", "upshift"), pb, dt_us, scenario_id=1)
         tcu = Node("tcu", contract, TCU_ECUS, Tcu(h=dt_us / 1e6), tb, dt_us)
 
-        class Both:
-            stats = plant.stats
+        def plant_tick(k: int) -> None:
+            hub.advance(k * dt_us * 1000)
+            plant.tick(k)
+            if with_tcu:
+                tcu.tick(k)
 
-            @staticmethod
-            def tick(k: int) -> None:
-                hub.advance(k * dt_us * 1000)
-                plant.tick(k)
-                if with_tcu:
-                    tcu.tick(k)
-
-        loaded = run_realtime(Both(), n, dt_us, opts, keep_samples=True)
-    b, p = _summary(bare, dt_us), _summary(loaded, dt_us)
+        both = _Alternating(plant_tick, block)
+        log = run_realtime(both, n, dt_us, opts, keep_samples=True)
+    # a step's lateness is caused by what ran before it: the first step of a block goes with the previous block
+    late = np.asarray(log.samples)
+    kinds = np.asarray(both.kinds)
+    prev = np.roll(kinds, 1)
+    prev[0] = kinds[0]
+    b, p = _summary(late[~prev], dt_us), _summary(late[prev], dt_us)
     return {
-        "seconds": seconds,
+        "seconds_per_loop": seconds,
         "dt_us": dt_us,
+        "block_steps": block,
         "bare_sleep_loop": b,
         "plant_and_tcu_loop" if with_tcu else "plant_loop": p,
+        "plant_sim_s": both.k_plant * dt_us / 1e6,
         "p99_ratio": round(p["p99_us"] / b["p99_us"], 2) if b["p99_us"] > 0 else None,
         "target_p99_ratio": 1.5,
     }

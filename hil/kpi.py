@@ -149,6 +149,31 @@ def e2e_stats(contract: Contract, trace: Trace) -> dict:
     return out
 
 
+def remove_bus_pauses(trace: Trace, min_pause_s: float) -> dict:
+    """Close every bus-wide silence longer than `min_pause_s` (shifts later frames back), in place.
+
+    A gap in one sender's frames while others go on is a timeout; silence of every sender at once is a
+    pause of the whole emulator (a stalled machine or VM, which the real-time runner's stall guard turns
+    into paused simulated time) or of the recorder, and is reported as such instead of as timeouts.
+    """
+    ts = [f.t for f in trace.frames.values() if len(f.t)]
+    if not ts:
+        return {"count": 0, "total_s": 0.0}
+    t = np.sort(np.concatenate(ts))
+    t = t[np.isfinite(t)]
+    d = np.diff(t)
+    idx = np.nonzero(d > min_pause_s)[0]
+    if not len(idx):
+        return {"count": 0, "total_s": 0.0}
+    starts = t[idx]  # last frame before each pause
+    cut = d[idx] - np.median(d)  # leave a typical inter-frame spacing in place of the silence
+    shift = np.concatenate([[0.0], np.cumsum(cut)])
+    for f in trace.frames.values():
+        if len(f.t):
+            f.t = f.t - shift[np.searchsorted(starts, f.t, side="left")]
+    return {"count": int(len(idx)), "total_s": round(float(cut.sum()), 4)}
+
+
 def timing_stats(contract: Contract, trace: Trace) -> dict:
     """Per message: count, mean period, period jitter against the DBC cycle time, gaps over the timeout, DLC errors."""
     out = {}

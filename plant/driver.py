@@ -7,7 +7,10 @@ from .scenario import Scenario
 
 class Driver:
     """Speed-following driver: looks `preview_s` ahead on the cycle, feeds forward the road load and the
-    cycle's acceleration, and closes a PI loop on the speed error; brakes when the demand goes negative."""
+    cycle's acceleration, and closes a PI loop on the speed error; brakes when the demand goes negative.
+
+    The deceleration feed-forward is smaller than the acceleration one: the brake (6 kNm, ~1.3 g) is far
+    stronger per pedal fraction than the engine, and drag and engine braking already slow the car."""
 
     def __init__(
         self,
@@ -18,11 +21,12 @@ class Driver:
         accel_preview_s: float = 0.8,
         ff_speed: float = 0.0045,
         ff_accel: float = 0.05,
+        ff_decel: float = 0.012,
         brake_gain: float = 1.2,
     ) -> None:
         self.sc = scenario
         self.kp, self.ki, self.preview, self.accel_preview = kp, ki, preview_s, accel_preview_s
-        self.ff_speed, self.ff_accel, self.brake_gain = ff_speed, ff_accel, brake_gain
+        self.ff_speed, self.ff_accel, self.ff_decel, self.brake_gain = ff_speed, ff_accel, ff_decel, brake_gain
         self.integral = 0.0
 
     def pedals(self, t: float, h: float, v_kmh: float) -> tuple[bool, float, float]:
@@ -39,7 +43,8 @@ class Driver:
             self.integral = 0.0
             return ignition, 0.0, 0.5  # hold the car at standstill
         err = target - v_kmh
-        u = self.ff_speed * target + self.ff_accel * accel + self.kp * err + self.integral
+        ff = (self.ff_accel if accel > 0.0 else self.ff_decel) * accel
+        u = self.ff_speed * target + ff + self.kp * err + self.integral
         if 0.0 < u < 1.0:  # integrate only while the pedal is not saturated
             self.integral = min(max(self.integral + self.ki * err * h, -0.3), 0.4)
         if u >= 0.0:

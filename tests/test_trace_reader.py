@@ -242,3 +242,21 @@ def test_stored_python_can_samples(name):
     assert res["messages"]["TCU_ClutchCmd"]["count"] == 10
     assert res["e2e"]["TCU_ClutchCmd"]["OK"] == 10
     assert res["unknown_ids"] == {"1ABCDEF": 1}
+
+
+def test_bus_wide_pause_is_closed_but_one_senders_gap_is_kept():
+    from hil.kpi import remove_bus_pauses
+    from hil.trace_reader import Frames, Trace
+
+    def frames(t):
+        t = np.asarray(t, dtype=float)
+        return Frames(t, np.zeros((len(t), 8), np.uint8), np.full(len(t), 8, np.int16))
+
+    a = np.arange(0.0, 1.0, 0.002)
+    a = np.concatenate([a[a < 0.4], a[a >= 0.4] + 0.5])  # everyone silent for 0.5 s after 0.4 s
+    b = a[(a < 0.2) | (a > 0.25)]  # and one sender alone silent for 50 ms before that
+    tr = Trace({0x100: frames(a), 0x110: frames(b)}, 0)
+    pauses = remove_bus_pauses(tr, 0.010)
+    assert pauses["count"] == 1 and abs(pauses["total_s"] - 0.5) < 0.003
+    assert np.diff(tr.frames[0x100].t).max() < 0.005  # the pause is gone
+    assert abs(np.diff(tr.frames[0x110].t).max() - 0.052) < 0.003  # the one sender's gap is not

@@ -10,9 +10,9 @@ import sys
 import pytest
 
 GROUP = "239.74.163.2"
-# Half real time: three busy processes (plant, TCU, recorder) share two cores here, and python-can's
-# udp_multicast pays msgpack per frame and receiver; the behaviour checked is the same at any speed.
-SPEED = 0.5
+# Full speed: the real-time runner at speed 1, with the same stall guard as the SocketCAN suite (5 ms)
+SPEED = 1.0
+RT = "--max-lag-ms 5"
 
 needs_netns = pytest.mark.skipif(
     os.geteuid() != 0 or shutil.which("unshare") is None, reason="needs root and unshare for a private netns"
@@ -29,7 +29,7 @@ def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     out = tmp_path / "udp"
     r = in_netns(
         f"{sys.executable} -m hil.cli run upshift --bus udp_multicast:{GROUP} --speed {SPEED} --duration 8 "
-        f"--out {out} --no-plots"
+        f"--rt-args '{RT}' --out {out} --no-plots"
     )
     assert r.returncode == 0, r.stderr
     rep = json.loads((out / "report.json").read_text())
@@ -37,6 +37,7 @@ def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     done = [(s["from_gear"], s["to_gear"]) for s in rep["shifts"] if s["completed"]]
     assert ("1", "2") in done, rep["shifts"]  # the same first shift as in virtual time
     assert rep["e2e_errors"] == 0
+    assert rep["plant_stats"]["timeouts"] == 0  # (the TCU times out once the plant has ended: not counted)
     assert rep["frames"] > 5000
     # timing counters are reported (a loaded machine may show late steps; they are counted, not hidden)
     assert rep["plant_stats"]["steps"] >= 7900 and "worst_lateness_us" in rep["plant_stats"]
@@ -48,8 +49,8 @@ def test_killed_tcu_drives_clutches_open(tmp_path):
     stats = tmp_path / "plant.json"
     py = sys.executable
     cmd = (
-        f"{py} -m hil.cli tcu -i udp_multicast -c {GROUP} --speed {SPEED} & TCU=$!; "
-        f"{py} -m hil.cli plant -i udp_multicast -c {GROUP} --speed {SPEED} --scenario upshift --duration 9 "
+        f"{py} -m hil.cli tcu -i udp_multicast -c {GROUP} --speed {SPEED} {RT} & TCU=$!; "
+        f"{py} -m hil.cli plant -i udp_multicast -c {GROUP} --speed {SPEED} {RT} --scenario upshift --duration 9 "
         f"--stats-json {stats} & PLANT=$!; "
         f"sleep {6.5 / SPEED}; kill -9 $TCU; wait $PLANT"
     )

@@ -63,6 +63,7 @@ class BusWatch:
         self.bus = can.Bus(interface="socketcan", channel="vcan0")
         self.sim_s = -1.0
         self.tcu_fault = None
+        self.tcu_last_sim = -1.0  # plant time of the last TCU_Status seen
 
     def poll(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -75,6 +76,7 @@ class BusWatch:
                 self.sim_s = d["StepCounter"] * d["StepSize"] / 1e6
             elif msg.arbitration_id == 0x3A0:
                 self.tcu_fault = self.db.decode_message(0x3A0, msg.data, decode_choices=False)["TcuFault"]
+                self.tcu_last_sim = self.sim_s
 
     def until(self, cond, timeout: float, what: str) -> None:
         end = time.monotonic() + timeout
@@ -114,12 +116,14 @@ def stop(p, sig=signal.SIGTERM, timeout=30):
 
 
 def decode_lines(path: Path):
-    import cantools
-
+    """Decode a candump log with its times as plant (simulated) times, as `hil analyze --speed` reads them."""
+    from hil.analyze import read_in_sim_time
     from hil.contract import Contract
-    from hil.trace_reader import decode_trace, read_candump
+    from hil.trace_reader import decode_trace
 
-    return decode_trace(Contract(cantools.database.load_file("dbc/dct.dbc")), read_candump(path))
+    contract = Contract.load()
+    trace, _pauses = read_in_sim_time(path, contract, SPEED)
+    return decode_trace(contract, trace)
 
 
 def test_upshift_two_processes_recorded_by_candump(art):
@@ -165,37 +169,44 @@ def test_upshift_two_processes_recorded_by_candump(art):
 
 
 def test_killed_tcu_opens_clutches_and_restart_recovers(art, watch):
-    stats = art / "kill_plant.json"
+    stats = art / "kill_tcu_plant_stats.json"
     log = art / "kill_tcu.log"
     dump = start(["candump", "-L", "vcan0"], log)
     tcu = start(HIL + ["tcu", *BUS])
-    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "12", "--stats-json", str(stats)])
-    watch.until_sim(4.3)  # mid 1->2 shift
-    tcu.send_signal(signal.SIGKILL)
-    tcu.wait()
-    watch.until_sim(5.0)  # timed out and drained
-    tcu2 = start(HIL + ["tcu", *BUS])
+    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "60", "--stats-json", str(stats)])
+    tcu2 = None
     try:
-        plant.wait(timeout=wall(12) + 60)
+        watch.until_sim(4.3)  # mid 1->2 shift
+        tcu.send_signal(signal.SIGKILL)
+        tcu.wait()
+        watch.until_sim(5.0)  # timed out and drained
+        t_restart = watch.sim_s
+        tcu2 = start(HIL + ["tcu", *BUS])
+        # the new TCU takes a Python start-up (~20 s in the emulated VM) to appear on the bus
+        watch.until(lambda: watch.tcu_last_sim > t_restart, wall(5.0) + 180, "the restarted TCU on the bus")
+        t_back = watch.tcu_last_sim
+        watch.until_sim(t_back + 3.0)
+        assert plant.poll() is None  # the plant kept running through the loss of its controller
+        assert stop(plant) == 0  # SIGTERM: statistics written, clean exit
     finally:
-        stop(tcu2)
-        stop(dump)
-    assert plant.returncode == 0
+        for p in (plant, tcu2, dump):
+            if p is not None:
+                stop(p)
     st = json.loads(stats.read_text())
-    assert st["steps"] == 12000  # the plant kept running through the loss of its controller
+    assert st["steps"] >= (t_back + 3.0) * 1000
     events = [name for _, name in st["timeout_events"]]
     assert "TCU_ClutchCmd" in events
     dec = decode_lines(log)
     truth, health = dec["HIL_Truth"], dec["HIL_Health"]
     t_kill = next(t for t, name in st["timeout_events"] if name == "TCU_ClutchCmd")
     # both clutches open within the documented time: timeout (10 ms) + drain (< 0.3 s); plant times are sim
-    sim_t = (truth["t"] - truth["t"][0]) * SPEED
-    after = (sim_t > t_kill + 0.3) & (sim_t < t_kill + 2.5)
+    sim_t = truth["t"] - truth["t"][0]
+    after = (sim_t > t_kill + 0.3) & (sim_t < t_back - 0.2)
     assert after.any() and (truth["T_C1_Cap"][after] == 0).all() and (truth["T_C2_Cap"][after] == 0).all()
     flags = health["FaultFlags"]
     assert (flags[~(flags != flags)] > 0).any()  # the fault is reported in the health frame
     # recovery without restarting the plant: clutch capacity again and the car driven on
-    late = sim_t > 10.5
+    late = sim_t > t_back + 1.0
     assert (truth["T_C1_Cap"][late] + truth["T_C2_Cap"][late] > 50).any()
 
 
