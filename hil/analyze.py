@@ -38,9 +38,10 @@ def _read_any(path: Path):
 def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
     """Read a trace with its times as simulated time: (trace, bus pauses).
 
-    A trace recorded at `speed` != 1 is rescaled from its first frame; bus-wide silences longer than the
-    shortest RX timeout are closed (see kpi.remove_bus_pauses) so that a paused emulator does not read
-    as timeouts.
+    A trace recorded at `speed` != 1 is rescaled from its first frame. In a trace of this emulator (it
+    has HIL_Health frames), bus-wide silences longer than the shortest RX timeout are closed (see
+    kpi.remove_bus_pauses) so that a paused emulator does not read as timeouts; other traces keep their
+    time axis.
     """
     trace = _read_any(path)
     if speed != 1.0:
@@ -48,8 +49,10 @@ def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
         for f in trace.frames.values():
             f.t = (f.t - t0) * speed
     timeouts = [m.timeout_ms for m in contract.messages.values() if m.timeout_ms]
-    pauses = kpi.remove_bus_pauses(trace, min(timeouts) / 1000.0) if timeouts else {"count": 0, "total_s": 0.0}
-    return trace, pauses
+    health = contract.messages.get("HIL_Health")
+    if timeouts and health is not None and health.frame_id in trace.frames:
+        return trace, kpi.remove_bus_pauses(trace, min(timeouts) / 1000.0)
+    return trace, {"count": 0, "total_s": 0.0}
 
 
 def analyze(

@@ -9,6 +9,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+# `import can` pulls in python-can's optional MF4 support, and with it asammdf, pandas and sympy: 1 s of
+# start-up here, ~25 s in the emulated VM, for every plant and TCU process. Nothing in the CLI logs MF4
+# through python-can (hil.export imports asammdf itself), so python-can is told it is not installed.
+sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
+
 import can
 import can.cli
 

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import csv
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +58,8 @@ def to_parquet(dec: dict, path: Path) -> None:
 
 def to_mdf4(dec: dict, path: Path) -> None:
     try:
+        if "asammdf" in sys.modules and sys.modules["asammdf"] is None:
+            del sys.modules["asammdf"]  # hidden from python-can at CLI start-up (hil/cli.py)
         from asammdf import MDF, Signal
     except ImportError:
         raise TraceError("MDF4 export needs asammdf: pip install 'dct-hil[export]'") from None

@@ -5,6 +5,7 @@ from hil.bench_realtime import run as run_realtime_bench
 
 def test_realtime_bench_alternates_plant_and_bare_blocks_in_one_schedule():
     res = run_realtime_bench(seconds=0.3, block=50)
-    assert res["bare_sleep_loop"]["steps"] == 300 and res["plant_loop"]["steps"] == 300
+    bare, plant = res["bare_sleep_loop"]["steps"], res["plant_loop"]["steps"]
+    assert bare + plant == 600 and abs(bare - plant) <= 2  # (a block's first step counts with the one before)
     assert res["plant_sim_s"] == 0.3  # simulated time advanced only in the plant's blocks
     assert res["p99_ratio"] > 0 and res["target_p99_ratio"] == 1.5

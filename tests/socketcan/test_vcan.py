@@ -168,6 +168,38 @@ def test_upshift_two_processes_recorded_by_candump(art):
     assert "Unknown frame" not in r.stdout
 
 
+def test_cantools_monitor_reads_the_recorded_traffic(art):
+    """`cantools monitor` (a curses UI: on a pty from `script`, quit with its 'q' key) on the up-shift
+    traffic, replayed onto vcan0 by `canplayer` (live, it would take CPU from the real-time run in the VM)."""
+    log = art / "upshift_candump.log"
+    assert log.exists(), "needs the up-shift test's candump log (run the whole suite)"
+    excerpt = art / "monitor_replay.log"
+    excerpt.write_text("".join(log.open().readlines()[20000:23000]))
+    mon_log = art / "cantools_monitor.txt"
+    mon = subprocess.Popen(
+        ["script", "-qec", "stty rows 40 cols 200; exec cantools monitor -s -i socketcan -c vcan0 dbc/dct.dbc"]
+        + ["/dev/null"],
+        stdin=subprocess.PIPE,
+        stdout=open(mon_log, "w"),
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "TERM": "xterm"},
+    )
+    deadline = time.monotonic() + 180
+    while "Received" not in mon_log.read_text(errors="replace"):  # up and listening
+        assert mon.poll() is None and time.monotonic() < deadline, mon_log.read_text(errors="replace")
+        time.sleep(1)
+    subprocess.run(["canplayer", "-t", "-g", "2", "-I", str(excerpt)], check=True, timeout=300)
+    time.sleep(3)
+    mon.stdin.write(b"q")
+    mon.stdin.close()
+    assert mon.wait(timeout=120) == 0
+    screen = mon_log.read_text(errors="replace")
+    received, discarded, errors = map(int, re.findall(r"Received: (\d+), Discarded: (\d+), Errors: (\d+)", screen)[-1])
+    assert received > 1000 and discarded == 0 and errors == 0
+    for name in ("TCU_ClutchCmd", "MECH_Clutch", "HIL_Health"):
+        assert name in screen
+
+
 def test_killed_tcu_opens_clutches_and_restart_recovers(art, watch):
     stats = art / "kill_tcu_plant_stats.json"
     log = art / "kill_tcu.log"
@@ -258,20 +290,6 @@ def test_bad_frames_and_flood_are_rejected_and_counted(art, watch):
 
 def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art, watch):
     out = art / "sigterm_run"
-    # `cantools monitor` (a curses UI: run on a pty by `script`, quit with its 'q' key) watches the traffic
-    mon_log = art / "cantools_monitor.txt"
-    mon = subprocess.Popen(
-        [
-            "script",
-            "-qec",
-            "stty rows 400 cols 200; exec cantools monitor -i socketcan -c vcan0 dbc/dct.dbc",
-            "/dev/null",
-        ],
-        stdin=subprocess.PIPE,
-        stdout=open(mon_log, "w"),
-        stderr=subprocess.STDOUT,
-        env={**os.environ, "TERM": "xterm"},
-    )
     p = subprocess.Popen(
         HIL
         + ["run", "upshift", "--bus", "socketcan:vcan0", "--speed", str(SPEED), "--rt-args", " ".join(RT[2:])]
@@ -283,14 +301,6 @@ def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art, watch):
     watch.until_sim(2.0)
     p.send_signal(signal.SIGTERM)
     p.wait(timeout=120)
-    mon.stdin.write(b"q")
-    mon.stdin.close()
-    assert mon.wait(timeout=120) == 0
-    screen = mon_log.read_text(errors="replace")
-    received, discarded, errors = map(int, re.findall(r"Received: (\d+), Discarded: (\d+), Errors: (\d+)", screen)[-1])
-    assert received > 500 and discarded == 0 and errors == 0
-    for name in ("TCU_ClutchCmd", "MECH_Clutch", "HIL_Health"):
-        assert name in screen
     text = (out / "trace.log").read_text()
     assert text.endswith("\n") and text.count("\n") > 100
     rep = json.loads((out / "report.json").read_text())
