@@ -1,7 +1,7 @@
 """The SocketCAN suite: real processes on a real vcan0, recorded and attacked with real can-utils.
 
 Runs only with HIL_SOCKETCAN=1 and a vcan0 (`.ci/run` arranges both, in a VM where the kernel has no CAN).
-HIL_SPEED sets the speed factor of the real-time processes (0.1 in the emulated VM, 1.0 on a normal host);
+HIL_SPEED sets the speed factor of the real-time processes (0.07 in the emulated VM, 1.0 on a normal host);
 all assertions are about behaviour, in simulated time.
 """
 
@@ -20,6 +20,7 @@ import pytest
 
 from hil.analyze import analyze
 from hil.buses import vcan_exists
+from hil.contract import Contract
 
 pytestmark = [
     pytest.mark.socketcan,
@@ -193,11 +194,22 @@ def test_cantools_monitor_reads_the_recorded_traffic(art):
     mon.stdin.write(b"q")
     mon.stdin.close()
     assert mon.wait(timeout=120) == 0
-    screen = mon_log.read_text(errors="replace")
-    received, discarded, errors = map(int, re.findall(r"Received: (\d+), Discarded: (\d+), Errors: (\d+)", screen)[-1])
-    assert received > 1000 and discarded == 0 and errors == 0
-    for name in ("TCU_ClutchCmd", "MECH_Clutch", "HIL_Health"):
-        assert name in screen
+    # curses redraws in place: a terminal emulator (pyte) renders the last screen before the exit
+    import pyte
+
+    raw = mon_log.read_bytes()
+    raw = raw[: raw.rfind(b"\x1b[?1049l")] if b"\x1b[?1049l" in raw else raw  # leaving the alternate screen
+    term = pyte.Screen(200, 40)
+    pyte.ByteStream(term).feed(raw)
+    screen = "\n".join(term.display)
+    (art / "cantools_monitor_screen.txt").write_text(screen)
+    received, discarded, errors = map(
+        int, re.search(r"Received: (\d+), Discarded: (\d+), Errors: (\d+)", screen).groups()
+    )
+    assert received > 100 and discarded == 0 and errors == 0  # (the emulated VM drops some of the replay)
+    for name in Contract.load().messages:  # every message of the contract, shown decoded with its signals
+        assert f"{name}(" in screen or f"{name} ::" in screen, name
+    assert "undecoded" not in screen
 
 
 def test_killed_tcu_opens_clutches_and_restart_recovers(art, watch):
