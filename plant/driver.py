@@ -15,7 +15,7 @@ class Driver:
     def __init__(
         self,
         scenario: Scenario,
-        kp: float = 0.12,
+        kp: float = 0.15,
         ki: float = 0.03,
         preview_s: float = 0.3,
         accel_preview_s: float = 0.8,
@@ -45,7 +45,7 @@ class Driver:
         err = target - v_kmh
         ff = (self.ff_accel if accel > 0.0 else self.ff_decel) * accel
         u = self.ff_speed * target + ff + self.kp * err + self.integral
-        if 0.0 < u < 1.0:  # integrate only while the pedal is not saturated
+        if -1.0 / self.brake_gain < u < 1.0:  # integrate only while neither pedal is saturated
             self.integral = min(max(self.integral + self.ki * err * h, -0.3), 0.4)
         if u >= 0.0:
             return ignition, min(u, 1.0), 0.0
