@@ -347,15 +347,15 @@ def main(argv: list[str] | None = None) -> int:
             hint = None  # the message carries its own
         print(f"hil: error: {exc}" + (f" (hint: {hint})" if hint else ""), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
-    except Exception as exc:  # Terminated and friends: no traceback for a signal
-        if type(exc).__name__ == "Terminated":
-            return 143
-        raise
     except subprocess.CalledProcessError as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return 130
+    except BaseException as exc:  # Terminated (SIGTERM): no traceback for a signal
+        if type(exc).__name__ == "Terminated":
+            return 143
+        raise
 
 
 if __name__ == "__main__":

@@ -17,8 +17,13 @@ from .virtual_bus import VirtualCanHub
 _MAX_LATE_EVENTS = 200  # steps more than two periods late, kept for diagnosis
 
 
-class Terminated(Exception):
-    """Raised in the main thread by SIGTERM so that `finally` blocks flush traces."""
+class Terminated(BaseException):
+    """Raised in the main thread by SIGTERM so that `finally` blocks flush traces.
+
+    A BaseException, like KeyboardInterrupt: libraries that wrap `except Exception` around their work
+    (python-can's udp_multicast turns any exception while unpacking a frame into CanOperationError)
+    must not turn a signal into an error.
+    """
 
 
 def install_sigterm() -> None:

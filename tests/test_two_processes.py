@@ -33,7 +33,7 @@ def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     rep = json.loads((out / "report.json").read_text())
-    assert rep["exit_codes"] == {"tcu": 0, "plant": 0}
+    assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]
     done = [(s["from_gear"], s["to_gear"]) for s in rep["shifts"] if s["completed"]]
     assert ("1", "2") in done, rep["shifts"]  # the same first shift as in virtual time
     assert rep["e2e_errors"] == 0
