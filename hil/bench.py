@@ -56,6 +56,42 @@ def _plant_alone(seconds: float) -> float:
     return seconds / (time.perf_counter() - t0)
 
 
+def _node_step_times(seconds: float) -> dict:
+    """Wall time of each node's tick over the first `seconds` of the up-shift run (virtual time)."""
+    import numpy as np
+
+    from plant.model import Plant
+    from tcu_stub.tcu import Tcu
+
+    from .contract import PLANT_ECUS, TCU_ECUS
+    from .node import Node
+    from .virtual_bus import VirtualBus, VirtualCanHub
+
+    contract = Contract.load()
+    hub = VirtualCanHub(bitrate=contract.bitrate)
+    n = int(seconds * 1000)
+    times = {"plant": np.zeros(n), "tcu": np.zeros(n)}
+    clock = time.perf_counter_ns
+    with VirtualBus(hub) as pb, VirtualBus(hub) as tb:
+        plant = Node("plant", contract, PLANT_ECUS, Plant("detailed", "upshift"), pb, 1000, scenario_id=1)
+        tcu = Node("tcu", contract, TCU_ECUS, Tcu(h=1e-3), tb, 1000)
+        for k in range(n):
+            hub.advance(k * 1_000_000)
+            t0 = clock()
+            plant.tick(k)
+            t1 = clock()
+            tcu.tick(k)
+            times["plant"][k], times["tcu"][k] = (t1 - t0) / 1e3, (clock() - t1) / 1e3
+    return {
+        name: {
+            "mean_us": round(float(x.mean()), 1),
+            "p99_us": round(float(np.percentile(x, 99)), 1),
+            "max_us": round(float(x.max()), 1),
+        }
+        for name, x in times.items()
+    }
+
+
 def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
     from .session import run_in_virtual_time
 
@@ -67,5 +103,6 @@ def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
         "wall_s": rep["wall_s"],
         "target_rtf": 20.0,
         "plant_alone_rtf": round(_plant_alone(min(duration, 5.0)), 2),
+        "node_step_us": _node_step_times(min(duration, 10.0)),  # per node, model + codec + E2E + bus
         "codec": _codec_ratio(contract),
     }
