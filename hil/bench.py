@@ -56,15 +56,22 @@ def _plant_alone(seconds: float) -> float:
     return seconds / (time.perf_counter() - t0)
 
 
-def _node_step_times(seconds: float) -> dict:
-    """Wall time of each node's tick over the first `seconds` of the up-shift run (virtual time)."""
-    import numpy as np
-
+def upshift_nodes(contract: Contract, plant_bus, tcu_bus, dt_us: int = 1000):
+    """The plant and TCU nodes of the up-shift run on in-process buses, as the benchmarks use them."""
     from plant.model import Plant
     from tcu_stub.tcu import Tcu
 
     from .contract import PLANT_ECUS, TCU_ECUS
     from .node import Node
+
+    plant = Node("plant", contract, PLANT_ECUS, Plant("detailed", "upshift"), plant_bus, dt_us, scenario_id=1)
+    return plant, Node("tcu", contract, TCU_ECUS, Tcu(h=dt_us / 1e6), tcu_bus, dt_us)
+
+
+def _node_step_times(seconds: float) -> dict:
+    """Wall time of each node's tick over the first `seconds` of the up-shift run (virtual time)."""
+    import numpy as np
+
     from .virtual_bus import VirtualBus, VirtualCanHub
 
     contract = Contract.load()
@@ -73,8 +80,7 @@ def _node_step_times(seconds: float) -> dict:
     times = {"plant": np.zeros(n), "tcu": np.zeros(n)}
     clock = time.perf_counter_ns
     with VirtualBus(hub) as pb, VirtualBus(hub) as tb:
-        plant = Node("plant", contract, PLANT_ECUS, Plant("detailed", "upshift"), pb, 1000, scenario_id=1)
-        tcu = Node("tcu", contract, TCU_ECUS, Tcu(h=1e-3), tb, 1000)
+        plant, tcu = upshift_nodes(contract, pb, tb)
         for k in range(n):
             hub.advance(k * 1_000_000)
             t0 = clock()

@@ -49,11 +49,9 @@ class _Alternating:
 
 def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0, with_tcu: bool = False, block: int = 500) -> dict:
     """`seconds` of wall time per loop (so twice that in all)."""
-    from plant.model import Plant
-    from tcu_stub.tcu import Tcu
 
-    from .contract import PLANT_ECUS, TCU_ECUS, Contract
-    from .node import Node
+    from .bench import upshift_nodes
+    from .contract import Contract
     from .virtual_bus import VirtualBus, VirtualCanHub
 
     n = 2 * int(seconds * 1e6 / dt_us)
@@ -61,8 +59,7 @@ def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0, with_tcu: bo
     contract = Contract.load()
     hub = VirtualCanHub(bitrate=contract.bitrate)
     with VirtualBus(hub) as pb, VirtualBus(hub) as tb:
-        plant = Node("plant", contract, PLANT_ECUS, Plant("detailed", "upshift"), pb, dt_us, scenario_id=1)
-        tcu = Node("tcu", contract, TCU_ECUS, Tcu(h=dt_us / 1e6), tb, dt_us)
+        plant, tcu = upshift_nodes(contract, pb, tb, dt_us)
 
         def plant_tick(k: int) -> None:
             hub.advance(k * dt_us * 1000)

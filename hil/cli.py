@@ -22,6 +22,7 @@ from plant.scenario import ScenarioError, list_scenarios
 
 from .buses import BusError
 from .contract import ContractError
+from .runners import Terminated
 from .trace_reader import TraceError
 
 USER_ERRORS = (BusError, ContractError, ScenarioError, ParameterError, TraceError, FileNotFoundError, can.CanError)
@@ -352,10 +353,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
-    except BaseException as exc:  # Terminated (SIGTERM): no traceback for a signal
-        if type(exc).__name__ == "Terminated":
-            return 143
-        raise
+    except Terminated:  # SIGTERM: no traceback for a signal
+        return 143
 
 
 if __name__ == "__main__":
