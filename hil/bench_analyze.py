@@ -74,7 +74,10 @@ def run(n_frames: int = 1_000_000, workdir: Path = Path("out/bench")) -> dict:
     out = {}
     for which in ("baseline", "ours"):
         r = subprocess.run(
-            [sys.executable, "-m", "hil.bench_analyze", which, str(path)], capture_output=True, text=True, check=True
+            [sys.executable, "-P", "-m", "hil.bench_analyze", which, str(path)],
+            capture_output=True,
+            text=True,
+            check=True,
         )
         out[which] = json.loads(r.stdout.strip().splitlines()[-1])
     out["speedup"] = round(out["baseline"]["seconds"] / out["ours"]["seconds"], 1)

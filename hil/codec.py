@@ -125,7 +125,7 @@ class Codec:
                     return self._reject(spec, Reject.OUT_OF_RANGE)
         else:
             try:
-                values = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+                values = spec.message.decode(bytes(data), decode_choices=False, scaling=True)  # type: ignore[assignment]
             except Exception:
                 return self._reject(spec, Reject.OUT_OF_RANGE)
         return spec, values

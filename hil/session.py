@@ -170,7 +170,7 @@ def run_on_bus(
     common = ["--interface", interface, "--channel", channel, "--speed", str(speed), *(rt_args or [])]
     if dbc:
         common += ["--dbc", dbc]
-    exe = [sys.executable, "-m", "hil.cli"]
+    exe = [sys.executable, "-P", "-m", "hil.cli"]  # -P: the installed (compiled) package, not a checkout in the cwd
     rec_bus = open_bus(interface, channel)
     stop = threading.Event()
     t_start = time.time()

@@ -93,11 +93,11 @@ class ClutchSpring:
             ds["youngs_modulus_pa"],
             ds["poisson_ratio"],
         )
-        self.s_pre = ds["preload_deflection_m"]
-        self.hyst = ds["hysteresis"]
-        self.s_tp = cl["touch_point_m"]
-        self.k1 = cl["cushion_linear_n_per_m"]
-        self.k2 = cl["cushion_quadratic_n_per_m2"]
+        self.s_pre = float(ds["preload_deflection_m"])
+        self.hyst = float(ds["hysteresis"])
+        self.s_tp = float(cl["touch_point_m"])
+        self.k1 = float(cl["cushion_linear_n_per_m"])
+        self.k2 = float(cl["cushion_quadratic_n_per_m2"])
         # Almen-Laszlo is a cubic in the deflection: fit it exactly once (4 points), evaluate by Horner
         pts = [self.s_pre + i * 1e-3 for i in range(4)]
         self.cubic = [float(c) for c in np.polyfit(pts, [almen_laszlo(x, *self.args) for x in pts], 3)]
@@ -132,7 +132,7 @@ class ClutchSpring:
         return self.elastic(s)[1]
 
 
-def capacity(clamp_n: float, mu: float, surfaces: int, r_m: float) -> float:
+def capacity(clamp_n: float, mu: float, surfaces: float, r_m: float) -> float:
     """Clutch torque capacity T = mu F z r_m (Nm)."""
     return mu * clamp_n * surfaces * r_m
 
@@ -150,20 +150,20 @@ class HydromechanicalClutch:
         self.levers = lever_chain(prm[f"lever{clutch_no}"], clutch_no)
         self.r = chain_ratio(self.levers)
         self.spring = ClutchSpring(prm["disc_spring"], cl)
-        self.area = cyl["area_m2"]
-        self.v_dead = cyl["dead_volume_m3"]
-        self.stroke = cyl["stroke_m"]
-        self.mass = cyl["mass_kg"]
-        self.f_c = cyl["seal_coulomb_n"]
-        self.c_v = cyl["seal_viscous_n_s_per_m"]
-        self.v_s = cyl["seal_velocity_scale_m_per_s"]
-        self.c_leak = cyl["leakage_m3_per_s_pa"]
-        self.beta = oil["bulk_modulus_pa"]
-        self.air = oil["air_fraction"]
-        self.mu_k = cl["friction_kinetic"]
-        self.mu_s = cl["friction_static"]
-        self.z = cl["surfaces"]
-        self.r_m = cl["mean_radius_m"]
+        self.area = float(cyl["area_m2"])
+        self.v_dead = float(cyl["dead_volume_m3"])
+        self.stroke = float(cyl["stroke_m"])
+        self.mass = float(cyl["mass_kg"])
+        self.f_c = float(cyl["seal_coulomb_n"])
+        self.c_v = float(cyl["seal_viscous_n_s_per_m"])
+        self.v_s = float(cyl["seal_velocity_scale_m_per_s"])
+        self.c_leak = float(cyl["leakage_m3_per_s_pa"])
+        self.beta = float(oil["bulk_modulus_pa"])
+        self.air = float(oil["air_fraction"])
+        self.mu_k = float(cl["friction_kinetic"])
+        self.mu_s = float(cl["friction_static"])
+        self.z = float(cl["surfaces"])
+        self.r_m = float(cl["mean_radius_m"])
         self.p = 0.0  # cylinder pressure, Pa gauge
         self.s = 0.0  # piston position, m
         self.v = 0.0  # piston velocity, m/s
@@ -247,13 +247,13 @@ class IdealClutch:
 
     def __init__(self, prm: dict, clutch_no: int, orifice: Orifice) -> None:
         cl = prm["clutch"]
-        self.tau = cl["ideal_time_constant_s"]
-        self.t_max = cl["ideal_max_capacity_nm"]
+        self.tau = float(cl["ideal_time_constant_s"])
+        self.t_max = float(cl["ideal_max_capacity_nm"])
         self.spring = ClutchSpring(prm["disc_spring"], cl)
         self.r = chain_ratio(lever_chain(prm[f"lever{clutch_no}"], clutch_no))
-        self.area = prm["cylinder"]["area_m2"]
-        self.mu_k, self.mu_s = cl["friction_kinetic"], cl["friction_static"]
-        self.z, self.r_m = cl["surfaces"], cl["mean_radius_m"]
+        self.area = float(prm["cylinder"]["area_m2"])
+        self.mu_k, self.mu_s = float(cl["friction_kinetic"]), float(cl["friction_static"])
+        self.z, self.r_m = float(cl["surfaces"]), float(cl["mean_radius_m"])
         self.capacity = 0.0
         self.p = self.s = self.v = 0.0
         self.q_in = self.dq_in_dpred = 0.0

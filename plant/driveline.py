@@ -90,7 +90,7 @@ class Driveline:
             ks.append(k)
         return roots, ks
 
-    def _accelerations(self, links: list[Link], tau: list[float]) -> list[float]:
+    def _accelerations(self, links: list[Link], tau: list[float]) -> tuple[list[float], list[float]]:
         roots, ks = self._clusters(links)
         t = list(tau) + [0.0]
         for ln in links:  # slipping links act as a pair of torques

@@ -33,9 +33,10 @@ class Driver:
         """(ignition, accelerator 0..1, brake 0..1) at time t."""
         sc = self.sc
         ignition = sc.ignition(t) >= 0.5
-        if sc.speed_kmh is None:
-            return ignition, sc.accelerator(t), sc.brake(t)
         cyc = sc.speed_kmh
+        if cyc is None:
+            acc, brk = sc.accelerator, sc.brake
+            return ignition, acc(t) if acc is not None else 0.0, brk(t) if brk is not None else 0.0
         target = cyc(t + self.preview)
         ta = t + self.accel_preview
         accel = cyc(ta + 0.5) - cyc(ta - 0.5)  # km/h per s, looked at ahead: pedals act with a lag

@@ -14,17 +14,17 @@ class Engine:
         self.map_rpm = np.asarray(prm["full_load_rpm"], dtype=float)
         self.map_nm = np.asarray(prm["full_load_nm"], dtype=float)
         self._map = Table(self.map_rpm, self.map_nm)
-        self.f0 = prm["friction_offset_nm"]
-        self.f1 = prm["friction_per_rpm_nm"]
-        self.tau = prm["torque_time_constant_s"]
-        self.tau_iv = prm["intervention_time_constant_s"]
-        self.idle_rpm = prm["idle_rpm"]
-        self.kp = prm["idle_kp_per_rpm"]
-        self.ki = prm["idle_ki_per_rpm_s"]
-        self.rev_limit = prm["rev_limit_rpm"]
-        self.starter = prm["starter_torque_nm"]
-        self.start_rpm = prm["start_rpm"]
-        self.stall_rpm = prm["stall_rpm"]
+        self.f0 = float(prm["friction_offset_nm"])
+        self.f1 = float(prm["friction_per_rpm_nm"])
+        self.tau = float(prm["torque_time_constant_s"])
+        self.tau_iv = float(prm["intervention_time_constant_s"])
+        self.idle_rpm = float(prm["idle_rpm"])
+        self.kp = float(prm["idle_kp_per_rpm"])
+        self.ki = float(prm["idle_ki_per_rpm_s"])
+        self.rev_limit = float(prm["rev_limit_rpm"])
+        self.starter = float(prm["starter_torque_nm"])
+        self.start_rpm = float(prm["start_rpm"])
+        self.stall_rpm = float(prm["stall_rpm"])
         self.running = False
         self.idle_int = 0.0
         self.t_comb = 0.0  # combustion torque after the manifold lag, Nm

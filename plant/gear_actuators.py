@@ -15,14 +15,14 @@ RAIL_SHAFT = (1, 1, 2, 2)
 class ShiftRail:
     def __init__(self, prm: dict, gears: tuple[str, str]) -> None:
         self.gears = gears
-        self.area = prm["area_m2"]
-        self.v_max = prm["max_speed_m_per_s"]
-        self.deadband = prm["deadband"]
-        self.x_sync = prm["sync_position_m"]
-        self.x_engage = prm["engage_position_m"]
-        self.x_end = prm["end_position_m"]
-        self.neutral_band = prm["neutral_band_m"]
-        self.release_limit = prm["release_torque_limit_nm"]
+        self.area = float(prm["area_m2"])
+        self.v_max = float(prm["max_speed_m_per_s"])
+        self.deadband = float(prm["deadband"])
+        self.x_sync = float(prm["sync_position_m"])
+        self.x_engage = float(prm["engage_position_m"])
+        self.x_end = float(prm["end_position_m"])
+        self.neutral_band = float(prm["neutral_band_m"])
+        self.release_limit = float(prm["release_torque_limit_nm"])
         self.x = 0.0
         self.v = 0.0
         self.force = 0.0  # actuator force on the blocker ring, N

@@ -45,16 +45,16 @@ class Supply:
 
     def __init__(self, prm: dict, oil: dict) -> None:
         self.q_pump = prm["pump_displacement_m3_per_rev"] * prm["pump_speed_rpm"] / 60.0
-        self.loss = prm["pump_volumetric_loss_per_pa"]
-        self.p_on = prm["pump_on_below_pa"]
-        self.p_off = prm["pump_off_above_pa"]
-        self.v_gas = prm["accumulator_gas_volume_m3"]
+        self.loss = float(prm["pump_volumetric_loss_per_pa"])
+        self.p_on = float(prm["pump_on_below_pa"])
+        self.p_off = float(prm["pump_off_above_pa"])
+        self.v_gas = float(prm["accumulator_gas_volume_m3"])
         self.p0_abs = prm["accumulator_precharge_pa"] + oil["p_atm_pa"]
-        self.p_atm = oil["p_atm_pa"]
-        self.v_line = prm["line_volume_m3"]
-        self.c_leak = prm["leakage_m3_per_s_pa"]
-        self.beta = oil["bulk_modulus_pa"]
-        self.air = oil["air_fraction"]
+        self.p_atm = float(oil["p_atm_pa"])
+        self.v_line = float(prm["line_volume_m3"])
+        self.c_leak = float(prm["leakage_m3_per_s_pa"])
+        self.beta = float(oil["bulk_modulus_pa"])
+        self.air = float(oil["air_fraction"])
         self.p = 0.0
         self.pump_on = False
 
@@ -89,15 +89,15 @@ class ReducingValve:
     """
 
     def __init__(self, prm: dict, oil: dict, orifice: Orifice) -> None:
-        self.p_set = prm["set_pressure_pa"]
-        self.band = prm["proportional_band_pa"]
-        self.tau = prm["time_constant_s"]
-        self.a_in = prm["inlet_area_m2"]
-        self.a_relief = prm["relief_area_m2"]
-        self.v_line = prm["line_volume_m3"]
-        self.c_leak = prm["leakage_m3_per_s_pa"]
-        self.beta = oil["bulk_modulus_pa"]
-        self.air = oil["air_fraction"]
+        self.p_set = float(prm["set_pressure_pa"])
+        self.band = float(prm["proportional_band_pa"])
+        self.tau = float(prm["time_constant_s"])
+        self.a_in = float(prm["inlet_area_m2"])
+        self.a_relief = float(prm["relief_area_m2"])
+        self.v_line = float(prm["line_volume_m3"])
+        self.c_leak = float(prm["leakage_m3_per_s_pa"])
+        self.beta = float(oil["bulk_modulus_pa"])
+        self.air = float(oil["air_fraction"])
         self.orifice = orifice
         self.opening = 0.0  # -1 (relief open) .. +1 (inlet open)
         self.p = 0.0
@@ -126,11 +126,11 @@ class Spool:
 
     def __init__(self, prm: dict) -> None:
         self.w = 2.0 * math.pi * prm["spool_freq_hz"]
-        self.zeta = prm["spool_damping"]
-        self.vmax = prm["spool_velocity_limit_per_s"]
-        self.hyst = prm["hysteresis"]
-        self.f_static = prm["static_friction"]
-        self.f_coulomb = prm["coulomb_friction"]
+        self.zeta = float(prm["spool_damping"])
+        self.vmax = float(prm["spool_velocity_limit_per_s"])
+        self.hyst = float(prm["hysteresis"])
+        self.f_static = float(prm["static_friction"])
+        self.f_coulomb = float(prm["coulomb_friction"])
         self.x = 0.0
         self.v = 0.0
         self.u_mag = 0.0  # solenoid force after the hysteresis (backlash) element
@@ -171,10 +171,10 @@ class ClutchValve:
 
     def __init__(self, prm: dict, orifice: Orifice) -> None:
         self.spool = Spool(prm)
-        self.a_max = prm["max_area_m2"]
-        self.overlap = prm["overlap"]
-        self.a_leak_pa = prm["leak_area_pa_m2"]
-        self.a_leak_at = prm["leak_area_at_m2"]
+        self.a_max = float(prm["max_area_m2"])
+        self.overlap = float(prm["overlap"])
+        self.a_leak_pa = float(prm["leak_area_pa_m2"])
+        self.a_leak_at = float(prm["leak_area_at_m2"])
         self.orifice = orifice
 
     def areas(self) -> tuple[float, float]:

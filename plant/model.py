@@ -33,7 +33,7 @@ class Plant:
     def __init__(self, params: dict | str = "detailed", scenario: Scenario | str | None = "idle") -> None:
         prm = load_params(params) if isinstance(params, str) else params
         self.prm = prm
-        self.h = prm["solver"]["step_s"]
+        self.h = float(prm["solver"]["step_s"])
         self.n_sub = int(prm["solver"]["hydraulic_substeps"])
         oil, ori = prm["oil"], prm["orifice"]
         orifice = Orifice(ori["discharge_coefficient"], oil["density_kg_m3"], ori["p_critical_pa"])
@@ -50,9 +50,9 @@ class Plant:
             g: r * (gb["final_drive_a"] if g in gb["final_drive_a_gears"] else gb["final_drive_b"])
             for g, r in gb["ratios"].items()
         }
-        self.eff = gb["efficiency"]
-        self.p_nom = prm["reducing_valve"]["set_pressure_pa"]
-        self.sync_slip = gb["sync_slip_rad_s"]
+        self.eff = float(gb["efficiency"])
+        self.p_nom = float(prm["reducing_valve"]["set_pressure_pa"])
+        self.sync_slip = float(gb["sync_slip_rad_s"])
         self.engine = Engine(prm["engine"])
         self.vehicle = Vehicle(prm["vehicle"])
         self.driveline = Driveline(

@@ -7,14 +7,14 @@ import math
 
 class Vehicle:
     def __init__(self, prm: dict) -> None:
-        self.m = prm["mass_kg"]
-        self.r = prm["wheel_radius_m"]
-        self.cda = prm["drag_area_m2"]
-        self.rho = prm["air_density_kg_m3"]
-        self.crr = prm["rolling_resistance"]
-        self.j_wheels = prm["wheel_inertia_kg_m2"]
-        self.t_brake_max = prm["max_brake_torque_nm"]
-        self.g = prm["gravity_m_s2"]
+        self.m = float(prm["mass_kg"])
+        self.r = float(prm["wheel_radius_m"])
+        self.cda = float(prm["drag_area_m2"])
+        self.rho = float(prm["air_density_kg_m3"])
+        self.crr = float(prm["rolling_resistance"])
+        self.j_wheels = float(prm["wheel_inertia_kg_m2"])
+        self.t_brake_max = float(prm["max_brake_torque_nm"])
+        self.g = float(prm["gravity_m_s2"])
 
     @property
     def inertia(self) -> float:

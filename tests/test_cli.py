@@ -7,7 +7,9 @@ import pytest
 
 
 def hil(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-P", "-m", "hil.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.mark.parametrize(
@@ -49,7 +51,7 @@ def test_signal_leaves_complete_trace_and_report(tmp_path, sig, code):
 
     out = tmp_path / "run"
     p = subprocess.Popen(
-        [sys.executable, "-m", "hil.cli", "run", "--bus", "virtual", "--out", str(out), "--no-plots"],
+        [sys.executable, "-P", "-m", "hil.cli", "run", "--bus", "virtual", "--out", str(out), "--no-plots"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

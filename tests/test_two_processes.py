@@ -28,7 +28,7 @@ def in_netns(cmd: str, timeout: float = 180) -> subprocess.CompletedProcess:
 def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     out = tmp_path / "udp"
     r = in_netns(
-        f"{sys.executable} -m hil.cli run upshift --bus udp_multicast:{GROUP} --speed {SPEED} --duration 8 "
+        f"{sys.executable} -P -m hil.cli run upshift --bus udp_multicast:{GROUP} --speed {SPEED} --duration 8 "
         f"--rt-args '{RT}' --out {out} --no-plots"
     )
     assert r.returncode == 0, r.stderr
@@ -49,8 +49,8 @@ def test_killed_tcu_drives_clutches_open(tmp_path):
     stats = tmp_path / "plant.json"
     py = sys.executable
     cmd = (
-        f"{py} -m hil.cli tcu -i udp_multicast -c {GROUP} --speed {SPEED} {RT} & TCU=$!; "
-        f"{py} -m hil.cli plant -i udp_multicast -c {GROUP} --speed {SPEED} {RT} --scenario upshift --duration 9 "
+        f"{py} -P -m hil.cli tcu -i udp_multicast -c {GROUP} --speed {SPEED} {RT} & TCU=$!; "
+        f"{py} -P -m hil.cli plant -i udp_multicast -c {GROUP} --speed {SPEED} {RT} --scenario upshift --duration 9 "
         f"--stats-json {stats} & PLANT=$!; "
         f"sleep {6.5 / SPEED}; kill -9 $TCU; wait $PLANT"
     )

@@ -31,7 +31,7 @@ pytestmark = [
 ]
 SPEED = float(os.environ.get("HIL_SPEED", "1.0"))
 ART = Path(os.environ.get("HIL_ARTIFACTS", "socketcan-artifacts"))
-HIL = [sys.executable, "-m", "hil.cli"]
+HIL = [sys.executable, "-P", "-m", "hil.cli"]
 # real-time options for the processes: extra ones from HIL_RT_ARGS (e.g. "--fifo 10 --mlockall" in the VM,
 # root there), and a stall guard of 5 ms simulated (half the RX timeout): a longer stall of the whole
 # machine (the emulated VM pauses for up to ~1 s) pauses simulated time in both processes alike instead

@@ -1,0 +1,67 @@
+"""Build hook: compile the plant and TCU models to C extensions with mypyc (the same .py sources).
+
+Why mypyc: the models are plain, type-annotated Python classes; mypyc turns them into native
+classes with unboxed floats, about 4x faster per step (`hil bench` reports `compiled`), with no
+second implementation to keep in step. Without a C compiler, or with HIL_PURE_PYTHON=1, or for an
+editable install (so that edits take effect), the package installs as pure Python and behaves the same.
+"""
+
+import os
+import sys
+
+from setuptools import setup
+from setuptools.command.build_ext import build_ext
+
+COMPILED = [
+    "plant/hydraulics.py",
+    "plant/clutch.py",
+    "plant/driveline.py",
+    "plant/engine.py",
+    "plant/vehicle.py",
+    "plant/driver.py",
+    "plant/gear_actuators.py",
+    "plant/scenario.py",
+    "plant/params.py",
+    "plant/model.py",
+    "tcu_stub/clutch_control.py",
+    "tcu_stub/shift_strategy.py",
+    "tcu_stub/tcu.py",
+    "hil/e2e.py",
+    "hil/busload.py",
+    "hil/contract.py",
+    "hil/codec.py",
+    "hil/node.py",
+    "hil/virtual_bus.py",
+]
+
+
+class OptionalBuildExt(build_ext):
+    """A failed compile (no gcc, no Python headers) leaves the pure-Python package, with a warning."""
+
+    def run(self) -> None:
+        try:
+            super().run()
+        except Exception as exc:  # noqa: BLE001 - any build failure falls back to the sources
+            for ext in self.extensions:
+                path = self.get_ext_fullpath(ext.name)
+                if os.path.exists(path):
+                    os.remove(path)
+            print(f"WARNING: compiled models not built ({exc}); installing pure Python", file=sys.stderr)
+
+
+def ext_modules() -> list:
+    if os.environ.get("HIL_PURE_PYTHON") or "editable_wheel" in sys.argv:
+        return []
+    try:
+        from mypyc.build import mypycify
+    except ImportError:
+        print("WARNING: mypyc not available; installing pure Python", file=sys.stderr)
+        return []
+    try:  # numpy is not in the isolated build environment: its calls stay Python calls
+        return mypycify(["--ignore-missing-imports", *COMPILED], opt_level="3", debug_level="0")
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - a type error must not break the install
+        print(f"WARNING: mypyc failed ({exc}); installing pure Python", file=sys.stderr)
+        return []
+
+
+setup(ext_modules=ext_modules(), cmdclass={"build_ext": OptionalBuildExt})
