@@ -31,7 +31,8 @@ COMPILED = [
     "hil/contract.py",
     "hil/codec.py",
     "hil/node.py",
-    "hil/virtual_bus.py",
+    "hil/trace.py",
+    "hil/virtual_hub.py",  # not virtual_bus.py: a subclass of python-can's BusABC stays Python
 ]
 
 

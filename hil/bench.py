@@ -47,13 +47,16 @@ def _codec_ratio(contract: Contract, n: int = 20000) -> dict:
 def _plant_alone(seconds: float) -> float:
     from plant.model import Plant
 
+    from .runners import gc_paused
+
     plant = Plant("detailed", "upshift")
     cmd = {"S_CCV1": 0.0, "S_CCV2": 0.0, "S_GA1": 0.0, "S_GA2": 0.0, "S_GA3": 0.0, "S_GA4": 0.0}
     n = int(seconds * 1000)
-    t0 = time.perf_counter()
-    for k in range(n):
-        plant.step(k * 1e-3, cmd)
-    return seconds / (time.perf_counter() - t0)
+    with gc_paused():
+        t0 = time.perf_counter()
+        for k in range(n):
+            plant.step(k * 1e-3, cmd)
+        return seconds / (time.perf_counter() - t0)
 
 
 def upshift_nodes(contract: Contract, plant_bus, tcu_bus, dt_us: int = 1000):
@@ -72,6 +75,7 @@ def _node_step_times(seconds: float) -> dict:
     """Wall time of each node's tick over the first `seconds` of the up-shift run (virtual time)."""
     import numpy as np
 
+    from .runners import gc_paused
     from .virtual_bus import VirtualBus, VirtualCanHub
 
     contract = Contract.load()
@@ -79,7 +83,7 @@ def _node_step_times(seconds: float) -> dict:
     n = int(seconds * 1000)
     times = {"plant": np.zeros(n), "tcu": np.zeros(n)}
     clock = time.perf_counter_ns
-    with VirtualBus(hub) as pb, VirtualBus(hub) as tb:
+    with VirtualBus(hub) as pb, VirtualBus(hub) as tb, gc_paused():  # as run_virtual does
         plant, tcu = upshift_nodes(contract, pb, tb)
         for k in range(n):
             hub.advance(k * 1_000_000)

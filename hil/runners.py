@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
 import os
 import signal
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 from .node import Node
@@ -33,6 +34,27 @@ def install_sigterm() -> None:
     signal.signal(signal.SIGTERM, _handler)
 
 
+@contextlib.contextmanager
+def gc_paused(pause: bool = True) -> Iterator[None]:
+    """Python's cyclic garbage collector off for a run loop.
+
+    A step's objects (frames, dicts, floats) are acyclic and freed by reference counting (a 20 s up-shift
+    leaves 0 unreachable objects for gc.collect()); the collector would only scan them: it took ~8 % of the
+    virtual-time loop, and in real time a collection can pause a step for tens of ms (more under emulation).
+    """
+    was = gc.isenabled()
+    if pause:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+    try:
+        yield
+    finally:
+        if pause and was:
+            gc.enable()
+            gc.unfreeze()
+
+
 def run_virtual(
     nodes: Sequence[Node],
     hub: VirtualCanHub,
@@ -42,12 +64,13 @@ def run_virtual(
 ) -> int:
     """Run all nodes on one hub for n_steps; returns the steps done. `on_step(k)` may stop early (True)."""
     dt_ns = dt_us * 1000
-    for k in range(n_steps):
-        hub.advance(k * dt_ns)
-        for node in nodes:
-            node.tick(k)
-        if on_step is not None and on_step(k):
-            return k + 1
+    with gc_paused():
+        for k in range(n_steps):
+            hub.advance(k * dt_ns)
+            for node in nodes:
+                node.tick(k)
+            if on_step is not None and on_step(k):
+                return k + 1
     return n_steps
 
 
@@ -120,16 +143,9 @@ def run_realtime(
     max_lag_ns = round(opts.max_lag_ms * 1e6)
     log = LatenessLog(samples=[])
     clock = time.perf_counter_ns
-    # The cyclic garbage collector can pause for tens of ms (much more under emulation); the step's
-    # objects are freed by reference counting, so it stays off for the loop (unless opts.keep_gc).
-    gc_was = gc.isenabled()
-    if not opts.keep_gc:
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-    t0 = clock() + period_ns
-    k = 0
-    try:
+    with gc_paused(not opts.keep_gc):
+        t0 = clock() + period_ns
+        k = 0
         while n_steps is None or k < n_steps:
             deadline = t0 + k * period_ns
             remaining = deadline - clock()
@@ -156,8 +172,4 @@ def run_realtime(
             k += 1
             if on_step is not None and on_step(k):
                 break
-    finally:
-        if gc_was and not opts.keep_gc:
-            gc.enable()
-            gc.unfreeze()
     return log

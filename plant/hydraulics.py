@@ -30,7 +30,7 @@ class Orifice:
         if area <= 0.0:
             return 0.0, 0.0
         s = dp * dp + self.p_cr2
-        r = s**-0.25
+        r = 1.0 / math.sqrt(math.sqrt(s))  # s**-0.25, without pow()
         ka = self.k * area
         return ka * dp * r, ka * r * (0.5 * dp * dp + self.p_cr2) / s
 

@@ -22,6 +22,7 @@ from .scenario import Scenario, load_scenario
 from .vehicle import Vehicle
 
 GEAR_CODE = {None: 0, "1": 1, "2": 2, "3": 3, "4": 4, "5": 5, "6": 6, "7": 7, "R": 8}
+_RAIL_SIGNALS = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")
 _INPUTS = ("S_CCV1", "S_CCV2", "S_GA1", "S_GA2", "S_GA3", "S_GA4")
 
 
@@ -76,8 +77,12 @@ class Plant:
         self.a_vehicle = 0.0
         self.t_output = 0.0
         self.outputs: dict[str, float] = {}
-        rng_seed = prm["sensors"]["seed"]
-        self.rng = np.random.default_rng(rng_seed)
+        sen = prm["sensors"]
+        self.rng = np.random.default_rng(sen["seed"])
+        self.noise = (float(sen["noise_pressure_pa"]), float(sen["noise_position_m"]), float(sen["noise_speed_rpm"]))
+        self.quant = (float(sen["quant_pressure_pa"]), float(sen["quant_position_m"]), float(sen["quant_speed_rpm"]))
+        self.p_offset = float(sen["offset_pressure_pa"])
+        self.t_oil = float(prm["oil"]["temperature_degc"])
 
     # -- helpers ------------------------------------------------------------
     def _command(self, inputs: Mapping[str, float], name: str, fallback: float) -> float:
@@ -97,7 +102,7 @@ class Plant:
     def step(self, t: float, inputs: Mapping[str, float], stale: frozenset[str] = frozenset()) -> dict[str, float]:
         h = self.h
         s_ccv = (self._command(inputs, "S_CCV1", -1.0), self._command(inputs, "S_CCV2", -1.0))
-        s_ga = [self._command(inputs, f"S_GA{i}", 0.0) for i in range(1, 5)]
+        s_ga = [self._command(inputs, name, 0.0) for name in _INPUTS[2:]]
         amp = min(max(_finite(inputs.get("DitherAmp", 0.0)), 0.0), 0.2)
         freq = min(max(_finite(inputs.get("DitherFreq", 0.0)), 0.0), 500.0)
         iv_active = inputs.get("TrqIntervReq", 0.0) >= 0.5
@@ -182,23 +187,22 @@ class Plant:
             return False
         return sl.stuck or abs(sl.slip(self.driveline.w)) < self.sync_slip
 
+    def _sensor(self, x: float, sd: float, q: float) -> float:
+        """Measured value: Gaussian noise of standard deviation sd, then quantisation to steps of q (0: off)."""
+        if sd > 0.0:
+            x += float(self.rng.normal(0.0, sd))
+        return round(x / q) * q if q > 0.0 else x
+
     def _outputs(self) -> dict[str, float]:
         w = self.driveline.w
-        sen = self.prm["sensors"]
-        noise_p, noise_s, noise_n = sen["noise_pressure_pa"], sen["noise_position_m"], sen["noise_speed_rpm"]
-        q_p, q_s, q_n = sen["quant_pressure_pa"], sen["quant_position_m"], sen["quant_speed_rpm"]
-        rng = self.rng
-
-        def sensor(x: float, sd: float, q: float) -> float:
-            if sd > 0:
-                x += rng.normal(0.0, sd)
-            return round(x / q) * q if q > 0 else x
-
+        noise_p, noise_s, noise_n = self.noise
+        q_p, q_s, q_n = self.quant
+        sensor = self._sensor
         c1, c2 = self.clutches
         eng = self.engine
         out = {
-            "p_Cyl1": sensor(c1.p + sen["offset_pressure_pa"], noise_p, q_p) / 1e5,
-            "p_Cyl2": sensor(c2.p + sen["offset_pressure_pa"], noise_p, q_p) / 1e5,
+            "p_Cyl1": sensor(c1.p + self.p_offset, noise_p, q_p) / 1e5,
+            "p_Cyl2": sensor(c2.p + self.p_offset, noise_p, q_p) / 1e5,
             "s_C1": sensor(c1.plate_position, noise_s, q_s),
             "s_C2": sensor(c2.plate_position, noise_s, q_s),
             "n_Shaft1": sensor(w[S1] * RPM_PER_RAD_S, noise_n, q_n),
@@ -219,7 +223,7 @@ class Plant:
             "p_Supply": self.supply.p / 1e5,
             "p_Red1": self.reducers[0].p / 1e5,
             "p_Red2": self.reducers[1].p / 1e5,
-            "T_Oil": self.prm["oil"]["temperature_degc"],
+            "T_Oil": self.t_oil,
             "T_C1_Cap": c1.capacity,
             "T_C2_Cap": c2.capacity,
             "T_Output": self.t_output,
@@ -231,8 +235,8 @@ class Plant:
             "T_K1": self.k_links[0].torque,
             "T_K2": self.k_links[1].torque,
         }
-        for i, rail in enumerate(self.actuators.rails, start=1):
-            out[f"x_GA{i}"] = rail.x * 1000.0
+        for name, rail in zip(_RAIL_SIGNALS, self.actuators.rails):
+            out[name] = rail.x * 1000.0
         for key, val in out.items():
             if not math.isfinite(val):
                 self.nonfinite += 1

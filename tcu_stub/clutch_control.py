@@ -10,9 +10,8 @@ inner integrator is reset (anti-windup) so S_CCV returns to about zero at once.
 
 from __future__ import annotations
 
+import bisect
 import enum
-
-import numpy as np
 
 
 class Phase(enum.IntEnum):
@@ -45,14 +44,29 @@ class ClutchCharacteristic:
     """Capacity over position (the TCU is given it); monotone, so it inverts by interpolation."""
 
     def __init__(self, position_m, capacity_nm) -> None:
-        self.s = np.asarray(position_m, dtype=float)
-        self.t = np.asarray(capacity_nm, dtype=float)
+        self.s = [float(x) for x in position_m]
+        self.t = [float(x) for x in capacity_nm]
+        if len(self.s) != len(self.t) or len(self.s) < 2 or any(b <= a for a, b in zip(self.s, self.s[1:])):
+            raise ValueError("clutch characteristic: positions must rise, one capacity per position")
 
     def position(self, capacity: float) -> float:
-        return float(np.interp(capacity, self.t, self.s))
+        return _interp(capacity, self.t, self.s)
 
     def capacity(self, position: float) -> float:
-        return float(np.interp(position, self.s, self.t))
+        return _interp(position, self.s, self.t)
+
+
+def _interp(x: float, xs: list[float], ys: list[float]) -> float:
+    """np.interp for one point (held constant outside the table), without numpy's per-call overhead."""
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[-1]:
+        return ys[-1]
+    i = bisect.bisect_right(xs, x)
+    x0, x1 = xs[i - 1], xs[i]
+    if x1 == x0:
+        return ys[i]
+    return ys[i - 1] + (ys[i] - ys[i - 1]) * (x - x0) / (x1 - x0)
 
 
 class ClutchController:
