@@ -102,17 +102,77 @@ def _node_step_times(seconds: float) -> dict:
     }
 
 
+COMPILED_PACKAGES = ("hil", "plant", "tcu_stub", "dbc")
+
+
+def is_compiled() -> bool:
+    """True when the installed models are the mypyc-compiled build (setup.py)."""
+    import plant.model
+
+    return not plant.model.__file__.endswith(".py")
+
+
+def copy_python_sources(dst: Path) -> Path:
+    """The installed packages without their compiled modules: what `pip install` would give without a compiler."""
+    import shutil
+
+    for pkg in COMPILED_PACKAGES:
+        src = Path(__import__(pkg).__file__).parent
+        shutil.copytree(src, dst / pkg, ignore=shutil.ignore_patterns("*.so", "__pycache__"))
+    return dst
+
+
+def closed_loop_rtf(seconds: float) -> float:
+    """Simulated seconds per wall second of the up-shift closed loop (nodes, codec, E2E, hub; no trace)."""
+    from .runners import gc_paused
+    from .virtual_bus import VirtualBus, VirtualCanHub
+
+    contract = Contract.load()
+    hub = VirtualCanHub(bitrate=contract.bitrate)
+    n = int(seconds * 1000)
+    with VirtualBus(hub) as pb, VirtualBus(hub) as tb, gc_paused():
+        plant, tcu = upshift_nodes(contract, pb, tb)
+        t0 = time.perf_counter()
+        for k in range(n):
+            hub.advance(k * 1_000_000)
+            plant.tick(k)
+            tcu.tick(k)
+        return seconds / (time.perf_counter() - t0)
+
+
+def _pure_python_rtf(seconds: float) -> float:
+    """The same loop from the Python sources, interpreted, in a child process: the baseline of the build."""
+    import subprocess
+    import sys
+    import tempfile
+
+    code = "import sys; sys.path.insert(0, sys.argv[1]); from hil.bench import closed_loop_rtf; "
+    code += f"print(closed_loop_rtf({seconds!r}))"
+    with tempfile.TemporaryDirectory() as tmp:
+        src = copy_python_sources(Path(tmp))
+        r = subprocess.run([sys.executable, "-P", "-c", code, str(src)], capture_output=True, text=True, check=True)
+    return float(r.stdout.strip().splitlines()[-1])
+
+
 def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
     from .session import run_in_virtual_time
 
     contract = Contract.load()
     rep = run_in_virtual_time("upshift", out, plots=False, duration=duration)
+    compiled = is_compiled()
+    loop_s = min(duration, 10.0)
+    loop, pure = closed_loop_rtf(loop_s), _pure_python_rtf(loop_s)
     return {
         "closed_loop_rtf": rep["rtf"],  # simulated seconds per wall second: the baseline is real time (1.0)
         "simulated_s": rep["duration_s"],
         "wall_s": rep["wall_s"],
         "target_rtf": 20.0,
         "plant_alone_rtf": round(_plant_alone(min(duration, 5.0)), 2),
+        "compiled": compiled,
+        # the loop without trace and report, compiled and interpreted, measured back to back
+        "loop_rtf": round(loop, 2),
+        "loop_rtf_pure_python": round(pure, 2),
+        "compiled_speedup": round(loop / pure, 2),
         "node_step_us": _node_step_times(min(duration, 10.0)),  # per node, model + codec + E2E + bus
         "codec": _codec_ratio(contract),
     }

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from hil.bench import COMPILED_PACKAGES, is_compiled
+
 ROOT = Path(__file__).resolve().parents[1]
 COMPILED = [
     p.removesuffix(".py").replace("/", ".") for p in re.findall(r'"(\w+/\w+\.py)"', (ROOT / "setup.py").read_text())
@@ -59,10 +61,10 @@ def test_installed_models_are_compiled():
     assert [m for m in COMPILED if not _is_compiled(m)] == []
 
 
-@pytest.mark.skipif(not _is_compiled("plant.model"), reason="installed as pure Python (editable or no compiler)")
+@pytest.mark.skipif(not is_compiled(), reason="installed as pure Python (editable or no compiler)")
 def test_compiled_closed_loop_matches_the_python_sources(tmp_path):
     src = tmp_path / "src"
-    for pkg in ("hil", "plant", "tcu_stub", "dbc"):
+    for pkg in COMPILED_PACKAGES:  # the repository's sources, not the installed copies
         shutil.copytree(ROOT / pkg, src / pkg, ignore=shutil.ignore_patterns("*.so", "__pycache__"))
     run = lambda *args: json.loads(  # noqa: E731
         subprocess.run([sys.executable, "-P", "-c", SCRIPT, *args], capture_output=True, text=True, check=True).stdout
