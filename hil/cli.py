@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import subprocess
 import sys
@@ -13,6 +14,10 @@ from pathlib import Path
 # start-up here, ~25 s in the emulated VM, for every plant and TCU process. Nothing in the CLI logs MF4
 # through python-can (hil.export imports asammdf itself), so python-can is told it is not installed.
 sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
+# numpy's OpenBLAS keeps a worker thread per core spinning after each call (one np.polyfit at start-up):
+# on a 2-core machine that is the other node's core. The models make no large linear-algebra calls.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import can
 import can.cli
