@@ -92,6 +92,17 @@ def shifts(dec: dict) -> list[dict]:
     return out
 
 
+def engine_stalls(dec: dict) -> dict:
+    """{"engine_stalls": n}: times the engine stopped (EngineRunning 1 -> 0) with the ignition on."""
+    eng, drv = dec.get("ECM_Engine"), dec.get("ECM_Driver")
+    if eng is None or drv is None or len(eng["t"]) < 2 or not len(drv["t"]):
+        return {}
+    running = eng["EngineRunning"] >= 0.5
+    stops = np.flatnonzero(running[:-1] & ~running[1:]) + 1
+    ignition = np.interp(eng["t"][stops], drv["t"], drv["Ignition"]) if len(stops) else np.zeros(0)
+    return {"engine_stalls": int(np.sum(ignition >= 0.5))}
+
+
 def run_summary(dec: dict) -> dict:
     """Top-level figures of the up-shift acceptance: final gear, pressures, capacity tracking."""
     res: dict = {}
@@ -116,6 +127,7 @@ def run_summary(dec: dict) -> dict:
             }
             for k in (1, 2)
         }
+    res.update(engine_stalls(dec))
     cl = dec.get("MECH_Clutch")
     if cl is not None and len(cl["t"]):
         res["cylinder_pressure_bar"] = {f"K{k}": round(float(cl[f"p_Cyl{k}"].max()), 3) for k in (1, 2)}

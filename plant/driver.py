@@ -9,6 +9,10 @@ class Driver:
     """Speed-following driver: looks `preview_s` ahead on the cycle, feeds forward the road load and the
     cycle's acceleration, and closes a PI loop on the speed error; brakes when the demand goes negative.
 
+    The speed error is taken against the cycle only 0.1 s ahead: the acceleration feed-forward already
+    anticipates, and a longer preview made the car lead the trace by preview x acceleration (0.3 s: +2.2 km/h
+    in steep launches, -2.2 km/h in hard stops of the WLTC).
+
     The deceleration feed-forward is smaller than the acceleration one: the brake (6 kNm, ~1.3 g) is far
     stronger per pedal fraction than the engine, and drag and engine braking already slow the car."""
 
@@ -17,7 +21,7 @@ class Driver:
         scenario: Scenario,
         kp: float = 0.15,
         ki: float = 0.03,
-        preview_s: float = 0.3,
+        preview_s: float = 0.1,
         accel_preview_s: float = 0.8,
         ff_speed: float = 0.0045,
         ff_accel: float = 0.05,
