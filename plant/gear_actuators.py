@@ -91,7 +91,7 @@ class GearActuators:
     def __init__(self, prm: dict) -> None:
         self.rails = [ShiftRail(prm, g) for g in RAIL_GEARS]
         cone = prm["sync_friction"] * prm["sync_cone_radius_m"] * prm["sync_cones"]
-        self.sync_gain = cone / math.sin(math.radians(prm["sync_cone_angle_deg"]))  # Nm per N
+        self.sync_gain = float(cone) / math.sin(math.radians(prm["sync_cone_angle_deg"]))  # Nm per N
 
     def engaged(self, shaft: int) -> str | None:
         for rail, s in zip(self.rails, RAIL_SHAFT):

@@ -44,12 +44,12 @@ class Supply:
     """Electric gear pump with a hysteresis switch, accumulator with gas precharge, leakage."""
 
     def __init__(self, prm: dict, oil: dict) -> None:
-        self.q_pump = prm["pump_displacement_m3_per_rev"] * prm["pump_speed_rpm"] / 60.0
+        self.q_pump = float(prm["pump_displacement_m3_per_rev"]) * float(prm["pump_speed_rpm"]) / 60.0
         self.loss = float(prm["pump_volumetric_loss_per_pa"])
         self.p_on = float(prm["pump_on_below_pa"])
         self.p_off = float(prm["pump_off_above_pa"])
         self.v_gas = float(prm["accumulator_gas_volume_m3"])
-        self.p0_abs = prm["accumulator_precharge_pa"] + oil["p_atm_pa"]
+        self.p0_abs = float(prm["accumulator_precharge_pa"]) + float(oil["p_atm_pa"])
         self.p_atm = float(oil["p_atm_pa"])
         self.v_line = float(prm["line_volume_m3"])
         self.c_leak = float(prm["leakage_m3_per_s_pa"])

@@ -60,7 +60,7 @@ class Plant:
             [prm["engine"]["inertia_kg_m2"], gb["shaft_inertia_kg_m2"], gb["shaft_inertia_kg_m2"], self.vehicle.inertia]
         )
         cl = prm["clutch"]
-        self.mu_ratio = cl["friction_static"] / cl["friction_kinetic"]
+        self.mu_ratio = float(cl["friction_static"]) / float(cl["friction_kinetic"])
         self.k_links = [Link(E, S1, static_factor=self.mu_ratio), Link(E, S2, static_factor=self.mu_ratio)]
         self.sync_links = [Link(S1, W), Link(S2, W)]
         self.gear_links = [Link(S1, W, rigid=True), Link(S2, W, rigid=True)]

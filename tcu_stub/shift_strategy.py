@@ -9,8 +9,8 @@ class ShiftMap:
     def __init__(self, prm: dict) -> None:
         sh = prm["shift"]
         self.ratios = prm["gearbox"]["ratios"]
-        self.up_base, self.up_slope = sh["up_rpm_base"], sh["up_rpm_slope"]
-        self.dn_base, self.dn_slope = sh["down_rpm_base"], sh["down_rpm_slope"]
+        self.up_base, self.up_slope = float(sh["up_rpm_base"]), float(sh["up_rpm_slope"])
+        self.dn_base, self.dn_slope = float(sh["down_rpm_base"]), float(sh["down_rpm_slope"])
         self.min_time = sh["min_gear_time_s"]
 
     def engine_rpm(self, gear: str, n_output_rpm: float) -> float:

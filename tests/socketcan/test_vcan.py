@@ -1,7 +1,7 @@
 """The SocketCAN suite: real processes on a real vcan0, recorded and attacked with real can-utils.
 
 Runs only with HIL_SOCKETCAN=1 and a vcan0 (`.ci/run` arranges both, in a VM where the kernel has no CAN).
-HIL_SPEED sets the speed factor of the real-time processes (0.07 in the emulated VM, 1.0 on a normal host);
+HIL_SPEED sets the speed factor of the real-time processes (0.15 in the emulated VM, 1.0 on a normal host);
 all assertions are about behaviour, in simulated time.
 """
 
