@@ -104,7 +104,9 @@ class Codec:
         return bytes(data)
 
     # -- receive ------------------------------------------------------------
-    def decode(self, frame_id: int, data: bytes | bytearray, expected: frozenset[int] | None = None):
+    def decode(
+        self, frame_id: int, data: bytes | bytearray, expected: frozenset[int] | None = None
+    ) -> tuple[MessageSpec | None, dict[str, float] | Reject]:
         """Return (spec, values) for a valid frame, or (spec_or_None, Reject) after counting it."""
         spec = self.contract.by_id.get(frame_id)
         if spec is None or (expected is not None and frame_id not in expected):
@@ -130,7 +132,7 @@ class Codec:
                 return self._reject(spec, Reject.OUT_OF_RANGE)
         return spec, values
 
-    def _reject(self, spec: MessageSpec | None, kind: Reject):
+    def _reject(self, spec: MessageSpec | None, kind: Reject) -> tuple[MessageSpec | None, Reject]:
         self.rejects[kind] += 1
         return spec, kind
 

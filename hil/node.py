@@ -96,7 +96,7 @@ class Node:
             else:
                 self.codec.rejects[Reject.UNKNOWN_ID] += 1
             return
-        spec, result = self.codec.decode(msg.arbitration_id, msg.data)
+        _, result = self.codec.decode(msg.arbitration_id, msg.data)  # the same spec as self.rx's
         if isinstance(result, Reject):
             return  # counted by the codec; the last valid values are held
         self.inputs.update(result)

@@ -25,6 +25,7 @@ class VirtualCanHub:
         self.now_ns = 0
         self._seq = 0
         self._pending: list[tuple[int, int, int, can.Message, VirtualBus]] = []
+        self._ready: list[tuple[int, int, can.Message, VirtualBus]] = []  # (ID, sequence, ...) for arbitration
         self._inflight: tuple[int, can.Message, VirtualBus] | None = None
         self._bus_free_ns = 0
         self._endpoints: list[VirtualBus] = []
@@ -40,14 +41,18 @@ class VirtualCanHub:
 
     def submit(self, msg: can.Message, sender: VirtualBus) -> None:
         self._seq += 1
-        # Priority: earliest queued first, then arbitration ID when they compete.
         heapq.heappush(self._pending, (self.now_ns, msg.arbitration_id, self._seq, msg, sender))
 
     def _duration_ns(self, msg: can.Message) -> int:
         return frame_bits(msg.dlc, msg.is_extended_id) * 1_000_000_000 // self.bitrate
 
     def advance(self, to_ns: int) -> None:
-        """Transmit and deliver every frame whose transmission ends by `to_ns`."""
+        """Transmit and deliver every frame whose transmission ends by `to_ns`.
+
+        `_pending` holds frames by queueing time; when the bus becomes free at `start`, every frame
+        queued by then moves to `_ready`, where the lowest ID wins arbitration (then the earliest queued).
+        """
+        pending, ready = self._pending, self._ready
         while True:
             if self._inflight is not None:
                 end_ns, msg, sender = self._inflight
@@ -57,17 +62,18 @@ class VirtualCanHub:
                 self._bus_free_ns = end_ns
                 self._deliver(msg, sender, end_ns)
                 continue
-            if not self._pending:
+            if ready:
+                start = self._bus_free_ns  # frames in `ready` were queued before the bus came free
+            elif pending:
+                start = max(self._bus_free_ns, pending[0][0])
+            else:
                 break
-            start = max(self._bus_free_ns, self._pending[0][0])
             if start > to_ns:
                 break
-            # Among frames queued by `start`, the lowest ID wins arbitration.
-            ready = [p for p in self._pending if p[0] <= start]
-            winner = min(ready, key=lambda p: (p[1], p[2]))
-            self._pending.remove(winner)
-            heapq.heapify(self._pending)
-            _, _, _, msg, sender = winner
+            while pending and pending[0][0] <= start:
+                _, arb, seq, msg, sender = heapq.heappop(pending)
+                heapq.heappush(ready, (arb, seq, msg, sender))
+            _, _, msg, sender = heapq.heappop(ready)
             self._inflight = (start + self._duration_ns(msg), msg, sender)
         self.now_ns = to_ns
 

@@ -182,7 +182,9 @@ class HydromechanicalClutch:
     def capacity(self) -> float:
         return capacity(self.clamp_force, self.mu_k, self.z, self.r_m)
 
-    def rhs(self, p: float, s: float, v: float, p_red: float):
+    def rhs(
+        self, p: float, s: float, v: float, p_red: float
+    ) -> tuple[float, float, float, float, float, float, float, float, float, float, float]:
         """Right-hand side and the Jacobian entries the implicit step needs."""
         q, dq_dp, q_in, dq_in = self.valve.flow(p_red, p)
         beta = effective_bulk_modulus(p, self.beta, self.air)

@@ -49,18 +49,18 @@ class Driveline:
         self.w = [0.0, 0.0, 0.0, 0.0]
         self._cache: dict = {}
 
-    def _clusters(self, links: list[Link]):
-        """Union the locked links: per body its cluster root and speed factor w_body = k * w_root.
+    def _clusters(self, links: list[Link], skip: Link | None = None) -> tuple[list[int], list[float]]:
+        """Union the locked links (but `skip`): per body its cluster root and speed factor w_body = k * w_root.
 
         Memoised on the locked topology: it changes only at shifts and stick/slip transitions.
         """
-        key = tuple((ln.a, ln.b, ln.ratio) for ln in links if ln.rigid or ln.stuck)
+        key = tuple((ln.a, ln.b, ln.ratio) for ln in links if (ln.rigid or ln.stuck) and ln is not skip)
         hit = self._cache.get(key)
         if hit is None:
-            hit = self._cache[key] = self._union(links)
+            hit = self._cache[key] = self._union([ln for ln in links if ln is not skip])
         return hit
 
-    def _union(self, links: list[Link]):
+    def _union(self, links: list[Link]) -> tuple[list[int], list[float]]:
         parent = list(range(5))
         factor = [1.0] * 5  # w_body = factor * w_parent
 
@@ -159,8 +159,7 @@ class Driveline:
         the torques of other locked links leaving the side accounted recursively
         (the graph is a tree).
         """
-        others = [x for x in links if x is not ln]
-        roots, ks = self._clusters(others)
+        roots, ks = self._clusters(links, skip=ln)
         side = roots[ln.a] if ln.a != GROUND else None
         if side is None:
             return 0.0

@@ -19,6 +19,8 @@ GEAR_CODE = {"N": 0, "1": 1, "2": 2, "3": 3, "4": 4, "5": 5, "6": 6, "7": 7, "R"
 RAIL_OF = {"1": (0, -1), "3": (0, 1), "5": (1, -1), "7": (1, 1), "2": (2, -1), "4": (2, 1), "6": (3, -1), "R": (3, 1)}
 #: Messages whose loss is a fault: without them the clutches cannot be controlled.
 CRITICAL_RX = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine")
+X_GA = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")  # rail positions (mm), as received
+S_GA = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")  # rail valve commands, as sent
 
 
 class ShiftPhase(enum.IntEnum):
@@ -58,6 +60,8 @@ class Tcu:
         self.sh = prm["shift"]
         self.la = prm["launch"]
         self.ga = prm["gear_actuator"]
+        self.ga_hold_band_mm = float(self.ga["hold_band_mm"])
+        self.ga_gain_per_mm = float(self.ga["gain_per_mm"])
         self.ratios = prm["gearbox"]["ratios"]
         self.j_e = float(prm["engine"]["inertia_kg_m2"])
         self.dither = prm["dither"]
@@ -89,7 +93,7 @@ class Tcu:
 
     def _engaged(self, inp: Mapping[str, float], gear: str) -> bool:
         rail, sign = RAIL_OF[gear]
-        return sign * inp.get(f"x_GA{rail + 1}", 0.0) >= self.ga["engaged_threshold_mm"]
+        return sign * inp.get(X_GA[rail], 0.0) >= self.ga["engaged_threshold_mm"]
 
     def _rail_commands(self, inp: Mapping[str, float]) -> dict[str, float]:
         """Position control of the four rails towards the preselected gear on each shaft (interlock-aware)."""
@@ -100,14 +104,14 @@ class Tcu:
                 continue
             rail, sign = RAIL_OF[g]
             other = rail ^ 1
-            if abs(inp.get(f"x_GA{other + 1}", 0.0)) > 1.0:
+            if abs(inp.get(X_GA[other], 0.0)) > 1.0:
                 continue  # take the other rail of this shaft to neutral first
             want[rail] = sign * self.ga["engaged_mm"]
         out = {}
+        hold, gain = self.ga_hold_band_mm, self.ga_gain_per_mm
         for i in range(4):
-            err = want[i] - inp.get(f"x_GA{i + 1}", 0.0)
-            cmd = 0.0 if abs(err) < self.ga["hold_band_mm"] else max(-1.0, min(1.0, self.ga["gain_per_mm"] * err))
-            out[f"S_GA{i + 1}"] = cmd
+            err = want[i] - inp.get(X_GA[i], 0.0)
+            out[S_GA[i]] = 0.0 if abs(err) < hold else max(-1.0, min(1.0, gain * err))
         return out
 
     def _closed_target(self, t_in: float) -> float:
@@ -119,7 +123,7 @@ class Tcu:
         self.phase = ShiftPhase.NONE
         self.launching = False
         self.closed = [False, False]
-        return self._outputs(inp, [-1.0, -1.0], {f"S_GA{i}": 0.0 for i in range(1, 5)})
+        return self._outputs(inp, [-1.0, -1.0], {name: 0.0 for name in S_GA})
 
     # -- main step ----------------------------------------------------------
     def step(self, t: float, inp: Mapping[str, float], stale: frozenset[str] = frozenset()) -> dict[str, float]:
