@@ -1,9 +1,11 @@
-"""Build hook: compile the plant and TCU models to C extensions with mypyc (the same .py sources).
+"""Build hook: compile the plant, the TCU and the node path to C extensions with mypyc (the same .py sources).
 
 Why mypyc: the models are plain, type-annotated Python classes; mypyc turns them into native
-classes with unboxed floats, about 4x faster per step (`hil bench` reports `compiled`), with no
-second implementation to keep in step. Without a C compiler, or with HIL_PURE_PYTHON=1, or for an
-editable install (so that edits take effect), the package installs as pure Python and behaves the same.
+classes with unboxed floats, 4-5x faster per step (`hil bench`: compiled_speedup), with no
+second implementation to keep in step. numba would need the models rewritten as array kernels
+and compiles at run time (minutes in the emulated VM); Cython would need a second dialect.
+Without a C compiler, or with HIL_PURE_PYTHON=1, or for an editable install (so that edits take
+effect), the package installs as pure Python and behaves the same.
 """
 
 import os
