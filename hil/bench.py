@@ -3,11 +3,15 @@ measured in the same run (real time for the loop; cantools for the codec)."""
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from .codec import Codec
 from .contract import Contract
+from .node import Node
+from .virtual_hub import VirtualCanHub
 
 
 def _codec_ratio(contract: Contract, n: int = 20000) -> dict:
@@ -65,26 +69,31 @@ def upshift_nodes(contract: Contract, plant_bus, tcu_bus, dt_us: int = 1000):
     from tcu_stub.tcu import Tcu
 
     from .contract import PLANT_ECUS, TCU_ECUS
-    from .node import Node
 
     plant = Node("plant", contract, PLANT_ECUS, Plant("detailed", "upshift"), plant_bus, dt_us, scenario_id=1)
     return plant, Node("tcu", contract, TCU_ECUS, Tcu(h=dt_us / 1e6), tcu_bus, dt_us)
+
+
+@contextlib.contextmanager
+def upshift_closed_loop() -> Iterator[tuple[VirtualCanHub, Node, Node]]:
+    """(hub, plant node, TCU node) of the up-shift run on one in-process hub, GC paused as run_virtual does."""
+    from .runners import gc_paused
+    from .virtual_bus import VirtualBus
+
+    contract = Contract.load()
+    hub = VirtualCanHub(bitrate=contract.bitrate)
+    with VirtualBus(hub) as pb, VirtualBus(hub) as tb, gc_paused():
+        yield (hub, *upshift_nodes(contract, pb, tb))
 
 
 def _node_step_times(seconds: float) -> dict:
     """Wall time of each node's tick over the first `seconds` of the up-shift run (virtual time)."""
     import numpy as np
 
-    from .runners import gc_paused
-    from .virtual_bus import VirtualBus, VirtualCanHub
-
-    contract = Contract.load()
-    hub = VirtualCanHub(bitrate=contract.bitrate)
     n = int(seconds * 1000)
     times = {"plant": np.zeros(n), "tcu": np.zeros(n)}
     clock = time.perf_counter_ns
-    with VirtualBus(hub) as pb, VirtualBus(hub) as tb, gc_paused():  # as run_virtual does
-        plant, tcu = upshift_nodes(contract, pb, tb)
+    with upshift_closed_loop() as (hub, plant, tcu):
         for k in range(n):
             hub.advance(k * 1_000_000)
             t0 = clock()
@@ -124,14 +133,8 @@ def copy_python_sources(dst: Path) -> Path:
 
 def closed_loop_rtf(seconds: float) -> float:
     """Simulated seconds per wall second of the up-shift closed loop (nodes, codec, E2E, hub; no trace)."""
-    from .runners import gc_paused
-    from .virtual_bus import VirtualBus, VirtualCanHub
-
-    contract = Contract.load()
-    hub = VirtualCanHub(bitrate=contract.bitrate)
     n = int(seconds * 1000)
-    with VirtualBus(hub) as pb, VirtualBus(hub) as tb, gc_paused():
-        plant, tcu = upshift_nodes(contract, pb, tb)
+    with upshift_closed_loop() as (hub, plant, tcu):
         t0 = time.perf_counter()
         for k in range(n):
             hub.advance(k * 1_000_000)

@@ -57,15 +57,15 @@ class ClutchCharacteristic:
 
 
 def _interp(x: float, xs: list[float], ys: list[float]) -> float:
-    """np.interp for one point (held constant outside the table), without numpy's per-call overhead."""
+    """np.interp for one point (held constant outside the table), without numpy's per-call overhead.
+
+    Like plant.scenario.Table, which the TCU does not import: the controller knows nothing of the plant."""
     if x <= xs[0]:
         return ys[0]
     if x >= xs[-1]:
         return ys[-1]
     i = bisect.bisect_right(xs, x)
-    x0, x1 = xs[i - 1], xs[i]
-    if x1 == x0:
-        return ys[i]
+    x0, x1 = xs[i - 1], xs[i]  # x0 <= x < x1
     return ys[i - 1] + (ys[i] - ys[i - 1]) * (x - x0) / (x1 - x0)
 
 

@@ -29,14 +29,9 @@ COMPILED = [
 SCRIPT = """
 import json, sys
 sys.path.insert(0, sys.argv[1]) if len(sys.argv) > 1 else None
-from hil.bench import upshift_nodes
-from hil.contract import Contract
-from hil.virtual_bus import VirtualBus, VirtualCanHub
+from hil.bench import upshift_closed_loop
 import plant.model
-contract = Contract.load()
-hub = VirtualCanHub(bitrate=contract.bitrate)
-with VirtualBus(hub) as pb, VirtualBus(hub) as tb:
-    p, t = upshift_nodes(contract, pb, tb)
+with upshift_closed_loop() as (hub, p, t):
     rows = []
     for k in range(1500):
         hub.advance(k * 1_000_000)
