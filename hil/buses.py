@@ -3,9 +3,18 @@
 from __future__ import annotations
 
 import os
+import socket
+import struct
 from pathlib import Path
 
 import can
+
+#: Receive buffer asked for on a SocketCAN socket. The kernel default (rmem_default, ~208 KiB, ~270 CAN
+#: frames) overflows when a burst arrives while the process sleeps between steps at a low --speed.
+RX_BUFFER_BYTES = 4 << 20
+_SO_RCVBUFFORCE = 33  # <asm-generic/socket.h>: like SO_RCVBUF but beyond rmem_max (CAP_NET_ADMIN)
+_SO_MEMINFO = 55  # u32[SK_MEMINFO_VARS]; entry 8 counts frames the kernel dropped for this socket
+_SK_MEMINFO_DROPS = 8
 
 
 class BusError(Exception):
@@ -59,6 +68,39 @@ def open_bus(interface: str | None, channel: str | None, **kwargs) -> can.BusABC
             "without kernel CAN use `hil run --bus virtual` or `--bus udp_multicast:239.0.0.1`"
         )
     try:
-        return can.Bus(**cfg)
+        bus = can.Bus(**cfg)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(f"cannot open {cfg['interface']}:{cfg['channel']}: {exc}") from None
+    enlarge_rx_buffer(bus)
+    return bus
+
+
+def _raw_socket(bus: can.BusABC) -> socket.socket | None:
+    sock = getattr(bus, "socket", None)  # python-can's SocketcanBus
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def enlarge_rx_buffer(bus: can.BusABC, size: int = RX_BUFFER_BYTES) -> int | None:
+    """Ask for a `size`-byte receive buffer (forced past rmem_max where permitted); the size granted, or None."""
+    sock = _raw_socket(bus)
+    if sock is None:
+        return None
+    for opt in (_SO_RCVBUFFORCE, socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            break
+        except OSError:
+            continue
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
+def kernel_rx_drops(bus: can.BusABC) -> int | None:
+    """Frames the kernel dropped for this bus's socket (receive buffer full); None where not known."""
+    sock = _raw_socket(bus)
+    if sock is None:
+        return None
+    try:
+        info = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * (_SK_MEMINFO_DROPS + 1))
+    except OSError:
+        return None
+    return struct.unpack_from(f"{_SK_MEMINFO_DROPS + 1}I", info)[_SK_MEMINFO_DROPS]

@@ -49,6 +49,13 @@ def _rt_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timer-slack-ns", type=int, default=0, help="PR_SET_TIMERSLACK, e.g. 1")
     p.add_argument("--spin-us", type=int, default=0, help="busy-wait this long before each deadline")
     p.add_argument(
+        "--cpus",
+        type=_cpu_list,
+        default=(),
+        metavar="LIST",
+        help="pin the process to these CPUs, taskset -c syntax (e.g. 1 or 2-3): plant and TCU on one CPU stall alike",
+    )
+    p.add_argument(
         "--max-lag-ms",
         type=float,
         default=0.0,
@@ -59,12 +66,21 @@ def _rt_args(p: argparse.ArgumentParser) -> None:
     can.cli.add_bus_arguments(p)
 
 
+def _cpu_list(text: str) -> tuple[int, ...]:
+    from .runners import parse_cpu_list
+
+    try:
+        return parse_cpu_list(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc} (use e.g. 1, 0,2 or 2-3)") from None
+
+
 def _node_main(args: argparse.Namespace, role: str) -> int:
     from plant.model import Plant
     from plant.scenario import load_scenario
     from tcu_stub.tcu import Tcu
 
-    from .buses import open_bus
+    from .buses import kernel_rx_drops, open_bus
     from .contract import PLANT_ECUS, TCU_ECUS, Contract
     from .node import Node
     from .runners import RealtimeOptions, Terminated, apply_realtime_options, install_sigterm, run_realtime
@@ -81,6 +97,7 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
         mlockall=args.mlockall,
         timer_slack_ns=args.timer_slack_ns,
         max_lag_ms=args.max_lag_ms,
+        cpus=args.cpus,
     )
     for note in apply_realtime_options(opts):
         print(f"hil {role}: note: {note}", file=sys.stderr)
@@ -103,6 +120,9 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
         except (KeyboardInterrupt, Terminated):
             code = 0
         finally:
+            drops = kernel_rx_drops(bus)
+            if drops:
+                print(f"hil {role}: the kernel dropped {drops} received frames (receive buffer full)", file=sys.stderr)
             if args.stats_json:
                 st = node.stats
                 Path(args.stats_json).write_text(
@@ -123,6 +143,7 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
                             "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS),
                             "rejects": node.rejects,
                             "send_errors": st.send_errors,
+                            "kernel_rx_drops": drops,
                             "last_outputs": {k: float(v) for k, v in node.outputs.items()},
                         },
                         indent=2,

@@ -85,11 +85,31 @@ class RealtimeOptions:
     # >0: a step that starts more than this many wall ms late re-anchors the schedule instead of being
     # caught up at full speed (simulated time pauses for the stall; counted as a stall)
     max_lag_ms: float = 0.0
+    cpus: tuple[int, ...] = ()  # pin the process to these CPUs (sched_setaffinity)
+
+
+def parse_cpu_list(text: str) -> tuple[int, ...]:
+    """'1', '0,2' or '2-3' (the taskset -c syntax) -> CPU numbers; ValueError on anything else."""
+    cpus: list[int] = []
+    for part in filter(None, text.split(",")):
+        lo, _, hi = part.partition("-")
+        first, last = int(lo), int(hi or lo)
+        if first < 0 or last < first:
+            raise ValueError(f"bad CPU range '{part}'")
+        cpus.extend(range(first, last + 1))
+    if not cpus:
+        raise ValueError("empty CPU list")
+    return tuple(cpus)
 
 
 def apply_realtime_options(opts: RealtimeOptions) -> list[str]:
     """Try the OS real-time knobs; returns one note per knob that could not be applied."""
     notes = []
+    if opts.cpus:
+        try:
+            os.sched_setaffinity(0, opts.cpus)
+        except (OSError, AttributeError) as exc:
+            notes.append(f"CPU affinity {list(opts.cpus)} not applied ({exc})")
     if opts.fifo_priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.fifo_priority))

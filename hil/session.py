@@ -253,6 +253,7 @@ def run_on_bus(
         "timeouts": stats.get("timeouts", 0) + tstats.get("timeouts", 0),
         "overruns": stats.get("overruns", 0) + tstats.get("overruns", 0),
         "stalls": stats.get("stalls", 0) + tstats.get("stalls", 0),
+        "kernel_rx_drops": (stats.get("kernel_rx_drops") or 0) + (tstats.get("kernel_rx_drops") or 0),
         "plant_stats": stats,
         "tcu_stats": tstats,
         "exit_codes": {

@@ -7,6 +7,7 @@ returns every TCU signal of the DBC.
 from __future__ import annotations
 
 import enum
+import math
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -79,6 +80,7 @@ class Tcu:
         self.t_before = 0.0
         self.alpha = 0.0
         self.launching = False
+        self.resuming = False  # re-engaging a gear at speed after a fault
         self.closed = [False, False]
         self.targets = [0.0, 0.0]
         self.intervention = (False, 1000.0)
@@ -121,8 +123,10 @@ class Tcu:
         for c in self.k:
             c.force_open(t)
         self.phase = ShiftPhase.NONE
-        self.launching = False
+        self.launching = self.resuming = False
         self.closed = [False, False]
+        # ask the engine to hold its speed against the open clutches rather than flare to the rev limit
+        self.intervention = (True, 0.0)
         return self._outputs(inp, [-1.0, -1.0], {name: 0.0 for name in S_GA})
 
     # -- main step ----------------------------------------------------------
@@ -133,7 +137,9 @@ class Tcu:
                 self.fault = Fault.RX_TIMEOUT
             self.t_fresh = None
             return self._safe_outputs(t, inp)
-        self.seen_plant = True
+        if not self.seen_plant:
+            self.seen_plant = True
+            self._restart(t, inp)  # start from the plant's state: a TCU (re)started while the car rolls
         if self.fault is not Fault.NONE:
             if self.t_fresh is None:
                 self.t_fresh = t
@@ -159,7 +165,7 @@ class Tcu:
             for c in self.k:
                 c.request_open(t)
             self.closed = [False, False]
-            self.launching = False
+            self.launching = self.resuming = False
             self.phase = ShiftPhase.NONE
         elif self.phase in (ShiftPhase.NONE, ShiftPhase.LAUNCH):
             targets = self._drive(t, inp, g, a, n_e, n_shaft, n_out, t_in, pedal, brake, v)
@@ -173,17 +179,30 @@ class Tcu:
         return self._outputs(inp, cmds, self._rail_commands(inp))
 
     def _restart(self, t: float, inp: Mapping[str, float]) -> None:
-        """After a fault: both clutches open; carry on with the gear that is engaged on shaft 1 or 2."""
+        """After a fault, both clutches open: at standstill or crawling launch again in 1st; rolling, re-engage
+        the gear the shift map holds at this speed (`_resume`), never one that would over-rev the engine."""
         for c in self.k:
             c.force_open(t)
         self.closed = [False, False]
         self.phase = ShiftPhase.NONE
         self.launching = False
-        self.stopped = True
-        for g in GEARS:
-            if self._engaged(inp, g) and shaft_of(g) == 0:
-                self.gear = self.target = g
+        self.t_gear = 0.0
+        g = self._resume_gear(self.gear, inp.get("n_Output", 0.0), inp.get("AccelPedal", 0.0) / 100.0)
+        self.gear = self.target = g or "1"
+        self.stopped = g is None
+        self.resuming = g is not None
+        if g is not None:
+            self.preselect[shaft_of(g)] = g
+
+    def _resume_gear(self, gear: str, n_out: float, pedal: float) -> str | None:
+        """The gear the shift map holds at this speed and pedal, walked one step at a time from `gear`; None
+        when even 1st would put the engine below `resume_min_rpm` (then it is a launch)."""
+        for _ in GEARS:
+            nxt = self.map.desired(gear, n_out, pedal, math.inf)
+            if nxt == gear:
                 break
+            gear = nxt
+        return gear if self.map.engine_rpm(gear, n_out) >= self.la["resume_min_rpm"] else None
 
     def _drive(self, t, inp, g, a, n_e, n_shaft, n_out, t_in, pedal, brake, v) -> list[float]:
         targets = [0.0, 0.0]
@@ -199,12 +218,14 @@ class Tcu:
             for c in self.k:
                 c.request_open(t)
             self.closed = [False, False]
-            self.launching = False
+            self.launching = self.resuming = False
             self.phase = ShiftPhase.NONE
             self.gear = self.target = "1"
             self.preselect = ["1", "2"]
             self.stopped = True
             return targets
+        if self.resuming:
+            return self._resume(t, inp, g, a, n_e, n_shaft, t_in)
         if self.stopped or self.launching:
             return self._launch(t, inp, n_e, n_shaft, t_in, pedal)
         # in gear, clutch a closed
@@ -252,6 +273,26 @@ class Tcu:
             self.phase = ShiftPhase.NONE
             self.t_gear = 0.0
             targets[0] = self._closed_target(t_in)
+        return targets
+
+    def _resume(self, t, inp, g, a, n_e, n_shaft, t_in) -> list[float]:
+        """Re-engage gear g at speed: engage it on its shaft, then close its clutch with slip control, which
+        pulls the engine to the shaft speed from above or below, and lock when the slip is gone."""
+        targets = [0.0, 0.0]
+        self.phase = ShiftPhase.LAUNCH
+        if not self._engaged(inp, g):
+            return targets
+        c = self.k[a]
+        if c.phase in (Phase.OPEN, Phase.EMPTYING):
+            c.request_prefill(t)
+        slip = n_e - n_shaft[a]
+        targets[a] = max(inp.get("T_EngineDemand", t_in), 0.0) + self.la["speed_gain_nm_per_rpm"] * abs(slip)
+        if abs(slip) < self.la["lock_rpm"] and c.ready:
+            self.resuming = False
+            self.closed[a] = True
+            self.phase = ShiftPhase.NONE
+            self.t_gear = 0.0
+            targets[a] = self._closed_target(t_in)
         return targets
 
     def _shift(self, t, inp, n_e, n_shaft, t_in) -> list[float]:

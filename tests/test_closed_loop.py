@@ -90,3 +90,77 @@ def test_engine_stalls_count_stops_with_the_ignition_on():
     ignition = np.array([1, 1, 1, 1, 1, 1, 1, 0, 0, 0], dtype=float)  # off from t = 7
     dec = {"ECM_Engine": {"t": t, "EngineRunning": running}, "ECM_Driver": {"t": t, "Ignition": ignition}}
     assert engine_stalls(dec) == {"engine_stalls": 1}
+
+
+@pytest.mark.slow
+def test_plant_silence_at_speed_resumes_in_gear_without_a_relaunch():
+    """The plant stalls for 40 ms in 4th at 84 km/h (its frames stop, as when its process is descheduled):
+    the TCU times out, opens both clutches and asks the engine to hold its speed; once the frames are back it
+    re-engages the gear the shift map holds (4th) instead of launching again in 1st (which would drag the
+    engine far past its rev limit), and the up-shifts go on."""
+    from hil.bench import upshift_closed_loop
+
+    k_silent = range(11_000, 11_040)
+    gears, faults, n_max, n_fault_max = [], [], 0.0, 0.0
+    with upshift_closed_loop() as (hub, plant, tcu):
+        for k in range(15_500):
+            hub.advance(k * 1_000_000)
+            if k not in k_silent:
+                plant.tick(k)
+            tcu.tick(k)
+            o = tcu.outputs
+            if not gears or o["GearCurrent"] != gears[-1]:
+                gears.append(o["GearCurrent"])
+            faults.append(o["TcuFault"])
+            n_e = plant.outputs["n_Engine"]
+            n_max = max(n_max, n_e)
+            if o["TcuFault"]:
+                n_fault_max = max(n_fault_max, n_e)
+                assert o["S_CCV1"] == o["S_CCV2"] == -1.0 and o["TrqIntervReq"] == 1.0
+        assert tcu.stats.timeouts >= 1 and max(faults) == 1 and faults[-1] == 0
+        assert plant.model.engine.running
+    assert gears == [0, 1, 2, 3, 4, 0, 4, 5]  # 0: no clutch closed (start, and the fault)
+    assert n_fault_max < 4000.0  # held near the 3300 rpm it had, no flare to the 6500 rpm limit
+    assert n_max < 4600.0  # as in the run without the fault (4510 rpm at the 1-2 shift)
+
+
+def test_resume_gear_follows_the_shift_map():
+    from tcu_stub.tcu import Tcu
+
+    tcu = Tcu()
+    n_out = 84.0 / 3.6 / 0.32 * 60 / (2 * 3.14159)  # ~700 rpm at the wheels, about 84 km/h
+    assert tcu._resume_gear("4", n_out, 0.5) == "4"  # 3240 rpm: inside the band, kept
+    assert tcu._resume_gear("1", n_out, 0.5) == "4"  # walked up, never engaged 1st at speed
+    assert tcu._resume_gear("7", n_out, 0.5) == "6"  # walked down to the first gear above the down-shift line
+    assert tcu._resume_gear("3", 30.0, 0.0) is None  # crawling: launch again in 1st
+
+
+@pytest.mark.slow
+def test_tcu_restarted_while_the_car_rolls_starts_from_the_plant_state():
+    """The TCU dies mid 1-2 shift (the plant drains both clutches) and a new TCU comes up 3 s later at
+    ~30 km/h: it takes the gear the shift map holds from what the plant reports, not a launch in 1st."""
+    from hil.bench import upshift_closed_loop
+    from hil.contract import TCU_ECUS, Contract
+    from hil.node import Node
+    from tcu_stub.tcu import Tcu
+
+    gears, n_after = [], []
+    with upshift_closed_loop() as (hub, plant, tcu):
+        node = tcu
+        for k in range(9_500):
+            hub.advance(k * 1_000_000)
+            plant.tick(k)
+            if k == 7_300:
+                node = Node("tcu", Contract.load(), TCU_ECUS, Tcu(), tcu.bus, 1000)
+            if 4_300 <= k < 7_300:
+                while tcu.bus.recv(0.0) is not None:  # a dead process reads nothing
+                    pass
+                continue
+            node.tick(k)
+            if k >= 7_300:
+                if not gears or node.outputs["GearCurrent"] != gears[-1]:
+                    gears.append(node.outputs["GearCurrent"])
+                n_after.append(plant.outputs["n_Engine"])
+    assert plant.stats.timeouts >= 1  # the plant saw its controller go
+    assert gears == [0, 3]  # re-engaged in 3rd at 31 km/h
+    assert max(n_after[1000:]) < 3500.0  # pulled down from the 6500 rpm it flared to while no TCU ran

@@ -182,3 +182,48 @@ def test_realtime_re_anchors_after_a_stall_with_max_lag():
     log = run_realtime(node, 100, 5000, RealtimeOptions(max_lag_ms=50))
     assert log.stalls == 1 and node.stats.stalls == 1 and node.stats.stalled_wall_s >= 0.25
     assert log.overruns < 20  # no burst of catch-up steps
+
+
+def test_cpu_lists_parse_like_taskset_and_pin_the_process():
+    import os
+    import subprocess
+    import sys
+
+    import pytest
+
+    from hil.runners import parse_cpu_list
+
+    assert parse_cpu_list("1") == (1,) and parse_cpu_list("0,2-3") == (0, 2, 3)
+    for bad in ("", "3-1", "x", "-1"):
+        with pytest.raises(ValueError):
+            parse_cpu_list(bad)
+    cpu = min(os.sched_getaffinity(0))
+    code = (
+        "import os; from hil.runners import RealtimeOptions, apply_realtime_options; "
+        f"print(apply_realtime_options(RealtimeOptions(cpus=({cpu},))), sorted(os.sched_getaffinity(0)))"
+    )
+    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["[]", f"[{cpu}]"]
+    code = code.split(";")[1].strip() + "; print(apply_realtime_options(RealtimeOptions(cpus=(4095,))))"
+    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "CPU affinity [4095] not applied" in out
+
+
+def test_kernel_drop_counter_and_receive_buffer_on_a_real_socket():
+    """SO_MEMINFO and SO_RCVBUF(FORCE) are generic socket options: checked on a UDP socket (no CAN here);
+    the SocketCAN suite checks them on vcan0."""
+    import socket
+    import types
+
+    from hil.buses import enlarge_rx_buffer, kernel_rx_drops
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        rx.bind(("127.0.0.1", 0))
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # tiny: a burst overflows it
+        bus = types.SimpleNamespace(socket=rx)
+        assert kernel_rx_drops(bus) == 0
+        for _ in range(500):
+            tx.sendto(b"12345678", rx.getsockname())
+        assert kernel_rx_drops(bus) > 0
+        assert enlarge_rx_buffer(bus, 1 << 20) >= 200_000  # at least rmem_max without CAP_NET_ADMIN
+    assert kernel_rx_drops(types.SimpleNamespace()) is None  # not a socket bus (virtual, udp_multicast)

@@ -10,9 +10,10 @@ import sys
 import pytest
 
 GROUP = "239.74.163.2"
-# Full speed: the real-time runner at speed 1, with the same stall guard as the SocketCAN suite (5 ms)
+# Full speed: the real-time runner at speed 1, with the same stall guard as the SocketCAN suite (5 ms), and
+# both processes on one CPU, as there: a loaded machine then delays both alike instead of one timing the other out
 SPEED = 1.0
-RT = "--max-lag-ms 5"
+RT = f"--max-lag-ms 5 --cpus {max(os.sched_getaffinity(0))}"
 
 needs_netns = pytest.mark.skipif(
     os.geteuid() != 0 or shutil.which("unshare") is None, reason="needs root and unshare for a private netns"

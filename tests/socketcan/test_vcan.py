@@ -32,8 +32,9 @@ pytestmark = [
 SPEED = float(os.environ.get("HIL_SPEED", "1.0"))
 ART = Path(os.environ.get("HIL_ARTIFACTS", "socketcan-artifacts"))
 HIL = [sys.executable, "-P", "-m", "hil.cli"]
-# real-time options for the processes: extra ones from HIL_RT_ARGS (e.g. "--fifo 10 --mlockall" in the VM,
-# root there), and a stall guard of 5 ms simulated (half the RX timeout): a longer stall of the whole
+# real-time options for the processes: extra ones from HIL_RT_ARGS (in the VM "--fifo 10 --mlockall --cpus 1":
+# root there, and plant and TCU on one vCPU, so that the host descheduling that vCPU stalls both), and a
+# stall guard of 5 ms simulated (half the RX timeout): a longer stall of the whole
 # machine (the emulated VM pauses for up to ~1 s) pauses simulated time in both processes alike instead
 # of a race to catch up in which the faster one times the slower one out
 RT = ["--speed", str(SPEED), "--max-lag-ms", str(5.0 / SPEED), *os.environ.get("HIL_RT_ARGS", "").split()]
@@ -146,6 +147,8 @@ def test_upshift_two_processes_recorded_by_candump(art):
     assert done == [(str(g), str(g + 1)) for g in range(1, 7)]
     assert res["e2e_errors"] == 0
     assert res["timeouts"] == 0
+    for name in ("plant.json", "tcu.json"):
+        assert json.loads((art / name).read_text())["kernel_rx_drops"] == 0, name
     # the contract is readable by standard tools: `cantools decode` (candump screen format on stdin)
     # decodes the recorded traffic; done afterwards so it does not load the emulated CPU during the run
     screen = []
@@ -293,7 +296,13 @@ def test_bad_frames_and_flood_are_rejected_and_counted(art, watch):
     stop(tcu)
     st = json.loads(stats.read_text())
     rej = st["rejects"]
-    assert rej["wrongcrc"] >= 100 and rej["wrong_dlc"] >= 1 and rej["unknown_id"] >= 1 and rej["remote_or_error"] >= 1
+    assert rej["wrong_dlc"] >= 1 and rej["unknown_id"] >= 1 and rej["remote_or_error"] >= 1
+    # none of the frames was lost in the kernel (the receive buffer is enlarged for bursts like this one)
+    assert st["kernel_rx_drops"] == 0
+    # the 101 forged TCU_ClutchCmd frames (cansend's, cangen's 100 random payloads) fail E2E: a random payload
+    # passes the CRC-8 with p = 1/256 and then the counter check, unless its counter is a valid next one
+    e2e = rej["wrongcrc"] + rej["wrongsequence"] + rej["repeated"]
+    assert rej["wrongcrc"] >= 95 and e2e >= 100
     assert st["steps"] == 6000  # kept its fixed step through the flood
     # the valid TCU commands kept driving the plant (creep at idle, ~25 Nm): no garbage frame closed a clutch
     assert st["last_outputs"]["T_C1_Cap"] < 60.0 and st["last_outputs"]["T_C2_Cap"] == 0.0
