@@ -80,7 +80,7 @@ class Tcu:
         self.t_before = 0.0
         self.alpha = 0.0
         self.launching = False
-        self.resuming = False  # re-engaging a gear at speed after a fault
+        self.resuming = False  # re-engaging a gear at speed (after a fault, or started while rolling)
         self.closed = [False, False]
         self.targets = [0.0, 0.0]
         self.intervention = (False, 1000.0)

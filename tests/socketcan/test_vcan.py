@@ -1,7 +1,7 @@
 """The SocketCAN suite: real processes on a real vcan0, recorded and attacked with real can-utils.
 
 Runs only with HIL_SOCKETCAN=1 and a vcan0 (`.ci/run` arranges both, in a VM where the kernel has no CAN).
-HIL_SPEED sets the speed factor of the real-time processes (0.15 in the emulated VM, 1.0 on a normal host);
+HIL_SPEED sets the speed factor of the real-time processes (0.1 in the emulated VM, 1.0 on a normal host);
 all assertions are about behaviour, in simulated time.
 """
 
@@ -32,9 +32,8 @@ pytestmark = [
 SPEED = float(os.environ.get("HIL_SPEED", "1.0"))
 ART = Path(os.environ.get("HIL_ARTIFACTS", "socketcan-artifacts"))
 HIL = [sys.executable, "-P", "-m", "hil.cli"]
-# real-time options for the processes: extra ones from HIL_RT_ARGS (in the VM "--fifo 10 --mlockall --cpus 1":
-# root there, and plant and TCU on one vCPU, so that the host descheduling that vCPU stalls both), and a
-# stall guard of 5 ms simulated (half the RX timeout): a longer stall of the whole
+# real-time options for the processes: extra ones from HIL_RT_ARGS (e.g. "--fifo 10 --mlockall" in the VM,
+# root there), and a stall guard of 5 ms simulated (half the RX timeout): a longer stall of the whole
 # machine (the emulated VM pauses for up to ~1 s) pauses simulated time in both processes alike instead
 # of a race to catch up in which the faster one times the slower one out
 RT = ["--speed", str(SPEED), "--max-lag-ms", str(5.0 / SPEED), *os.environ.get("HIL_RT_ARGS", "").split()]
