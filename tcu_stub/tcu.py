@@ -119,12 +119,27 @@ class Tcu:
     def _closed_target(self, t_in: float) -> float:
         return self.sh["closed_margin"] * max(t_in, 0.0) + self.sh["closed_offset_nm"]
 
-    def _safe_outputs(self, t: float, inp: Mapping[str, float]) -> dict[str, float]:
+    def _open_both(self, t: float, force: bool) -> None:
+        """Both clutches open (drained at once if `force`, else through emptying); no launch, resume or shift."""
         for c in self.k:
-            c.force_open(t)
-        self.phase = ShiftPhase.NONE
-        self.launching = self.resuming = False
+            if force:
+                c.force_open(t)
+            else:
+                c.request_open(t)
         self.closed = [False, False]
+        self.launching = self.resuming = False
+        self.phase = ShiftPhase.NONE
+
+    def _lock(self, shaft: int, targets: list[float], t_in: float) -> None:
+        """The slipping clutch on `shaft` has caught the shaft speed (launch or resume): closed, driving on."""
+        self.launching = self.resuming = False
+        self.closed[shaft] = True
+        self.phase = ShiftPhase.NONE
+        self.t_gear = 0.0
+        targets[shaft] = self._closed_target(t_in)
+
+    def _safe_outputs(self, t: float, inp: Mapping[str, float]) -> dict[str, float]:
+        self._open_both(t, force=True)
         # ask the engine to hold its speed against the open clutches rather than flare to the rev limit
         self.intervention = (True, 0.0)
         return self._outputs(inp, [-1.0, -1.0], {name: 0.0 for name in S_GA})
@@ -162,11 +177,7 @@ class Tcu:
         a = shaft_of(g)
 
         if not running:
-            for c in self.k:
-                c.request_open(t)
-            self.closed = [False, False]
-            self.launching = self.resuming = False
-            self.phase = ShiftPhase.NONE
+            self._open_both(t, force=False)
         elif self.phase in (ShiftPhase.NONE, ShiftPhase.LAUNCH):
             targets = self._drive(t, inp, g, a, n_e, n_shaft, n_out, t_in, pedal, brake, v)
         else:
@@ -181,11 +192,7 @@ class Tcu:
     def _restart(self, t: float, inp: Mapping[str, float]) -> None:
         """After a fault, both clutches open: at standstill or crawling launch again in 1st; rolling, re-engage
         the gear the shift map holds at this speed (`_resume`), never one that would over-rev the engine."""
-        for c in self.k:
-            c.force_open(t)
-        self.closed = [False, False]
-        self.phase = ShiftPhase.NONE
-        self.launching = False
+        self._open_both(t, force=True)
         self.t_gear = 0.0
         g = self._resume_gear(self.gear, inp.get("n_Output", 0.0), inp.get("AccelPedal", 0.0) / 100.0)
         self.gear = self.target = g or "1"
@@ -215,11 +222,7 @@ class Tcu:
                 self.preselect[b] = nxt
         if v < self.la["open_below_kmh"] and brake > 0.05 and pedal < 0.02:
             # stop: clutch open, first gear on shaft 1, second on shaft 2
-            for c in self.k:
-                c.request_open(t)
-            self.closed = [False, False]
-            self.launching = self.resuming = False
-            self.phase = ShiftPhase.NONE
+            self._open_both(t, force=False)
             self.gear = self.target = "1"
             self.preselect = ["1", "2"]
             self.stopped = True
@@ -268,11 +271,7 @@ class Tcu:
         else:
             targets[0] = max(0.0, inp.get("T_EngineDemand", t_in) + self.la["speed_gain_nm_per_rpm"] * (n_e - n_target))
         if abs(n_e - n_shaft[0]) < self.la["lock_rpm"] and n_e > 900.0 and c.ready:
-            self.launching = False
-            self.closed[0] = True
-            self.phase = ShiftPhase.NONE
-            self.t_gear = 0.0
-            targets[0] = self._closed_target(t_in)
+            self._lock(0, targets, t_in)
         return targets
 
     def _resume(self, t, inp, g, a, n_e, n_shaft, t_in) -> list[float]:
@@ -288,11 +287,7 @@ class Tcu:
         slip = n_e - n_shaft[a]
         targets[a] = max(inp.get("T_EngineDemand", t_in), 0.0) + self.la["speed_gain_nm_per_rpm"] * abs(slip)
         if abs(slip) < self.la["lock_rpm"] and c.ready:
-            self.resuming = False
-            self.closed[a] = True
-            self.phase = ShiftPhase.NONE
-            self.t_gear = 0.0
-            targets[a] = self._closed_target(t_in)
+            self._lock(a, targets, t_in)
         return targets
 
     def _shift(self, t, inp, n_e, n_shaft, t_in) -> list[float]:
