@@ -38,12 +38,16 @@ def _read_any(path: Path):
 def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
     """Read a trace with its times as simulated time: (trace, bus pauses).
 
-    A trace recorded at `speed` != 1 is rescaled from its first frame. In a trace of this emulator (it
+    A trace of a synchronised run (`--sync`) is put on the plant's step times (kpi.sync_time_axis). A trace
+    recorded at `speed` != 1 is rescaled from its first frame. In a trace of this emulator (it
     has HIL_Health frames), bus-wide silences longer than the shortest RX timeout are closed (see
     kpi.remove_bus_pauses) so that a paused emulator does not read as timeouts; other traces keep their
     time axis.
     """
     trace = _read_any(path)
+    sync = kpi.sync_time_axis(contract, trace, speed)
+    if sync is not None:  # a synchronised run: its own step counter is the time axis, with no pauses
+        return trace, {"count": 0, "total_s": 0.0, "sync": sync}
     if speed != 1.0:
         t0 = min((float(np.nanmin(f.t)) for f in trace.frames.values() if len(f.t)), default=0.0)
         for f in trace.frames.values():

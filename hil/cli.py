@@ -28,9 +28,19 @@ from plant.scenario import ScenarioError, list_scenarios
 from .buses import BusError
 from .contract import ContractError
 from .runners import Terminated
+from .sync import SyncError
 from .trace_reader import TraceError
 
-USER_ERRORS = (BusError, ContractError, ScenarioError, ParameterError, TraceError, FileNotFoundError, can.CanError)
+USER_ERRORS = (
+    BusError,
+    ContractError,
+    ScenarioError,
+    ParameterError,
+    TraceError,
+    SyncError,
+    FileNotFoundError,
+    can.CanError,
+)
 HINTS = {
     BusError: "see `hil vcan up`, or use --bus virtual",
     ContractError: "check the file with `cantools dump dbc/dct.dbc`",
@@ -62,6 +72,14 @@ def _rt_args(p: argparse.ArgumentParser) -> None:
         help="re-anchor the schedule after a stall of more than this many wall ms (default 0: always catch up)",
     )
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument(
+        "--sync",
+        action="store_true",
+        help="synchronised time: the plant is the time master and the TCU runs one step per plant step "
+        "(HIL_SyncStep/HIL_SyncAck; README: Synchronised time); default: free-running real time",
+    )
+    p.add_argument("--sync-timeout", type=float, default=5.0, help="wall s a silent sync partner is lost after")
+    p.add_argument("--sync-join-timeout", type=float, default=120.0, help="wall s to wait for the first sync partner")
     p.add_argument("--stats-json", default=None, help="write node statistics here on exit")
     can.cli.add_bus_arguments(p)
 
@@ -84,7 +102,8 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
     from .contract import PLANT_ECUS, TCU_ECUS, Contract
     from .node import Node
     from .runners import RealtimeOptions, Terminated, apply_realtime_options, install_sigterm, run_realtime
-    from .session import E2E_KINDS, RunEnd
+    from .session import RunEnd, write_stats
+    from .sync import SyncMaster, SyncOptions, SyncParticipant
 
     if args.speed <= 0:
         raise BusError("--speed must be positive")
@@ -110,13 +129,23 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
         model, ecus, sid, end = Tcu(h=args.dt_us / 1e6), TCU_ECUS, 0, None
     n_steps = int(args.duration * 1e6 / args.dt_us) if args.duration else None
     bus = open_bus(getattr(args, "interface", None), getattr(args, "channel", None))
-    print(f"hil {role}: on {bus.channel_info}, step {args.dt_us} us, speed {args.speed}", file=sys.stderr)
+    mode = "synchronised time" if args.sync else f"speed {args.speed}"
+    print(f"hil {role}: on {bus.channel_info}, step {args.dt_us} us, {mode}", file=sys.stderr)
     code = 0
     with bus:
         node = Node(role, contract, ecus, model, bus, args.dt_us, scenario_id=sid)
         stop = (lambda k: end.done(k, node.inputs.get("GearCurrent", 0.0))) if end else None
         try:
-            run_realtime(node, n_steps, args.dt_us, opts, on_step=stop)
+            if not args.sync:
+                run_realtime(node, n_steps, args.dt_us, opts, on_step=stop)
+            elif role == "plant":
+                sopts = SyncOptions(args.sync_timeout, args.sync_join_timeout, peers=args.sync_peers)
+                master = SyncMaster(node, bus, args.dt_us, sopts, opts)
+                master.await_peers()
+                master.run(n_steps, on_step=stop)
+            else:
+                sopts = SyncOptions(args.sync_timeout, args.sync_join_timeout, participant=args.sync_id)
+                SyncParticipant(node, bus, args.dt_us, sopts, opts).run(n_steps)
         except (KeyboardInterrupt, Terminated):
             code = 0
         finally:
@@ -124,31 +153,7 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
             if drops:
                 print(f"hil {role}: the kernel dropped {drops} received frames (receive buffer full)", file=sys.stderr)
             if args.stats_json:
-                st = node.stats
-                Path(args.stats_json).write_text(
-                    json.dumps(
-                        {
-                            "role": role,
-                            "steps": st.steps,
-                            "sim_s": st.steps * args.dt_us / 1e6,
-                            "frames_rx": st.frames_rx,
-                            "frames_tx": st.frames_tx,
-                            "timeouts": st.timeouts,
-                            "timeout_events": st.timeout_events[:50],
-                            "overruns": st.overruns,
-                            "worst_lateness_us": st.worst_lateness_us,
-                            "late_events": st.late_events,
-                            "stalls": st.stalls,
-                            "stalled_wall_s": round(st.stalled_wall_s, 3),
-                            "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS),
-                            "rejects": node.rejects,
-                            "send_errors": st.send_errors,
-                            "kernel_rx_drops": drops,
-                            "last_outputs": {k: float(v) for k, v in node.outputs.items()},
-                        },
-                        indent=2,
-                    )
-                )
+                write_stats(Path(args.stats_json), role, node, args.dt_us, drops)
     return code
 
 
@@ -174,9 +179,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             dbc=args.dbc,
             plots=not args.no_plots,
             duration=args.duration,
+            sync=args.sync,
         )
     else:
-        print(f"hil run: bus {iface}:{chan}, two processes, speed {args.speed}", file=sys.stderr)
+        mode = "synchronised time" if args.sync else f"speed {args.speed}"
+        print(f"hil run: bus {iface}:{chan}, two processes, {mode}", file=sys.stderr)
         rep = run_on_bus(
             args.scenario,
             out,
@@ -188,6 +195,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             not args.no_plots,
             duration=args.duration,
             rt_args=shlex.split(args.rt_args),
+            sync=args.sync,
         )
     _summary(rep, out)
     return {None: 0, "KeyboardInterrupt": 130}.get(rep.get("interrupted"), 143)
@@ -296,6 +304,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--dbc", default=None)
     r.add_argument("--duration", type=float, default=None, help="cut the scenario to this many simulated seconds")
     r.add_argument("--no-plots", action="store_true")
+    r.add_argument(
+        "--sync",
+        action="store_true",
+        help="synchronised time: on a real bus, the TCU process steps in lockstep with the plant; on --bus "
+        "virtual, the lockstep bus that such a run reproduces frame for frame",
+    )
     r.set_defaults(func=cmd_run)
 
     p = sub.add_parser(
@@ -307,10 +321,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--scenario", default="idle", help="driver inputs (default idle: no pedals)")
     p.add_argument("--params", default="detailed", help="parameter file: detailed, ideal or a TOML path")
+    p.add_argument("--sync-peers", type=int, default=1, help="--sync: participants to wait for before step 0")
     _rt_args(p)
     p.set_defaults(func=lambda a: _node_main(a, "plant"))
 
     t = sub.add_parser("tcu", help="run the TCU stub on a bus in real time")
+    t.add_argument("--sync-id", type=int, default=1, help="--sync: this participant's number on the bus")
     _rt_args(t)
     t.set_defaults(func=lambda a: _node_main(a, "tcu"))
 

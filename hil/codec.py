@@ -132,6 +132,10 @@ class Codec:
                 return self._reject(spec, Reject.OUT_OF_RANGE)
         return spec, values
 
+    def unpack(self, name: str, data: bytes | bytearray) -> dict[str, float]:
+        """The physical values of a frame of `name`, without checks (for a caller that does its own)."""
+        return self._packers[name].unpack(int.from_bytes(data, "little"))
+
     def _reject(self, spec: MessageSpec | None, kind: Reject) -> tuple[MessageSpec | None, Reject]:
         self.rejects[kind] += 1
         return spec, kind

@@ -49,6 +49,7 @@ class MessageSpec:
     receivers: frozenset[str]
     signals: tuple[SignalSpec, ...]
     fast: bool  # all little-endian, not multiplexed: packed by the fast codec
+    event: bool  # GenMsgSendType "Event": sent on an event (the sync frames), not by a node's cycle
     message: Message = field(repr=False, compare=False)
     app_signals: tuple[SignalSpec, ...] = field(default=(), repr=False, compare=False)  # without the E2E header
 
@@ -91,7 +92,8 @@ def _signal_spec(sig) -> SignalSpec:
 
 
 def _message_spec(msg: Message) -> MessageSpec:
-    if not msg.cycle_time:
+    event = _attr(msg, "GenMsgSendType", "Cyclic") == "Event"
+    if not msg.cycle_time and not event:
         raise ContractError(f"message {msg.name} has no GenMsgCycleTime")
     data_id = _attr(msg, "E2EDataId", 0) or None
     timeout = _attr(msg, "RxTimeoutMs", 0) or 0
@@ -103,13 +105,14 @@ def _message_spec(msg: Message) -> MessageSpec:
         frame_id=msg.frame_id,
         is_extended=msg.is_extended_frame,
         length=msg.length,
-        cycle_ms=int(msg.cycle_time),
+        cycle_ms=int(msg.cycle_time or 0),
         timeout_ms=int(timeout),
         e2e_data_id=data_id,
         senders=tuple(msg.senders),
         receivers=receivers,
         signals=signals,
         fast=fast,
+        event=event,
         message=msg,
         app_signals=tuple(
             s for s in signals if data_id is None or s.name not in (f"{msg.name}_CRC", f"{msg.name}_Counter")
@@ -147,8 +150,12 @@ class Contract:
             raise ContractError(f"{path} is not a CAN database")
         return cls(db, path)
 
-    def sent_by(self, ecus: frozenset[str]) -> list[MessageSpec]:
-        return [m for m in self.messages.values() if ecus.intersection(m.senders)]
+    def sent_by(self, ecus: frozenset[str], cyclic_only: bool = False) -> list[MessageSpec]:
+        return [m for m in self.messages.values() if ecus.intersection(m.senders) and not (cyclic_only and m.event)]
 
-    def received_by(self, ecus: frozenset[str]) -> list[MessageSpec]:
-        return [m for m in self.messages.values() if ecus & m.receivers and not ecus.intersection(m.senders)]
+    def received_by(self, ecus: frozenset[str], cyclic_only: bool = False) -> list[MessageSpec]:
+        return [
+            m
+            for m in self.messages.values()
+            if ecus & m.receivers and not ecus.intersection(m.senders) and not (cyclic_only and m.event)
+        ]

@@ -13,7 +13,7 @@ import numpy as np
 from .busload import frame_bits
 from .contract import Contract
 from .e2e import E2EChecker, E2EStatus
-from .trace_reader import Trace
+from .trace_reader import Frames, Trace, decode_frames
 
 SHIFT_NONE, PRESELECT, PREFILL, TORQUE, INERTIA, FINISH, LAUNCH = range(7)
 GEAR_NAMES = {0: "N", 1: "1", 2: "2", 3: "3", 4: "4", 5: "5", 6: "6", 7: "7", 8: "R"}
@@ -161,6 +161,43 @@ def e2e_stats(contract: Contract, trace: Trace) -> dict:
     return out
 
 
+def sync_time_axis(contract: Contract, trace: Trace, speed: float = 1.0) -> dict | None:
+    """A trace of a synchronised run (it has HIL_SyncStep frames) put on the plant's time axis, in place.
+
+    A frame belongs to the step of the last HIL_SyncStep before it (hil.sync: the participants' and the
+    master's frames of step k follow HIL_SyncStep(k)), so it gets that step's time, as in the lockstep
+    virtual trace. Where the steps jump (the master ran free after losing its participant) the time in
+    between is interpolated over the wall clock. Returns None for a trace without sync frames.
+    """
+    spec = contract.messages.get("HIL_SyncStep")
+    fr = trace.frames.get(spec.frame_id) if spec is not None else None
+    if spec is None or fr is None or not len(fr.t):
+        return None
+    ok = fr.dlc == spec.length
+    v = decode_frames(contract, Frames(fr.t[ok], fr.data[ok], fr.dlc[ok]), spec.frame_id)
+    tw = v["t"]
+    us = (v["SyncStep"] * v["SyncStepSize"]).astype(np.int64)  # each step's start in us
+    ts = us // 1_000_000 + (us % 1_000_000) / 1e6  # the arithmetic of the trace reader on the lockstep trace
+    if not len(tw):
+        return None
+    dt = float(np.median(v["SyncStepSize"])) / 1e6
+    jump = np.r_[np.diff(ts) > 1.5 * dt, False]  # after this step the master ran free until the next one
+    for f in trace.frames.values():
+        if not len(f.t):
+            continue
+        i = np.clip(np.searchsorted(tw, f.t, side="right") - 1, 0, len(tw) - 1)
+        t = ts[i].copy()
+        j = jump[i]
+        if j.any():
+            i1 = i[j] + 1
+            frac = (f.t[j] - tw[i[j]]) / (tw[i1] - tw[i[j]])
+            t[j] += np.clip(frac, 0.0, 1.0) * (ts[i1] - ts[i[j]])
+        last = f.t > tw[-1]  # after the final step (END): wall time at the run's speed
+        t[last] += (f.t[last] - tw[-1]) * speed
+        f.t = t
+    return {"steps": int(np.sum(v["SyncState"] == 0)), "free_running_stretches": int(jump.sum())}
+
+
 def remove_bus_pauses(trace: Trace, min_pause_s: float) -> dict:
     """Close every bus-wide silence longer than `min_pause_s` (shifts later frames back), in place.
 
@@ -198,7 +235,7 @@ def timing_stats(contract: Contract, trace: Trace) -> dict:
         d = np.diff(t)
         cyc = spec.cycle_ms / 1000.0
         ent = {"count": int(len(fr.t)), "cycle_ms": spec.cycle_ms, "dlc_mismatch": int(np.sum(fr.dlc != spec.length))}
-        if len(d):
+        if len(d) and not spec.event:  # event frames (the sync pair) have no cycle to be late against
             jit = np.abs(d - cyc) * 1000.0
             ent.update(
                 mean_period_ms=round(float(d.mean()) * 1000.0, 4),

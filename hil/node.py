@@ -39,6 +39,10 @@ class NodeStats:
     stalled_wall_s: float = 0.0
     clamped: int = 0  # transmitted values clipped to their signal range
     send_errors: int = 0
+    sync_steps: int = 0  # steps run in lockstep with the sync partner (--sync)
+    sync_lost: int = 0  # sync partners lost (silent past --sync-timeout)
+    sync_joins: int = 0
+    sync_wait_s: float = 0.0  # wall time spent waiting for the sync partner
     timeout_events: list[tuple[float, str]] = field(default_factory=list)
     late_events: list[tuple[float, float, float]] = field(default_factory=list)  # (monotonic s, sim s, late ms)
 
@@ -67,7 +71,7 @@ class Node:
         self.scenario_id = scenario_id
         self.codec = Codec(contract)
         self.stats = NodeStats()
-        self.rx = {m.frame_id: m for m in contract.received_by(ecus)}
+        self.rx = {m.frame_id: m for m in contract.received_by(ecus, cyclic_only=True)}
         self.inputs: dict[str, float] = {}
         for m in self.rx.values():
             for s in m.app_signals:
@@ -76,11 +80,12 @@ class Node:
         self._stale: set[str] = {m.name for m in self.rx.values() if m.timeout_ms}
         self.stale = frozenset(self._stale)
         self._tx: list[tuple[MessageSpec, int, int]] = []
-        for i, m in enumerate(sorted(contract.sent_by(ecus), key=lambda m: m.frame_id)):
+        for i, m in enumerate(sorted(contract.sent_by(ecus, cyclic_only=True), key=lambda m: m.frame_id)):
             period = max(1, m.cycle_ms * 1000 // dt_us)
             self._tx.append((m, period, i % period))  # stagger phases to spread bus load
         self._tx_values: dict[str, float] = {s.name: s.initial for m, _, _ in self._tx for s in m.app_signals}
         self._health_page = 0
+        self.extra_fault_flags = 0  # HIL_Health.FaultFlags bits set from outside the node (hil.sync)
         self.outputs: Mapping[str, float] = {}
 
     # -- receive ------------------------------------------------------------
@@ -132,7 +137,7 @@ class Node:
         if page == 0:
             values.update(StepCounter=self.stats.steps & 0xFFFFFFFF, StepSize=self.dt_us, ScenarioId=self.scenario_id)
         elif page == 1:
-            flags = 0
+            flags = self.extra_fault_flags
             for bit, name in enumerate(("TCU_ClutchCmd", "TCU_GearCmd", "TCU_EngineReq", "TCU_ValveCfg")):
                 if name in self._stale:
                     flags |= 1 << bit

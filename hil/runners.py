@@ -140,6 +140,51 @@ class LatenessLog:
     stalls: int = 0
 
 
+class Schedule:
+    """Absolute wall-clock deadlines t0 + k * period for a fixed-step loop, with the stall guard.
+
+    A step that starts more than one period late is an overrun; late steps are run at once (never
+    skipped) so simulated time stays tied to the schedule. With opts.max_lag_ms, a longer stall (a
+    descheduled process, a paused VM) shifts the schedule instead: racing through the missed steps would
+    send a burst of frames with stale simulated times, and two processes that stalled together would
+    catch up at different rates and time each other out.
+    """
+
+    def __init__(self, node: Node, dt_us: int, opts: RealtimeOptions, k0: int = 0) -> None:
+        self.node = node
+        self.dt_us = dt_us
+        self.period_ns = round(dt_us * 1000 / opts.speed)
+        self.spin_ns = opts.spin_us * 1000
+        self.max_lag_ns = round(opts.max_lag_ms * 1e6)
+        self.log = LatenessLog(samples=[])
+        self.t0 = time.perf_counter_ns() + self.period_ns - k0 * self.period_ns
+
+    def wait(self, k: int) -> float:
+        """Sleep until step k is due; returns how late it starts (us) and counts overruns and stalls."""
+        clock = time.perf_counter_ns
+        stats = self.node.stats
+        deadline = self.t0 + k * self.period_ns
+        remaining = deadline - clock()
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) / 1e9)
+        while clock() < deadline:
+            pass
+        late_us = (clock() - deadline) / 1000
+        if self.max_lag_ns and late_us * 1000 > self.max_lag_ns:
+            self.t0 += round(late_us * 1000)
+            self.log.stalls += 1
+            stats.stalls += 1
+            stats.stalled_wall_s += late_us / 1e6
+        if late_us * 1000 > self.period_ns:
+            self.log.overruns += 1
+            stats.overruns += 1
+            if late_us * 1000 > 2 * self.period_ns and len(stats.late_events) < _MAX_LATE_EVENTS:
+                stats.late_events.append((time.monotonic(), k * self.dt_us / 1e6, late_us / 1000))
+        if late_us > stats.worst_lateness_us:
+            stats.worst_lateness_us = late_us
+        return late_us
+
+
 def run_realtime(
     node: Node,
     n_steps: int | None,
@@ -147,49 +192,22 @@ def run_realtime(
     opts: RealtimeOptions | None = None,
     on_step: Callable[[int], bool] | None = None,
     keep_samples: bool = False,
+    k0: int = 0,
 ) -> LatenessLog:
-    """Run one node against absolute wall-clock deadlines t0 + k * dt / speed.
+    """Run one node against absolute wall-clock deadlines t0 + k * dt / speed (see `Schedule`), from step k0.
 
-    A step that starts more than one period late is an overrun; late steps are
-    run at once (never skipped) so simulated time stays tied to the schedule. With
-    opts.max_lag_ms, a longer stall (a descheduled process, a paused VM) shifts the
-    schedule instead: racing through the missed steps would send a burst of frames
-    with stale simulated times, and two processes that stalled together would
-    catch up at different rates and time each other out.
+    `on_step(k)` is called after each step with the number of steps done and may stop the loop (True).
     """
     opts = opts or RealtimeOptions()
-    period_ns = round(dt_us * 1000 / opts.speed)
-    spin_ns = opts.spin_us * 1000
-    max_lag_ns = round(opts.max_lag_ms * 1e6)
-    log = LatenessLog(samples=[])
-    clock = time.perf_counter_ns
     with gc_paused(not opts.keep_gc):
-        t0 = clock() + period_ns
-        k = 0
+        sched = Schedule(node, dt_us, opts, k0)
+        k = k0
         while n_steps is None or k < n_steps:
-            deadline = t0 + k * period_ns
-            remaining = deadline - clock()
-            if remaining > spin_ns:
-                time.sleep((remaining - spin_ns) / 1e9)
-            while clock() < deadline:
-                pass
-            late_us = (clock() - deadline) / 1000
-            if max_lag_ns and late_us * 1000 > max_lag_ns:
-                t0 += round(late_us * 1000)
-                log.stalls += 1
-                node.stats.stalls += 1
-                node.stats.stalled_wall_s += late_us / 1e6
-            if late_us * 1000 > period_ns:
-                log.overruns += 1
-                node.stats.overruns += 1
-                if late_us * 1000 > 2 * period_ns and len(node.stats.late_events) < _MAX_LATE_EVENTS:
-                    node.stats.late_events.append((time.monotonic(), k * dt_us / 1e6, late_us / 1000))
-            if late_us > node.stats.worst_lateness_us:
-                node.stats.worst_lateness_us = late_us
+            late_us = sched.wait(k)
             if keep_samples:
-                log.samples.append(late_us)
+                sched.log.samples.append(late_us)
             node.tick(k)
             k += 1
             if on_step is not None and on_step(k):
                 break
-    return log
+    return sched.log

@@ -49,8 +49,45 @@ class RunEnd:
         return False
 
 
-def build_report(contract: Contract, trace_path: Path, base: dict, scenario: Scenario | None = None) -> dict:
-    trace = read_candump(trace_path)
+def write_stats(path: Path, role: str, node: Node, dt_us: int, kernel_drops: int | None) -> None:
+    """The statistics of one real-time node process (`--stats-json`), read back by `run_on_bus`."""
+    st = node.stats
+    stats = {
+        "role": role,
+        "steps": st.steps,
+        "sim_s": st.steps * dt_us / 1e6,
+        "frames_rx": st.frames_rx,
+        "frames_tx": st.frames_tx,
+        "timeouts": st.timeouts,
+        "timeout_events": st.timeout_events[:50],
+        "overruns": st.overruns,
+        "worst_lateness_us": st.worst_lateness_us,
+        "late_events": st.late_events,
+        "stalls": st.stalls,
+        "stalled_wall_s": round(st.stalled_wall_s, 3),
+        "sync_steps": st.sync_steps,
+        "sync_lost": st.sync_lost,
+        "sync_joins": st.sync_joins,
+        "sync_wait_s": round(st.sync_wait_s, 3),
+        "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS),
+        "rejects": node.rejects,
+        "send_errors": st.send_errors,
+        "kernel_rx_drops": kernel_drops,
+        "last_outputs": {k: float(v) for k, v in node.outputs.items()},
+    }
+    path.write_text(json.dumps(stats, indent=2))
+
+
+def build_report(
+    contract: Contract, trace_path: Path, base: dict, scenario: Scenario | None = None, speed: float | None = None
+) -> dict:
+    """`speed`: a trace recorded from a real bus, read in simulated time as `hil analyze --speed` reads it."""
+    if speed is None:
+        trace = read_candump(trace_path)
+    else:
+        from .analyze import read_in_sim_time
+
+        trace, _pauses = read_in_sim_time(trace_path, contract, speed)
     dec = decode_trace(contract, trace)
     report = dict(base)
     if scenario is not None and scenario.speed_kmh is not None:
@@ -65,9 +102,17 @@ def build_report(contract: Contract, trace_path: Path, base: dict, scenario: Sce
     return report, dec
 
 
-def write_report(contract: Contract, trace_path: Path, base: dict, sc: Scenario, out_dir: Path, plots: bool) -> dict:
+def write_report(
+    contract: Contract,
+    trace_path: Path,
+    base: dict,
+    sc: Scenario,
+    out_dir: Path,
+    plots: bool,
+    speed: float | None = None,
+) -> dict:
     """KPIs from the run's own trace (so `hil analyze` on it agrees), plots, and report.json."""
-    report, dec = build_report(contract, trace_path, base, sc)
+    report, dec = build_report(contract, trace_path, base, sc, speed)
     if plots:
         from .plots import standard_plots
 
@@ -89,14 +134,17 @@ def run_in_virtual_time(
     dbc: str | None = None,
     plots: bool = True,
     duration: float | None = None,
+    sync: bool = False,
 ) -> dict:
+    """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.sync), which a
+    two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus."""
     contract = Contract.load(dbc)
     sc = load_scenario(scenario_name)
     if duration:
         sc.duration_s = min(sc.duration_s, duration)
     out_dir.mkdir(parents=True, exist_ok=True)
     dt_us = 1000
-    hub = VirtualCanHub(bitrate=contract.bitrate, channel="vcan0")
+    hub = VirtualCanHub(bitrate=contract.bitrate, channel="vcan0", lockstep=sync)
     plant = Plant(params, sc)
     tcu = Tcu(h=dt_us / 1e6)
     trace_path = out_dir / "trace.log"
@@ -119,11 +167,13 @@ def run_in_virtual_time(
         wall0 = time.perf_counter()
         steps = 0
         try:
-            steps = run_virtual([pn, tn], hub, n_max, dt_us, on_step)
+            # lockstep: the participant's frames of a step go on the bus before the master's (hil.sync)
+            steps = run_virtual([tn, pn] if sync else [pn, tn], hub, n_max, dt_us, on_step)
         except (KeyboardInterrupt, Terminated) as exc:
             interrupted = type(exc).__name__
             steps = pn.stats.steps
         finally:
+            hub.advance(hub.now_ns + 1_000_000_000)  # the frames still on the wire reach the trace
             writer.close()
             if tty:
                 sys.stderr.write("\n")
@@ -132,6 +182,7 @@ def run_in_virtual_time(
     base = {
         "scenario": sc.name,
         "bus": "virtual",
+        "sync": sync,
         "params": params,
         "duration_s": round(sim, 4),
         "wall_s": round(wall, 3),
@@ -158,6 +209,7 @@ def run_on_bus(
     plots: bool = True,
     duration: float | None = None,
     rt_args: list[str] | None = None,
+    sync: bool = False,
 ) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
     from .buses import open_bus
@@ -168,6 +220,8 @@ def run_on_bus(
     trace_path = out_dir / "trace.log"
     writer = CandumpWriter(trace_path, channel=channel)
     common = ["--interface", interface, "--channel", channel, "--speed", str(speed), *(rt_args or [])]
+    if sync:
+        common.append("--sync")
     if dbc:
         common += ["--dbc", dbc]
     exe = [sys.executable, "-P", "-m", "hil.cli"]  # -P: the installed (compiled) package, not a checkout in the cwd
@@ -244,6 +298,7 @@ def run_on_bus(
     base = {
         "scenario": sc.name,
         "bus": f"{interface}:{channel}",
+        "sync": sync,
         "params": params,
         "speed": speed,
         "duration_s": stats.get("sim_s"),
@@ -264,4 +319,4 @@ def run_on_bus(
         "interrupted": interrupted,
         "t_start_epoch": t_start,
     }
-    return write_report(contract, trace_path, base, sc, out_dir, plots)
+    return write_report(contract, trace_path, base, sc, out_dir, plots, speed)

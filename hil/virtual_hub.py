@@ -19,8 +19,14 @@ if TYPE_CHECKING:
 
 
 class VirtualCanHub:
-    def __init__(self, bitrate: int = 500_000, channel: str = "vcan0") -> None:
+    """The wire. `lockstep=True` is the bus of synchronised time (hil.sync): no arbitration and no
+    transmission time; a frame sent in step k is delivered at the start of step k+1, in the order sent,
+    stamped with the time of the step that sent it."""
+
+    def __init__(self, bitrate: int = 500_000, channel: str = "vcan0", lockstep: bool = False) -> None:
         self.bitrate = bitrate
+        self.lockstep = lockstep
+        self._fifo: list[tuple[int, can.Message, VirtualBus]] = []
         self.channel = channel
         self.now_ns = 0
         self._seq = 0
@@ -40,6 +46,9 @@ class VirtualCanHub:
             self._endpoints.remove(endpoint)
 
     def submit(self, msg: can.Message, sender: VirtualBus) -> None:
+        if self.lockstep:
+            self._fifo.append((self.now_ns, msg, sender))
+            return
         self._seq += 1
         heapq.heappush(self._pending, (self.now_ns, msg.arbitration_id, self._seq, msg, sender))
 
@@ -52,6 +61,16 @@ class VirtualCanHub:
         `_pending` holds frames by queueing time; when the bus becomes free at `start`, every frame
         queued by then moves to `_ready`, where the lowest ID wins arbitration (then the earliest queued).
         """
+        if self.lockstep:
+            fifo = self._fifo
+            n = 0
+            while n < len(fifo) and fifo[n][0] < to_ns:
+                sent_ns, msg, sender = fifo[n]
+                self._deliver(msg, sender, sent_ns)
+                n += 1
+            del fifo[:n]
+            self.now_ns = to_ns
+            return
         pending, ready = self._pending, self._ready
         while True:
             if self._inflight is not None:

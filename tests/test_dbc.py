@@ -14,7 +14,11 @@ CONTROL_FRAMES = ("TCU_ClutchCmd", "MECH_Clutch")
 
 
 def test_every_message_has_cycle_time_and_control_frames_are_fast(contract):
+    events = {m.name for m in contract.messages.values() if m.event}
+    assert events == {"HIL_SyncStep", "HIL_SyncAck"}  # only the sync pair is event-driven
     for m in contract.messages.values():
+        if m.event:
+            continue
         assert m.cycle_ms > 0, m.name
         assert m.cycle_ms <= 20, m.name
     for name in CONTROL_FRAMES:
@@ -23,7 +27,7 @@ def test_every_message_has_cycle_time_and_control_frames_are_fast(contract):
 
 def test_received_messages_have_timeouts_of_a_few_cycles(contract):
     for m in contract.messages.values():
-        if m.receivers:
+        if m.receivers and not m.event:
             assert 2.5 * m.cycle_ms <= m.timeout_ms <= 5 * m.cycle_ms, m.name
 
 
@@ -103,7 +107,8 @@ def test_frame_bits_match_linux_worst_case():
 
 
 def test_worst_case_bus_load_below_half_at_500k(contract):
-    load = bus_load(((m.length, 1000.0 / m.cycle_ms, m.is_extended) for m in contract.messages.values()), 500_000)
+    cyclic = [m for m in contract.messages.values() if not m.event]  # sync frames: only on virtual buses (README)
+    load = bus_load(((m.length, 1000.0 / m.cycle_ms, m.is_extended) for m in cyclic), 500_000)
     assert load <= 0.50, f"{load:.1%}"
 
 
