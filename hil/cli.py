@@ -80,6 +80,12 @@ def _rt_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--sync-timeout", type=float, default=5.0, help="wall s a silent sync partner is lost after")
     p.add_argument("--sync-join-timeout", type=float, default=120.0, help="wall s to wait for the first sync partner")
+    p.add_argument(
+        "--sync-spin-ms",
+        type=float,
+        default=0.0,
+        help="poll the bus this long before blocking in each sync wait (where wake-ups are slow, e.g. an emulated VM)",
+    )
     p.add_argument("--stats-json", default=None, help="write node statistics here on exit")
     can.cli.add_bus_arguments(p)
 
@@ -139,12 +145,16 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
             if not args.sync:
                 run_realtime(node, n_steps, args.dt_us, opts, on_step=stop)
             elif role == "plant":
-                sopts = SyncOptions(args.sync_timeout, args.sync_join_timeout, peers=args.sync_peers)
+                sopts = SyncOptions(
+                    args.sync_timeout, args.sync_join_timeout, peers=args.sync_peers, spin_s=args.sync_spin_ms / 1e3
+                )
                 master = SyncMaster(node, bus, args.dt_us, sopts, opts)
                 master.await_peers()
                 master.run(n_steps, on_step=stop)
             else:
-                sopts = SyncOptions(args.sync_timeout, args.sync_join_timeout, participant=args.sync_id)
+                sopts = SyncOptions(
+                    args.sync_timeout, args.sync_join_timeout, participant=args.sync_id, spin_s=args.sync_spin_ms / 1e3
+                )
                 SyncParticipant(node, bus, args.dt_us, sopts, opts).run(n_steps)
         except (KeyboardInterrupt, Terminated):
             code = 0

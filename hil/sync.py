@@ -64,6 +64,9 @@ class SyncOptions:
     join_timeout_s: float = 120.0  # for the first partner: a Python start-up in the emulated VM takes ~15 s
     peers: int = 1  # master: participants to wait for before step 0
     participant: int = 1  # participant: its number on the bus
+    # poll the bus this long in each wait before blocking: where waking a blocked process is slow (the
+    # emulated VM: a step took ~20 ms blocking, ~4 ms polling, as both wait for each other twice a step)
+    spin_s: float = 0.0
 
 
 class SyncPort(can.BusABC):
@@ -153,6 +156,11 @@ class _SyncEnd:
     def _reject(self, kind: Reject) -> None:
         self.node.codec.rejects[kind] += 1
 
+    def _recv(self, left: float, spin_until: float) -> can.Message | None:
+        if time.monotonic() < spin_until:
+            return self.raw.recv(0.0)
+        return self.raw.recv(min(left, 0.5))
+
 
 class SyncMaster(_SyncEnd):
     """The plant's end: announces each step, waits for every participant, then releases its own frames."""
@@ -190,7 +198,7 @@ class SyncMaster(_SyncEnd):
             self.acked.add(who)  # it starts with the next step
             self.joined = True
             self.node.stats.sync_joins += 1
-            _note(self.role, f"sync participant {who} joined at step {k if k is not None else 0}")
+            _note(self.role, f"sync participant {who} joined" + (f" at step {k}" if k is not None else ""))
             return
         if not known:
             return self._reject(Reject.UNKNOWN_ID)  # an earlier incarnation, or nobody we know
@@ -220,11 +228,12 @@ class SyncMaster(_SyncEnd):
     def _read_until(self, done: Callable[[], bool], deadline: float, k: int | None) -> bool:
         """Read the real bus: data frames to the node's queue, sync frames to the protocol, until done()."""
         port, ack_id = self.port, self.ack_spec.frame_id
+        spin_until = time.monotonic() + self.opts.spin_s if k is not None else 0.0
         while not done():
             left = deadline - time.monotonic()
             if left <= 0:
                 return False
-            msg = self.raw.recv(min(left, 0.5))
+            msg = self._recv(left, spin_until)
             if msg is None:
                 continue
             if port.is_sync(msg):
@@ -296,6 +305,7 @@ class SyncMaster(_SyncEnd):
         finally:
             self._send_step(END, k)
             stats.send_errors += port.send_errors
+            port.shutdown()
         return k
 
 
@@ -324,6 +334,7 @@ class SyncParticipant(_SyncEnd):
         """Read until the next HIL_SyncStep: data frames before it are this step's inputs."""
         port, step_id = self.port, self.step_spec.frame_id
         next_join = time.monotonic()
+        spin_until = 0.0 if repeat_join else next_join + self.opts.spin_s
         while True:
             now = time.monotonic()
             if repeat_join and now >= next_join:
@@ -331,7 +342,7 @@ class SyncParticipant(_SyncEnd):
                 next_join = now + _JOIN_REPEAT_S
             if now >= deadline:
                 return False
-            msg = self.raw.recv(min(deadline - now, _JOIN_REPEAT_S if repeat_join else 0.5))
+            msg = self._recv(min(deadline - now, _JOIN_REPEAT_S), spin_until)
             if msg is None:
                 continue
             if not port.is_sync(msg):
@@ -339,10 +350,21 @@ class SyncParticipant(_SyncEnd):
                 continue
             if msg.arbitration_id != step_id:
                 continue  # another participant's answer
-            _, v = self.node.codec.decode(step_id, msg.data)  # E2E and DLC checked, rejections counted
-            if isinstance(v, Reject):
+            data = msg.data
+            if len(data) != self.step_spec.length:
+                self._reject(Reject.WRONG_DLC)
                 continue
-            self.step, self.state = int(v["SyncStep"]), int(v["SyncState"])
+            if e2e_crc(self.step_spec.e2e_data_id or 0, data) != data[0]:
+                self._reject(Reject.WRONGCRC)
+                continue
+            # the step number is the sequence check (stronger than the 4-bit counter, which a forged frame
+            # with a valid CRC would put out of step)
+            v = self.node.codec.unpack(SYNC_STEP, data)
+            step, state = int(v["SyncStep"]), int(v["SyncState"])
+            if self.step is not None and (step != self.step + 1 if state == RUN else step < self.step):
+                self._reject(Reject.WRONGSEQUENCE)  # not the next step: forged or from another master
+                continue
+            self.step, self.state = step, state
             return True
 
     def run(self, n_steps: int | None) -> int:
@@ -381,4 +403,5 @@ class SyncParticipant(_SyncEnd):
         finally:
             if not left and self.state == RUN:
                 self._ack(LEAVE, k)
+            self.port.shutdown()
         return k

@@ -10,8 +10,10 @@ import sys
 import pytest
 
 GROUP = "239.74.163.2"
-# Full speed: the real-time runner at speed 1, with the same stall guard as the SocketCAN suite (5 ms), and
-# both processes on one CPU, as there: a loaded machine then delays both alike instead of one timing the other out
+# Free-running at full speed: the real-time runner at speed 1 with a stall guard of 5 ms, both processes on one
+# CPU, so that a loaded machine delays both alike. Margin: a stall of one process alone must exceed ~8 ms (RX
+# timeout 10 ms less a 2 ms cycle) to time the other out; a busy host can still do that, so the free-running
+# verdicts are on what load cannot change (the shift is done, no E2E error, timeouts counted and reported).
 SPEED = 1.0
 RT = f"--max-lag-ms 5 --cpus {max(os.sched_getaffinity(0))}"
 
@@ -38,10 +40,41 @@ def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     done = [(s["from_gear"], s["to_gear"]) for s in rep["shifts"] if s["completed"]]
     assert ("1", "2") in done, rep["shifts"]  # the same first shift as in virtual time
     assert rep["e2e_errors"] == 0
-    assert rep["plant_stats"]["timeouts"] == 0  # (the TCU times out once the plant has ended: not counted)
+    plant = rep["plant_stats"]
+    assert len(plant["timeout_events"]) == min(plant["timeouts"], 50)  # each timeout counted where it happened
     assert rep["frames"] > 5000
     # timing counters are reported (a loaded machine may show late steps; they are counted, not hidden)
     assert rep["plant_stats"]["steps"] >= 7900 and "worst_lateness_us" in rep["plant_stats"]
+
+
+@needs_netns
+def test_sync_two_processes_over_udp_multicast_equal_virtual_time(tmp_path):
+    """`hil run --sync` on a real multi-process bus: the recorded frames equal the lockstep in-process run's
+    byte for byte (timestamps and the sync pair aside), and so do the KPIs, however busy the machine is."""
+    from hil.analyze import analyze
+    from hil.session import run_in_virtual_time
+
+    out = tmp_path / "sync"
+    r = in_netns(
+        f"{sys.executable} -P -m hil.cli run upshift --bus udp_multicast:{GROUP} --sync --duration 5 "
+        f"--out {out} --no-plots"
+    )
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]
+    ref = run_in_virtual_time("upshift", tmp_path / "virtual", plots=False, duration=5.0, sync=True)
+
+    def frames(path):
+        lines = (path / "trace.log").read_text().splitlines()
+        return [ln.split()[2].upper() for ln in lines if not ln.split()[2].upper().startswith(("3F0#", "3F1#"))]
+
+    got, want = frames(out), frames(tmp_path / "virtual")
+    assert len(got) == len(want) > 9000
+    assert got == want
+    assert rep["shifts"] == ref["shifts"] == analyze(str(out / "trace.log"))["shifts"]
+    assert [(s["from_gear"], s["to_gear"], s["completed"]) for s in rep["shifts"]] == [("1", "2", True)]
+    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0
+    assert rep["plant_stats"]["sync_steps"] == rep["tcu_stats"]["sync_steps"] == 5000
 
 
 @needs_netns

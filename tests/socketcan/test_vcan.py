@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hil.analyze import analyze
@@ -32,12 +33,15 @@ pytestmark = [
 SPEED = float(os.environ.get("HIL_SPEED", "1.0"))
 ART = Path(os.environ.get("HIL_ARTIFACTS", "socketcan-artifacts"))
 HIL = [sys.executable, "-P", "-m", "hil.cli"]
-# real-time options for the processes: extra ones from HIL_RT_ARGS (e.g. "--fifo 10 --mlockall" in the VM,
-# root there), and a stall guard of 5 ms simulated (half the RX timeout): a longer stall of the whole
-# machine (the emulated VM pauses for up to ~1 s) pauses simulated time in both processes alike instead
-# of a race to catch up in which the faster one times the slower one out
+# Synchronised time (--sync) for every test but one: the plant steps only when the TCU has finished the step
+# before, so the verdicts do not depend on how fast or busy the (emulated) machine is. The sync timeout is a
+# wall-clock margin for detecting a dead partner only: 3 s, 3.5x the longest stall of the emulated VM seen
+# (0.85 s); the killed-process tests wait it out once. --speed and the stall guard matter only where a node
+# runs free (after its partner is lost, and in the one free-running test).
+SYNC = ["--sync", "--sync-timeout", "3", *os.environ.get("HIL_SYNC_ARGS", "").split()]
 RT = ["--speed", str(SPEED), "--max-lag-ms", str(5.0 / SPEED), *os.environ.get("HIL_RT_ARGS", "").split()]
 BUS = ["-i", "socketcan", "-c", "vcan0", *RT]
+SBUS = [*BUS, *SYNC]
 
 
 @pytest.fixture(scope="module")
@@ -127,148 +131,193 @@ def decode_lines(path: Path):
     return decode_trace(contract, trace)
 
 
-def test_upshift_two_processes_recorded_by_candump(art):
-    log = art / "upshift_candump.log"
+def frames_without_sync(path: Path) -> list[str]:
+    """`ID#DATA` of every frame in a candump -l/-L log, in order, without the sync pair (0x3F0, 0x3F1)."""
+    out = []
+    for line in path.read_text().splitlines():
+        frame = line.split()[2].upper()
+        if not frame.startswith(("3F0#", "3F1#")):
+            out.append(frame)
+    return out
+
+
+SYNC_UPSHIFT_S = 5.0  # launch and the 1->2 shift (requested at 4.19 s, done 0.48 s later)
+
+
+class Monitor:
+    """`cantools monitor` (a curses UI) on a pty from `script`, quit with its 'q' key; pyte renders its screen."""
+
+    def __init__(self, log: Path) -> None:
+        self.log = log
+        self.proc = subprocess.Popen(
+            ["script", "-qec", "stty rows 40 cols 200; exec cantools monitor -s -i socketcan -c vcan0 dbc/dct.dbc"]
+            + ["/dev/null"],
+            stdin=subprocess.PIPE,
+            stdout=open(log, "w"),
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "TERM": "xterm"},
+        )
+
+    def wait_listening(self, timeout: float = 300) -> None:
+        deadline = time.monotonic() + timeout
+        while "Received" not in self.log.read_text(errors="replace"):  # up and listening
+            assert self.proc.poll() is None and time.monotonic() < deadline, self.log.read_text(errors="replace")
+            time.sleep(0.5)
+
+    def quit(self) -> str:
+        """Quit and return the last screen before the exit (curses redraws in place)."""
+        import pyte
+
+        self.proc.stdin.write(b"q")
+        self.proc.stdin.close()
+        assert self.proc.wait(timeout=120) == 0
+        raw = self.log.read_bytes()
+        raw = raw[: raw.rfind(b"\x1b[?1049l")] if b"\x1b[?1049l" in raw else raw  # leaving the alternate screen
+        term = pyte.Screen(200, 40)
+        pyte.ByteStream(term).feed(raw)
+        return "\n".join(term.display)
+
+
+def test_sync_upshift_two_processes_equals_virtual_time(art):
+    """`hil plant --sync` and `hil tcu --sync` on vcan0, recorded by `candump -L` and watched live by `cantools
+    monitor`: the same frames in the same order with the same payloads as the lockstep in-process run, the
+    same KPIs from `hil analyze`, and every message of the contract decoded by cantools."""
+    log = art / "sync_upshift_candump.log"
+    ref = art / "sync_upshift_virtual"
     dump = start(["candump", "-L", "vcan0"], log)
-    time.sleep(0.5)
-    tcu = start(HIL + ["tcu", *BUS, "--stats-json", str(art / "tcu.json")])
-    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--stats-json", str(art / "plant.json")])
+    monitor = Monitor(art / "cantools_monitor.txt")
+    virtual = subprocess.Popen(  # deterministic: run beside the two processes, whatever it costs them
+        HIL
+        + ["run", "upshift", "--bus", "virtual", "--sync", "--duration", str(SYNC_UPSHIFT_S), "--no-plots"]
+        + ["--out", str(ref)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    plant = start(
+        HIL
+        + ["plant", *SBUS, "--scenario", "upshift", "--duration", str(SYNC_UPSHIFT_S)]
+        + ["--stats-json", str(art / "sync_plant.json")]
+    )
+    tcu = None
     try:
-        plant.wait(timeout=wall(70) + 60)
+        monitor.wait_listening()
+        tcu = start(HIL + ["tcu", *SBUS, "--stats-json", str(art / "sync_tcu.json")])  # the plant waits for it
+        assert plant.wait(timeout=900) == 0, plant.stderr.read()
+        assert tcu.wait(timeout=60) == 0, tcu.stderr.read()  # the plant's END step ends it cleanly
+        assert virtual.wait(timeout=300) == 0, virtual.stderr.read()
+        screen = monitor.quit()
     finally:
-        stop(tcu)
+        for p in (plant, tcu, virtual, monitor.proc):
+            if p is not None:
+                stop(p)
         time.sleep(0.3)
         stop(dump)
-    assert plant.returncode == 0, plant.stderr.read()
-    res = analyze(str(log), speed=SPEED)
-    (art / "upshift_analysis.json").write_text(json.dumps(res, indent=2, default=str))
-    done = [(s["from_gear"], s["to_gear"]) for s in res["shifts"] if s["completed"]]
-    assert done == [(str(g), str(g + 1)) for g in range(1, 7)]
-    assert res["e2e_errors"] == 0
-    assert res["timeouts"] == 0
-    for name in ("plant.json", "tcu.json"):
-        assert json.loads((art / name).read_text())["kernel_rx_drops"] == 0, name
-    # the contract is readable by standard tools: `cantools decode` (candump screen format on stdin)
-    # decodes the recorded traffic; done afterwards so it does not load the emulated CPU during the run
-    screen = []
+    got, want = frames_without_sync(log), frames_without_sync(ref / "trace.log")
+    assert len(got) == len(want) > 9000
+    first = next((i for i, (a, b) in enumerate(zip(got, want)) if a != b), None)
+    assert first is None, f"frame {first}: {got[first]} on vcan0, {want[first]} in virtual time"
+    res = analyze(str(log))
+    (art / "sync_upshift_analysis.json").write_text(json.dumps(res, indent=2, default=str))
+    assert res["bus_pauses"]["sync"]["steps"] == SYNC_UPSHIFT_S * 1000
+    assert res["shifts"] == analyze(str(ref / "trace.log"))["shifts"]
+    assert [(s["from_gear"], s["to_gear"], s["completed"]) for s in res["shifts"]] == [("1", "2", True)]
+    assert res["e2e_errors"] == 0 and res["timeouts"] == 0
+    for name in ("sync_plant.json", "sync_tcu.json"):
+        st = json.loads((art / name).read_text())
+        assert st["kernel_rx_drops"] == 0 and st["sync_lost"] == 0, name
+        assert st["sync_steps"] == SYNC_UPSHIFT_S * 1000, name
+    # cantools monitor: every message of the contract shown decoded with its signals, nothing discarded
+    (art / "cantools_monitor_screen.txt").write_text(screen)
+    received, discarded, errors = map(
+        int, re.search(r"Received: (\d+), Discarded: (\d+), Errors: (\d+)", screen).groups()
+    )
+    assert received > 100 and discarded == 0 and errors == 0  # (under emulation it may not read them all)
+    for name in Contract.load().messages:
+        assert f"{name}(" in screen or f"{name} ::" in screen, name
+    assert "undecoded" not in screen
+    # `cantools decode` (candump screen format on stdin) decodes the recorded traffic
+    screen_lines = []
     for line in log.read_text().splitlines()[:3000]:
         _ts, chan, frame = line.split()
         ident, _, data = frame.partition("#")
-        screen.append(
+        screen_lines.append(
             f"  {chan}  {ident}   [{len(data) // 2}]  " + " ".join(data[i : i + 2] for i in range(0, len(data), 2))
         )
     r = subprocess.run(
         ["cantools", "decode", "--single-line", "dbc/dct.dbc"],
-        input="\n".join(screen) + "\n",
+        input="\n".join(screen_lines) + "\n",
         capture_output=True,
         text=True,
         timeout=600,
     )
     (art / "upshift_cantools_decode.txt").write_text(r.stdout)
     assert r.returncode == 0
-    for name in ("TCU_ClutchCmd(", "MECH_Clutch(", "TCU_Status(", "HIL_Health("):
+    for name in ("TCU_ClutchCmd(", "MECH_Clutch(", "TCU_Status(", "HIL_Health(", "HIL_SyncStep(", "HIL_SyncAck("):
         assert name in r.stdout
     assert "Unknown frame" not in r.stdout
 
 
-def test_cantools_monitor_reads_the_recorded_traffic(art):
-    """`cantools monitor` (a curses UI: on a pty from `script`, quit with its 'q' key) on the up-shift
-    traffic, replayed onto vcan0 by `canplayer` (live, it would take CPU from the real-time run in the VM)."""
-    log = art / "upshift_candump.log"
-    assert log.exists(), "needs the up-shift test's candump log (run the whole suite)"
-    excerpt = art / "monitor_replay.log"
-    excerpt.write_text("".join(log.open().readlines()[20000:23000]))
-    mon_log = art / "cantools_monitor.txt"
-    mon = subprocess.Popen(
-        ["script", "-qec", "stty rows 40 cols 200; exec cantools monitor -s -i socketcan -c vcan0 dbc/dct.dbc"]
-        + ["/dev/null"],
-        stdin=subprocess.PIPE,
-        stdout=open(mon_log, "w"),
-        stderr=subprocess.STDOUT,
-        env={**os.environ, "TERM": "xterm"},
-    )
-    deadline = time.monotonic() + 180
-    while "Received" not in mon_log.read_text(errors="replace"):  # up and listening
-        assert mon.poll() is None and time.monotonic() < deadline, mon_log.read_text(errors="replace")
-        time.sleep(1)
-    subprocess.run(["canplayer", "-t", "-g", "2", "-I", str(excerpt)], check=True, timeout=300)
-    time.sleep(3)
-    mon.stdin.write(b"q")
-    mon.stdin.close()
-    assert mon.wait(timeout=120) == 0
-    # curses redraws in place: a terminal emulator (pyte) renders the last screen before the exit
-    import pyte
-
-    raw = mon_log.read_bytes()
-    raw = raw[: raw.rfind(b"\x1b[?1049l")] if b"\x1b[?1049l" in raw else raw  # leaving the alternate screen
-    term = pyte.Screen(200, 40)
-    pyte.ByteStream(term).feed(raw)
-    screen = "\n".join(term.display)
-    (art / "cantools_monitor_screen.txt").write_text(screen)
-    received, discarded, errors = map(
-        int, re.search(r"Received: (\d+), Discarded: (\d+), Errors: (\d+)", screen).groups()
-    )
-    assert received > 100 and discarded == 0 and errors == 0  # (the emulated VM drops some of the replay)
-    for name in Contract.load().messages:  # every message of the contract, shown decoded with its signals
-        assert f"{name}(" in screen or f"{name} ::" in screen, name
-    assert "undecoded" not in screen
-
-
-def test_killed_tcu_opens_clutches_and_restart_recovers(art, watch):
+def test_killed_tcu_in_sync_mode_fail_safe_then_rejoin(art, watch):
+    """SIGKILL the TCU mid-run: the plant loses it after the sync timeout, runs free so that its RX timeout
+    drains both clutches (fail-safe, FaultFlags), and takes a restarted TCU back into lockstep."""
     stats = art / "kill_tcu_plant_stats.json"
     log = art / "kill_tcu.log"
     dump = start(["candump", "-L", "vcan0"], log)
-    tcu = start(HIL + ["tcu", *BUS])
-    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "60", "--stats-json", str(stats)])
+    tcu = start(HIL + ["tcu", *SBUS])
+    plant = start(HIL + ["plant", *SBUS, "--scenario", "upshift", "--duration", "60", "--stats-json", str(stats)])
     tcu2 = None
     try:
-        watch.until_sim(4.3)  # mid 1->2 shift
+        watch.until_sim(1.0)  # launching in 1st
         tcu.send_signal(signal.SIGKILL)
         tcu.wait()
-        watch.until_sim(5.0)  # timed out and drained
+        # lost after the sync timeout; then free-running, the RX timeout (10 ms) and the drain (< 0.3 s)
+        watch.until_sim(watch.sim_s + 0.5, timeout=120)
         t_restart = watch.sim_s
-        tcu2 = start(HIL + ["tcu", *BUS])
-        # the new TCU takes a Python start-up (~20 s in the emulated VM) to appear on the bus
-        watch.until(lambda: watch.tcu_last_sim > t_restart, wall(5.0) + 180, "the restarted TCU on the bus")
+        tcu2 = start(HIL + ["tcu", *SBUS])
+        watch.until(lambda: watch.tcu_last_sim > t_restart, 180, "the restarted TCU on the bus")
         t_back = watch.tcu_last_sim
-        watch.until_sim(t_back + 3.0)
+        watch.until_sim(t_back + 1.5, timeout=300)
         assert plant.poll() is None  # the plant kept running through the loss of its controller
         assert stop(plant) == 0  # SIGTERM: statistics written, clean exit
+        assert tcu2.wait(timeout=60) == 0  # the END step ends the restarted TCU
     finally:
         for p in (plant, tcu2, dump):
             if p is not None:
                 stop(p)
     st = json.loads(stats.read_text())
-    assert st["steps"] >= (t_back + 3.0) * 1000
+    assert st["sync_lost"] == 1 and st["sync_joins"] == 2
     events = [name for _, name in st["timeout_events"]]
     assert "TCU_ClutchCmd" in events
+    t_kill = next(t for t, name in st["timeout_events"] if name == "TCU_ClutchCmd")
     dec = decode_lines(log)
     truth, health = dec["HIL_Truth"], dec["HIL_Health"]
-    t_kill = next(t for t, name in st["timeout_events"] if name == "TCU_ClutchCmd")
     # both clutches open within the documented time: timeout (10 ms) + drain (< 0.3 s); plant times are sim
-    sim_t = truth["t"] - truth["t"][0]
+    sim_t = truth["t"]
     after = (sim_t > t_kill + 0.3) & (sim_t < t_back - 0.2)
     assert after.any() and (truth["T_C1_Cap"][after] == 0).all() and (truth["T_C2_Cap"][after] == 0).all()
-    flags = health["FaultFlags"]
-    assert (flags[~(flags != flags)] > 0).any()  # the fault is reported in the health frame
+    flags = health["FaultFlags"][np.isfinite(health["FaultFlags"])].astype(int)
+    assert (flags & 1).any() and (flags & 16).any()  # TCU_ClutchCmd timed out; sync participant lost
     # recovery without restarting the plant: clutch capacity again and the car driven on
     late = sim_t > t_back + 1.0
     assert (truth["T_C1_Cap"][late] + truth["T_C2_Cap"][late] > 50).any()
 
 
-def test_killed_plant_tcu_reports_fault_and_commands_failsafe(art, watch):
+def test_killed_plant_in_sync_mode_tcu_reports_fault_and_commands_failsafe(art, watch):
     log = art / "kill_plant.log"
     dump = start(["candump", "-L", "vcan0"], log)
-    tcu = start(HIL + ["tcu", *BUS])
-    plant = start(HIL + ["plant", *BUS, "--scenario", "upshift"])
-    watch.until_sim(3.5)
+    tcu = start(HIL + ["tcu", *SBUS])
+    plant = start(HIL + ["plant", *SBUS, "--scenario", "upshift"])
+    watch.until_sim(0.5)
     plant.send_signal(signal.SIGKILL)
     plant.wait()
     watch.until(lambda: watch.tcu_fault == 1, 120, "TCU fault RX_TIMEOUT")
     watch.poll(wall(0.2))
-    assert tcu.poll() is None  # still alive
+    assert tcu.poll() is None  # still alive, running free on its own clock
     stop(tcu)
     stop(dump)
+    text = tcu.stderr.read()
+    assert "sync master silent" in text, text
     dec = decode_lines(log)
     st, cmd = dec["TCU_Status"], dec["TCU_ClutchCmd"]
     assert (st["TcuFault"][-5:] == 1).all()  # RX_TIMEOUT
@@ -277,53 +326,85 @@ def test_killed_plant_tcu_reports_fault_and_commands_failsafe(art, watch):
 
 def test_bad_frames_and_flood_are_rejected_and_counted(art, watch):
     stats = art / "flood_plant.json"
-    plant = start(HIL + ["plant", *BUS, "--scenario", "idle", "--duration", "6", "--stats-json", str(stats)])
-    tcu = start(HIL + ["tcu", *BUS])
-    watch.until_sim(1.5)
+    plant = start(HIL + ["plant", *SBUS, "--scenario", "idle", "--duration", "2", "--stats-json", str(stats)])
+    tcu = start(HIL + ["tcu", *SBUS])
+    watch.until_sim(1.0)
     sends = [
         "100#000000000000",  # TCU_ClutchCmd with a wrong CRC
         "100#00000000",  # wrong DLC
         "7FF#DEADBEEF",  # unknown ID
         "100#R",  # remote frame
+        "3F1#0000000000000000",  # HIL_SyncAck with a wrong CRC: refused, the step still waits for the TCU
     ]
     for frame in sends:
         subprocess.run(["cansend", "vcan0", frame], check=True)
-    flood = subprocess.run(["cangen", "vcan0", "-g", "1", "-n", "300", "-I", "r", "-L", "r", "-D", "r"], check=True)
-    assert flood.returncode == 0
+    subprocess.run(["cangen", "vcan0", "-g", "1", "-n", "300", "-I", "r", "-L", "r", "-D", "r"], check=True)
     subprocess.run(["cangen", "vcan0", "-g", "1", "-n", "100", "-I", "100", "-L", "6", "-D", "r"], check=True)
-    plant.wait(timeout=wall(6) + 60)
-    stop(tcu)
+    assert plant.wait(timeout=600) == 0
+    assert tcu.wait(timeout=60) == 0
     st = json.loads(stats.read_text())
     rej = st["rejects"]
     assert rej["wrong_dlc"] >= 1 and rej["unknown_id"] >= 1 and rej["remote_or_error"] >= 1
     # none of the frames was lost in the kernel (the receive buffer is enlarged for bursts like this one)
     assert st["kernel_rx_drops"] == 0
-    # the 101 forged TCU_ClutchCmd frames (cansend's, cangen's 100 random payloads) fail E2E: a random payload
-    # passes the CRC-8 with p = 1/256 and then the counter check, unless its counter is a valid next one
+    # the 102 forged frames with a CRC (cansend's two, cangen's 100 random TCU_ClutchCmd payloads) fail E2E: a
+    # random payload passes the CRC-8 with p = 1/256 and then the counter check, unless its counter is a valid one
     e2e = rej["wrongcrc"] + rej["wrongsequence"] + rej["repeated"]
-    assert rej["wrongcrc"] >= 95 and e2e >= 100
-    assert st["steps"] == 6000  # kept its fixed step through the flood
+    assert rej["wrongcrc"] >= 96 and e2e >= 101
+    assert st["steps"] == 2000 and st["sync_steps"] == 2000 and st["sync_lost"] == 0  # lockstep throughout
     # the valid TCU commands kept driving the plant (creep at idle, ~25 Nm): no garbage frame closed a clutch
     assert st["last_outputs"]["T_C1_Cap"] < 60.0 and st["last_outputs"]["T_C2_Cap"] == 0.0
     assert st["timeouts"] == 0
 
 
-def test_sigterm_on_hil_run_leaves_complete_trace_and_no_strays(art, watch):
+def test_sigterm_on_hil_run_sync_leaves_complete_trace_and_no_strays(art, watch):
     out = art / "sigterm_run"
     p = subprocess.Popen(
         HIL
-        + ["run", "upshift", "--bus", "socketcan:vcan0", "--speed", str(SPEED), "--rt-args", " ".join(RT[2:])]
+        + ["run", "upshift", "--bus", "socketcan:vcan0", "--sync", "--rt-args", " ".join([*RT[2:], *SYNC[1:]])]
         + ["--out", str(out), "--no-plots"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    watch.until_sim(2.0)
+    watch.until_sim(0.5)
     p.send_signal(signal.SIGTERM)
     p.wait(timeout=120)
     text = (out / "trace.log").read_text()
     assert text.endswith("\n") and text.count("\n") > 100
     rep = json.loads((out / "report.json").read_text())
     assert rep["interrupted"] == "Terminated"
+    assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]  # the plant's END step ended the TCU
     left = subprocess.run(["pgrep", "-f", "hil.cli (plant|tcu)"], capture_output=True, text=True)
     assert left.stdout.strip() == ""
+
+
+def test_free_running_single_shift(art):
+    """The one free-running test in the VM: both processes on their own clocks at HIL_SPEED, as an external
+    TCU runs. Margins: at speed 0.2 a stall of one process alone must exceed ~40 ms of wall time (RX timeout
+    10 ms less a 2 ms cycle, / 0.2) to time the other out, and the stall guard pauses both for longer stalls
+    of the whole VM. A busier host can still exceed that, so the verdict is on what load cannot change: the
+    shift is done (the TCU recovers from a timeout in gear), no frame fails E2E, and every timeout a process
+    counted is reported."""
+    log = art / "free_candump.log"
+    dump = start(["candump", "-L", "vcan0"], log)
+    time.sleep(0.5)
+    tcu = start(HIL + ["tcu", *BUS, "--stats-json", str(art / "free_tcu.json")])
+    plant = start(
+        HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "5", "--stats-json", str(art / "free_plant.json")]
+    )
+    try:
+        assert plant.wait(timeout=wall(5) + 120) == 0, plant.stderr.read()
+    finally:
+        stop(tcu)
+        time.sleep(0.3)
+        stop(dump)
+    res = analyze(str(log), speed=SPEED)
+    (art / "free_analysis.json").write_text(json.dumps(res, indent=2, default=str))
+    assert ("1", "2", True) in [(s["from_gear"], s["to_gear"], s["completed"]) for s in res["shifts"]]
+    assert res["e2e_errors"] == 0
+    plant_st = json.loads((art / "free_plant.json").read_text())
+    assert plant_st["steps"] == 5000 and plant_st["kernel_rx_drops"] == 0
+    # every timeout is counted where it happened and published in HIL_Health (sent every 80 ms)
+    assert res["health"].get("Timeouts", 0) <= plant_st["timeouts"]
+    assert len(plant_st["timeout_events"]) == min(plant_st["timeouts"], 50)
