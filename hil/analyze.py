@@ -67,6 +67,7 @@ def analyze(
     signals: list[str] | None = None,
     export: str | None = None,
     speed: float = 1.0,
+    scenario: str | None = None,
 ) -> dict:
     """Analyse a trace; `speed` is the speed factor it was recorded at (simulated s per wall s), so that
     times are read as simulated time, starting at the first frame."""
@@ -96,6 +97,7 @@ def analyze(
         **kpi.run_summary(dec),
     }
     res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
+    res["verdict"] = verdict(contract, dec, res, scenario)
     if plots_dir:
         from .plots import bus_load as plot_bus_load
         from .plots import signals as plot_signals
@@ -112,6 +114,22 @@ def analyze(
 
         res["export"] = export_signals(dec, export)
     return res
+
+
+def verdict(contract: Contract, dec: dict, res: dict, scenario: str | None = None) -> dict:
+    """The run judged from the plant's side: the acceptance criteria of `scenario` (default: the scenario the
+    trace's HIL_Health.ScenarioId names; "none": only what every run must show)."""
+    from plant.scenario import list_scenarios, load_scenario
+
+    name = None if scenario == "none" else scenario
+    health = dec.get("HIL_Health")
+    if name is None and scenario is None and health is not None:
+        ids = health["ScenarioId"][np.isfinite(health["ScenarioId"])]
+        sig = contract.db.get_message_by_name("HIL_Health").get_signal_by_name("ScenarioId")
+        label = str(sig.choices.get(int(ids[-1]), "")).lower() if len(ids) and sig.choices else ""
+        name = label if label in list_scenarios() else None
+    criteria = load_scenario(name).acceptance if name else {}
+    return {"scenario": name, **kpi.acceptance(res, criteria)}
 
 
 def print_summary(res: dict) -> None:
@@ -144,10 +162,19 @@ def print_summary(res: dict) -> None:
             f"{h.get('RejDlc')}/{h.get('RejUnknown')}"
         )
     for s in res["shifts"]:
+        head = f"  shift {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s: "
+        if not s["completed"]:
+            print(head + f"NOT COMPLETED ({s.get('failure')})")
+            continue
         print(
-            f"  shift {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s: {s['duration_s']:.3f} s "
-            f"(prefill {s['prefill_s']:.3f}, torque {s['torque_phase_s']:.3f}, inertia {s['inertia_phase_s']:.3f}),"
-            f" min torque ratio {s.get('min_output_torque_ratio')}, jerk {s.get('peak_jerk_mps3')} m/s^3"
+            head + f"{s['duration_s']:.3f} s (prefill {s['prefill_s']}, torque {s['torque_phase_s']}, "
+            f"inertia {s['inertia_phase_s']}), min torque ratio {s.get('min_output_torque_ratio')}, "
+            f"jerk {s.get('peak_jerk_mps3')} m/s^3" + (f"; findings: {s['findings']}" if s.get("findings") else "")
         )
     if "final_gear" in res:
-        print(f"  final gear {res['final_gear']}")
+        print(f"  final gear {res['final_gear']} (the plant's; the controller claims {res.get('final_gear_claimed')})")
+    v = res.get("verdict")
+    if v is not None:
+        print(f"  verdict ({v['scenario'] or 'no scenario criteria'}): {'passed' if v['passed'] else 'FAILED'}")
+        for f in v["failures"]:
+            print(f"    - {f}")

@@ -140,7 +140,7 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
     code = 0
     with bus:
         node = Node(role, contract, ecus, model, bus, args.dt_us, scenario_id=sid)
-        stop = (lambda k: end.done(k, node.inputs.get("GearCurrent", 0.0))) if end else None
+        stop = (lambda k: end.done(k, node.outputs)) if end else None
         try:
             if not args.sync:
                 run_realtime(node, n_steps, args.dt_us, opts, on_step=stop)
@@ -208,7 +208,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             sync=args.sync,
         )
     _summary(rep, out)
-    return {None: 0, "KeyboardInterrupt": 130}.get(rep.get("interrupted"), 143)
+    if rep.get("interrupted"):
+        return {"KeyboardInterrupt": 130}.get(rep["interrupted"], 143)
+    return 0 if rep["acceptance"]["passed"] else 1
+
+
+def _s(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f} s"
 
 
 def _summary(rep: dict, out: Path) -> None:
@@ -219,9 +225,14 @@ def _summary(rep: dict, out: Path) -> None:
     )
     for s in rep.get("shifts", []):
         print(
-            f"  {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:7.3f} s: duration {s['duration_s']:.3f} s, "
-            f"prefill {s['prefill_s']:.3f} s, torque {s['torque_phase_s']:.3f} s, inertia {s['inertia_phase_s']:.3f} s,"
-            f" min torque ratio {s.get('min_output_torque_ratio')}, peak jerk {s.get('peak_jerk_mps3')} m/s^3"
+            f"  {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:7.3f} s: "
+            + (
+                f"duration {s['duration_s']:.3f} s, prefill {_s(s['prefill_s'])}, torque {_s(s['torque_phase_s'])}, "
+                f"inertia {_s(s['inertia_phase_s'])}, min torque ratio {s.get('min_output_torque_ratio')}, "
+                f"peak jerk {s.get('peak_jerk_mps3')} m/s^3"
+                if s["completed"]
+                else f"NOT COMPLETED ({s.get('failure')})"
+            )
         )
     if "final_gear" in rep:
         print(f"  final gear {rep['final_gear']}")
@@ -231,6 +242,10 @@ def _summary(rep: dict, out: Path) -> None:
             f"  cycle {c['name']}: {c['within_2kmh_fraction']:.1%} of samples within +-2 km/h, "
             f"max error {c['max_error_kmh']} km/h, {c['distance_km']} km of {c['cycle_distance_km']} km"
         )
+    acc = rep.get("acceptance", {"passed": True, "failures": []})
+    print("acceptance: passed" if acc["passed"] else "acceptance: FAILED")
+    for f in acc["failures"]:
+        print(f"  - {f}")
     print(
         f"wrote {out / 'trace.log'}, {out / 'report.json'}"
         + (f", {len(rep.get('plots', []))} plots" if rep.get("plots") else "")
@@ -248,12 +263,13 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         signals=args.signal,
         export=args.export,
         speed=args.speed,
+        scenario=args.scenario,
     )
     if args.json:
         print(json.dumps(res, indent=2))
     else:
         print_summary(res)
-    return 0
+    return 0 if res["verdict"]["passed"] else 1
 
 
 def cmd_vcan(args: argparse.Namespace) -> int:
@@ -351,6 +367,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--export", default=None, metavar="FILE.csv", help="export decoded signals: .csv, .parquet or .mf4 (MDF4)"
     )
     a.add_argument("--speed", type=float, default=1.0, help="speed factor the trace was recorded at (hil --speed)")
+    a.add_argument(
+        "--scenario",
+        default=None,
+        help="judge against this scenario's [acceptance] (default: the one the trace names; none: only the checks "
+        "every run must pass); exit code 1 when the verdict fails",
+    )
     a.set_defaults(func=cmd_analyze)
 
     b = sub.add_parser("bench", help="closed-loop speed in virtual time (simulated s per wall s) and codec ratios")

@@ -7,6 +7,7 @@ so `hil analyze` on that trace gives the same numbers by construction.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -35,61 +36,229 @@ def _phase_time(t: np.ndarray, ph: np.ndarray, lo: float, hi: float, phase: int)
     return float(np.sum(dt[ps == phase]))
 
 
-def shifts(dec: dict) -> list[dict]:
-    """One entry per gear change found in TCU_Status, with the KPIs of issue 4."""
+@dataclass(frozen=True)
+class ShiftJudge:
+    """How a shift is judged from the plant's side (its HIL_Truth frames and its speed and torque outputs)."""
+
+    sync_band_rpm: float = 20.0  # engine and on-coming shaft synchronised within this (either sign of slip) ...
+    sync_hold_s: float = 0.05  # ... for this long, with the new gear engaged and the off-going clutch open
+    open_nm: float = 5.0  # a clutch with at most this capacity is open
+    touch_nm: float = 2.0  # capacity above this: the on-coming clutch has reached its touch point
+    handover_nm: float = 5.0  # off-going clutch transmitting at most this: the torque is handed over
+    steady_s: float = 0.2  # output torque averaged over this before the request and after completion
+    jerk_lowpass_hz: float = 5.0  # comfort jerk: a_Vehicle through a 2nd-order Butterworth, zero phase
+    min_drive_nm: float = MIN_DRIVE_TORQUE_NM  # below this output torque the torque ratio is not defined
+
+
+JUDGE = ShiftJudge()
+GEAR_SHAFT = {1: 1, 3: 1, 5: 1, 7: 1, 2: 2, 4: 2, 6: 2, 8: 2}  # odd gears on shaft/clutch 1, even and R on 2
+
+
+def _first_run(ok: np.ndarray, start: int, n: int) -> int | None:
+    """First index i >= start where ok[i : i + n] are all true."""
+    run = 0
+    for i in range(start, len(ok)):
+        run = run + 1 if ok[i] else 0
+        if run >= n:
+            return i - n + 1
+    return None
+
+
+def _first(mask: np.ndarray, start: int) -> int | None:
+    idx = np.flatnonzero(mask[start:])
+    return int(start + idx[0]) if len(idx) else None
+
+
+class PlantView:
+    """The plant's state on the HIL_Truth time base: engaged gears, capacities, slip (engine vs shafts)."""
+
+    def __init__(self, dec: dict, judge: ShiftJudge = JUDGE) -> None:
+        truth, eng, spd = dec["HIL_Truth"], dec.get("ECM_Engine"), dec.get("MECH_Speeds")
+        self.judge = judge
+        self.t = truth["t"]
+        self.truth = truth
+        self.gear = {k: truth[f"GearEngaged{k}"].astype(int) for k in (1, 2)}
+        self.cap = {k: truth[f"T_C{k}_Cap"] for k in (1, 2)}
+        n_e = _interp(self.t, eng["t"], eng["n_Engine"]) if eng is not None else np.zeros_like(self.t)
+        self.slip = {
+            k: n_e - (_interp(self.t, spd["t"], spd[f"n_Shaft{k}"]) if spd is not None else 0.0) for k in (1, 2)
+        }
+
+    def driving_gear(self) -> np.ndarray:
+        """Per sample, the gear through which the engine drives (engaged, clutch closed and synchronised), else 0."""
+        j = self.judge
+        out = np.zeros(len(self.t), dtype=int)
+        for k in (1, 2):
+            carry = (self.gear[k] > 0) & (self.cap[k] > j.open_nm) & (np.abs(self.slip[k]) <= j.sync_band_rpm)
+            stronger = self.cap[k] >= self.cap[3 - k]
+            out = np.where(carry & ((out == 0) | stronger), self.gear[k], out)
+        return out
+
+
+def driving_gear_now(out, judge: ShiftJudge = JUDGE) -> int:
+    """The gear the engine drives through, from one set of plant outputs (as PlantView.driving_gear)."""
+    best, best_cap = 0, -1.0
+    for k in (1, 2):
+        gear, cap = int(out.get(f"GearEngaged{k}", 0)), float(out.get(f"T_C{k}_Cap", 0.0))
+        slip = float(out.get("n_Engine", 0.0)) - float(out.get(f"n_Shaft{k}", 0.0))
+        if gear and cap > judge.open_nm and abs(slip) <= judge.sync_band_rpm and cap >= best_cap:
+            best, best_cap = gear, cap
+    return best
+
+
+def _lowpass(x: np.ndarray, t: np.ndarray, f_hz: float) -> np.ndarray:
+    from scipy.signal import butter, filtfilt
+
+    if len(x) < 16:
+        return x
+    fs = 1.0 / float(np.median(np.diff(t)))
+    b, a = butter(2, min(f_hz / (fs / 2.0), 0.99))
+    return filtfilt(b, a, x)
+
+
+def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
+    """One row per shift the controller requested (TCU_Status), judged from the plant's side.
+
+    A shift starts at the request and is complete when the plant shows the new gear engaged, the off-going
+    clutch open and the engine synchronised with the on-coming shaft (ShiftJudge) ; a shift that never gets
+    there is a row with completed False and the reason. Pre-fill ends when the on-coming clutch reaches its
+    touch point, the torque phase when the off-going clutch transmits no more torque, the inertia phase at
+    completion. The controller's own claims (its FINISH phase, its current gear) are compared: a claim the
+    plant does not confirm is listed under `findings`.
+    """
     st, truth, truth2 = dec.get("TCU_Status"), dec.get("HIL_Truth"), dec.get("HIL_Truth2")
-    eng = dec.get("ECM_Engine")
-    if st is None or len(st["t"]) < 2:
+    if st is None or truth is None or len(st["t"]) < 2 or len(truth["t"]) < 4:
         return []
+    j = judge
+    view = PlantView(dec, judge)
+    tt = view.t
+    dt = float(np.median(np.diff(tt)))
+    hold_n = max(1, int(math.ceil(j.sync_hold_s / dt - 1e-9)))
+    drive = view.driving_gear()
+    a_f = _lowpass(truth["a_Vehicle"], tt, j.jerk_lowpass_hz)
+    jerk = np.gradient(a_f, tt)
+    cmd = dec.get("TCU_ClutchCmd")
+    eng = dec.get("ECM_Engine")
     t, ph = st["t"], st["ShiftPhase"].astype(int)
     active = (ph >= PRESELECT) & (ph <= FINISH)
     starts = np.flatnonzero(active & ~np.r_[False, active[:-1]])
     out = []
-    for i0 in starts:
-        rest = np.flatnonzero(~active[i0:])
-        i1 = i0 + (rest[0] if len(rest) else len(t) - i0 - 1)
-        t_req, t_end = float(t[i0]), float(t[i1])
-        fin = np.flatnonzero(ph[i0 : i1 + 1] == FINISH)
-        t_sync = float(t[i0 + fin[0]]) if len(fin) else t_end
-        frm = int(st["GearCurrent"][i0 - 1]) if i0 > 0 else 0
+    for n, i0 in enumerate(starts):
+        t_req = float(t[i0])
+        t_next = float(t[starts[n + 1]]) if n + 1 < len(starts) else float("inf")
         to = int(st["GearTarget"][i0])
-        reached = bool(len(fin)) or (i1 < len(t) and int(st["GearCurrent"][i1]) == to and not active[i1])
-        entry = {
+        on = GEAR_SHAFT.get(to, 1)
+        off = 3 - on
+        k0 = int(np.searchsorted(tt, t_req))
+        k_end = int(np.searchsorted(tt, t_next))  # the search ends at the next request
+        frm = int(drive[k0 - 1]) if k0 > 0 else 0
+        engaged = view.gear[on] == to
+        opened = view.cap[off] <= j.open_nm
+        synced = np.abs(view.slip[on]) <= j.sync_band_rpm
+        ok = engaged & opened & synced
+        ok[k_end:] = False
+        kc = _first_run(ok, k0, hold_n)
+        entry: dict = {
             "from_gear": GEAR_NAMES.get(frm, str(frm)),
             "to_gear": GEAR_NAMES.get(to, str(to)),
             "t_request_s": round(t_req, 4),
-            "prefill_s": round(_phase_time(t, ph, t_req, t_end, PREFILL), 4),
-            "torque_phase_s": round(_phase_time(t, ph, t_req, t_end, TORQUE), 4),
-            "inertia_phase_s": round(_phase_time(t, ph, t_req, t_end, INERTIA), 4),
-            "duration_s": round(t_sync - t_req, 4),
-            "completed": reached,
+            "completed": kc is not None,
         }
-        if truth is not None and len(truth["t"]) > 3:
-            tt = truth["t"]
-            win = (tt >= t_req) & (tt <= t_sync + 0.1)
-            before = (tt >= t_req - 0.2) & (tt < t_req)
-            a = truth["a_Vehicle"]
-            # jerk from a 20 ms central difference: the 10 ms frames quantise a to 1 mm/s^2
-            jerk = np.gradient(a, tt) if len(tt) > 2 else np.zeros_like(a)
-            kernel = np.ones(3) / 3.0
-            jerk = np.convolve(jerk, kernel, mode="same")
-            entry["peak_jerk_mps3"] = round(float(np.max(np.abs(jerk[win]))) if win.any() else 0.0, 3)
-            t_before = float(np.mean(truth["T_Output"][before])) if before.any() else float("nan")
-            t_min = float(np.min(truth["T_Output"][win])) if win.any() else float("nan")
-            # a ratio only means something under drive torque: coast shifts (|T| small) report None
-            ratio = t_min / t_before if t_before > MIN_DRIVE_TORQUE_NM else float("nan")
-            entry["min_output_torque_ratio"] = round(ratio, 4) if math.isfinite(ratio) else None
+        k_stop = kc if kc is not None else min(k_end, len(tt)) - 1
+        touch = view.cap[on] > j.touch_nm
+        touch[k_stop + 1 :] = False
+        kt = _first(touch, k0)
+        t_fill = t_req
+        if cmd is not None and len(cmd["t"]):
+            c0 = int(np.searchsorted(cmd["t"], t_req))
+            kf = _first(cmd[f"S_CCV{on}"] > 0.0, c0)
+            if kf is not None and (kt is None or cmd["t"][kf] <= tt[kt]):
+                t_fill = float(cmd["t"][kf])
+        t_touch = float(tt[kt]) if kt is not None else None
+        entry["prefill_s"] = round(t_touch - t_fill, 4) if t_touch is not None else None
+        t_hand = None
+        if kt is not None and truth2 is not None and len(truth2["t"]):
+            tk_off = np.abs(_interp(tt, truth2["t"], truth2[f"T_K{off}"]))
+            handed = tk_off <= j.handover_nm
+            handed[k_stop + 1 :] = False
+            kh = _first(handed, kt)
+            t_hand = float(tt[kh]) if kh is not None else None
+        if kc is None:
+            reason = [
+                name
+                for name, cond in (
+                    (f"gear {GEAR_NAMES.get(to)} never engaged", engaged),
+                    (f"clutch {off} never opened", opened),
+                    ("the on-coming clutch never reached its touch point", touch),
+                    ("the engine never synchronised with the on-coming shaft", synced),
+                )
+                if not cond[k0 : k_stop + 1].any()
+            ]
+            entry["failure"] = "; ".join(reason) or "the plant never held all of: gear engaged, off-going clutch open, "
+            "engine synchronised"
+            entry.update(duration_s=None, torque_phase_s=None, inertia_phase_s=None)
+        else:
+            t_done = float(tt[kc])
+            entry["duration_s"] = round(t_done - t_req, 4)
+            entry["torque_phase_s"] = round(t_hand - t_touch, 4) if t_hand is not None and t_touch is not None else None
+            entry["inertia_phase_s"] = round(t_done - t_hand, 4) if t_hand is not None else None
+        t_done_or_end = float(tt[k_stop])
+        win = (tt >= t_req) & (tt <= t_done_or_end + 0.1)
+        entry["peak_jerk_mps3"] = round(float(np.max(np.abs(jerk[win]))) if win.any() else 0.0, 3)
+        # torque hole: output torque against the line from the old gear's steady value to the new one's, so that
+        # the gear step is not counted as a hole (a perfect shift scores 1.0)
+        tout = truth["T_Output"]
+        before = (tt >= t_req - j.steady_s) & (tt < t_req)
+        after = (tt >= t_done_or_end) & (tt < t_done_or_end + j.steady_s)
+        ratio = None
+        if kc is not None and before.any() and after.any():
+            t_b, t_a = float(np.mean(tout[before])), float(np.mean(tout[after]))
+            if min(t_b, t_a) > j.min_drive_nm:
+                sel = (tt >= t_req) & (tt <= t_done_or_end)
+                ref = t_b + (t_a - t_b) * (tt[sel] - t_req) / max(t_done_or_end - t_req, dt)
+                ratio = round(float(np.min(tout[sel] / ref)), 4)
+        entry["min_output_torque_ratio"] = ratio
         if truth2 is not None and len(truth2["t"]) > 1:
-            t2 = truth2["t"]
             for k in (1, 2):
                 e = truth2[f"E_Slip{k}"]
-                e0 = _interp(np.array([t_req]), t2, e)[0]
-                e1 = _interp(np.array([t_sync + 0.1]), t2, e)[0]
+                e0 = _interp(np.array([t_req]), truth2["t"], e)[0]
+                e1 = _interp(np.array([t_done_or_end + 0.1]), truth2["t"], e)[0]
                 entry[f"slip_energy_j_K{k}"] = round(float((e1 - e0) % E_SLIP_WRAP), 1)
         if eng is not None:
             entry["engine_rpm_at_request"] = round(float(_interp(np.array([t_req]), eng["t"], eng["n_Engine"])[0]), 1)
+        entry.update(_claims(st, i0, t_next, view, on, to, kc, hold_n, j))
         out.append(entry)
     return out
+
+
+def _claims(st: dict, i0: int, t_next: float, view: PlantView, on: int, to: int, kc, hold_n: int, j) -> dict:
+    """What the controller said (its FINISH phase, its current gear) beside what the plant did."""
+    t, ph = st["t"], st["ShiftPhase"].astype(int)
+    sel = (t >= t[i0]) & (t < t_next)
+    fin = np.flatnonzero(sel & (ph == FINISH))
+    res: dict = {"claimed_finish_s": None, "findings": []}
+    if len(fin):
+        t_fin = float(t[fin[0]])
+        res["claimed_finish_s"] = round(t_fin - float(t[i0]), 4)
+        slip = float(abs(_interp(np.array([t_fin]), view.t, view.slip[on])[0]))
+        res["slip_at_claimed_finish_rpm"] = round(slip, 1)
+        if slip > j.sync_band_rpm:
+            res["findings"].append(f"claimed FINISH with {slip:.0f} rpm of slip")
+        if kc is None:
+            res["findings"].append("claimed FINISH but the plant never completed the shift")
+        elif t_fin < float(view.t[kc]) - j.sync_hold_s:
+            res["findings"].append(f"claimed FINISH {float(view.t[kc]) - t_fin:.3f} s before the plant completed")
+    if kc is not None:
+        k_check = min(kc + hold_n, len(view.t) - 1)
+        t_check = float(view.t[k_check])
+        i = int(np.searchsorted(t, t_check))
+        if i < len(t) and t[i] < t_next:
+            claimed = int(st["GearCurrent"][i])
+            if claimed != to:
+                res["findings"].append(
+                    f"claimed gear {GEAR_NAMES.get(claimed, claimed)} while the plant has {GEAR_NAMES.get(to)} engaged"
+                )
+    return res
 
 
 def engine_stalls(dec: dict) -> dict:
@@ -107,8 +276,11 @@ def run_summary(dec: dict) -> dict:
     """Top-level figures of the up-shift acceptance: final gear, pressures, capacity tracking."""
     res: dict = {}
     st = dec.get("TCU_Status")
+    truth = dec.get("HIL_Truth")
+    if truth is not None and len(truth["t"]):
+        res["final_gear"] = GEAR_NAMES.get(int(PlantView(dec).driving_gear()[-1]), "?")  # the plant's
     if st is not None and len(st["t"]):
-        res["final_gear"] = GEAR_NAMES.get(int(st["GearCurrent"][-1]), "?")
+        res["final_gear_claimed"] = GEAR_NAMES.get(int(st["GearCurrent"][-1]), "?")  # the controller's
     sup = dec.get("MECH_Supply")
     if sup is not None and len(sup["t"]):
         p = sup["p_Supply"]
@@ -350,3 +522,43 @@ def cycle_following(dec: dict, name: str, speed_t: np.ndarray, speed_v: np.ndarr
         # the cycle's own distance over the same time span (the whole cycle for a full run)
         "cycle_distance_km": round(float(np.trapezoid(np.interp(t[sel], speed_t, speed_v) / 3.6, t[sel]) / 1000.0), 3),
     }
+
+
+def acceptance(report: dict, criteria: dict) -> dict:
+    """Pass/fail of a run from its plant-side figures: the scenario's [acceptance] criteria, plus what every run
+    must show (no E2E errors, timeouts, non-finite plant outputs, missing statistics, or unconfirmed claims)."""
+    fails: list[str] = []
+    shifts_ = report.get("shifts", [])
+    for s in shifts_:
+        name = f"{s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s"
+        if not s["completed"]:
+            fails.append(f"shift {name} not completed: {s.get('failure')}")
+        for f in s.get("findings", []):
+            fails.append(f"shift {name}: the controller {f}")
+    want = criteria.get("shifts")
+    if want is not None:
+        got = [f"{s['from_gear']}-{s['to_gear']}" for s in shifts_ if s["completed"]]
+        if got != list(want):
+            fails.append(f"completed shifts {got}, wanted {list(want)}")
+    done = [s for s in shifts_ if s["completed"]]
+    for key, field, worse in (
+        ("max_shift_s", "duration_s", lambda v, lim: v > lim),
+        ("max_prefill_s", "prefill_s", lambda v, lim: v > lim),
+        ("min_torque_ratio", "min_output_torque_ratio", lambda v, lim: v < lim),
+        ("max_jerk_mps3", "peak_jerk_mps3", lambda v, lim: v > lim),
+    ):
+        if key not in criteria:
+            continue
+        for s in done:
+            v = s.get(field)
+            if v is None and key != "min_torque_ratio":  # (a coast shift has no torque ratio)
+                fails.append(f"shift {s['from_gear']}->{s['to_gear']}: no {field}")
+            elif v is not None and worse(v, criteria[key]):
+                fails.append(f"shift {s['from_gear']}->{s['to_gear']}: {field} {v} against {criteria[key]}")
+    if "final_gear" in criteria and report.get("final_gear") != str(criteria["final_gear"]):
+        fails.append(f"final gear {report.get('final_gear')} (the plant's), wanted {criteria['final_gear']}")
+    for key in ("e2e_errors", "timeouts", "plant_nonfinite", "held_nan"):
+        if report.get(key):
+            fails.append(f"{key}: {report[key]}")
+    fails.extend(report.get("run_failures", []))
+    return {"passed": not fails, "failures": fails}

@@ -38,6 +38,7 @@ class NodeStats:
     stalls: int = 0  # schedule re-anchored after a stall longer than --max-lag-ms
     stalled_wall_s: float = 0.0
     clamped: int = 0  # transmitted values clipped to their signal range
+    held_nan: int = 0  # NaN outputs of the model: the last sent value was held instead (a failure of the run)
     send_errors: int = 0
     sync_steps: int = 0  # steps run in lockstep with the sync partner (--sync)
     sync_lost: int = 0  # sync partners lost (silent past --sync-timeout)
@@ -171,7 +172,10 @@ class Node:
             else:
                 for s in spec.app_signals:
                     v = outputs.get(s.name)
-                    if v is None or v != v:  # missing or NaN: hold the last sent value
+                    if v is None:  # not an output of this model: hold the last sent value
+                        continue
+                    if v != v:  # NaN: hold the last sent value, and count it
+                        self.stats.held_nan += 1
                         continue
                     if v < s.minimum:
                         v = s.minimum

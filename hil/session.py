@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,18 +31,19 @@ E2E_KINDS = (Reject.WRONGCRC, Reject.REPEATED, Reject.WRONGSEQUENCE)
 
 @dataclass
 class RunEnd:
-    """Decides when a scenario is over, from simulated time and the TCU status the plant receives."""
+    """Decides when a scenario is over, from simulated time and the plant's own state (never the controller's
+    word): the scenario's duration, or `stop_in_gear` held for HOLD_AFTER_TARGET_GEAR_S by the plant."""
 
     scenario: Scenario
     dt_us: int
     reached_at: float | None = None
 
-    def done(self, k: int, gear_current: float) -> bool:
+    def done(self, k: int, plant_outputs: Mapping[str, float]) -> bool:
         t = k * self.dt_us / 1e6
         if t >= self.scenario.duration_s:
             return True
         target = self.scenario.stop_in_gear
-        if target is not None and gear_current == target:
+        if target is not None and kpi.driving_gear_now(plant_outputs) == target:
             if self.reached_at is None:
                 self.reached_at = t
             return t - self.reached_at >= HOLD_AFTER_TARGET_GEAR_S
@@ -72,6 +74,8 @@ def write_stats(path: Path, role: str, node: Node, dt_us: int, kernel_drops: int
         "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS),
         "rejects": node.rejects,
         "send_errors": st.send_errors,
+        "held_nan": st.held_nan,
+        "plant_nonfinite": int(getattr(node.model, "nonfinite", 0)),
         "kernel_rx_drops": kernel_drops,
         "last_outputs": {k: float(v) for k, v in node.outputs.items()},
     }
@@ -99,6 +103,7 @@ def build_report(
     load.pop("series")
     report["bus_load"] = load
     report["health"] = kpi.health(dec)
+    report["acceptance"] = kpi.acceptance(report, scenario.acceptance if scenario is not None else {})
     return report, dec
 
 
@@ -135,6 +140,7 @@ def run_in_virtual_time(
     plots: bool = True,
     duration: float | None = None,
     sync: bool = False,
+    tcu_factory: Callable[[], object] | None = None,
 ) -> dict:
     """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.sync), which a
     two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus."""
@@ -146,7 +152,7 @@ def run_in_virtual_time(
     dt_us = 1000
     hub = VirtualCanHub(bitrate=contract.bitrate, channel="vcan0", lockstep=sync)
     plant = Plant(params, sc)
-    tcu = Tcu(h=dt_us / 1e6)
+    tcu = tcu_factory() if tcu_factory is not None else Tcu(h=dt_us / 1e6)  # a test may bring other firmware
     trace_path = out_dir / "trace.log"
     writer = CandumpWriter(trace_path, channel="vcan0")
     hub.taps.append(writer)
@@ -159,10 +165,9 @@ def run_in_virtual_time(
         tty = progress and sys.stderr.isatty()
 
         def on_step(k: int) -> bool:
-            gear = pn.inputs.get("GearCurrent", 0.0)
             if tty and k % 500 == 0:
-                _progress(k * dt_us / 1e6, sc.duration_s, gear)
-            return end.done(k + 1, gear)
+                _progress(k * dt_us / 1e6, sc.duration_s, kpi.driving_gear_now(pn.outputs))
+            return end.done(k + 1, pn.outputs)
 
         wall0 = time.perf_counter()
         steps = 0
@@ -193,6 +198,7 @@ def run_in_virtual_time(
         "rejects": {"plant": pn.rejects, "tcu": tn.rejects},
         "plant_clamped_commands": plant.clamped,
         "plant_nonfinite": plant.nonfinite,
+        "held_nan": pn.stats.held_nan + tn.stats.held_nan,
         "interrupted": interrupted,
     }
     return write_report(contract, trace_path, base, sc, out_dir, plots)
@@ -294,6 +300,9 @@ def run_on_bus(
         stats = json.loads((out_dir / "plant_stats.json").read_text())
     if (out_dir / "tcu_stats.json").exists():
         tstats = json.loads((out_dir / "tcu_stats.json").read_text())
+    run_failures = [
+        f"the {role} process wrote no statistics" for role, st in (("plant", stats), ("tcu", tstats)) if not st
+    ]
     errors = {p.args[3] if len(p.args) > 3 else "?": (p.stderr.read() if p.stderr else "")[-2000:] for p in procs}
     base = {
         "scenario": sc.name,
@@ -316,6 +325,9 @@ def run_on_bus(
             "plant": procs[1].returncode if len(procs) > 1 else None,
         },
         "stderr": {k: v for k, v in errors.items() if v},
+        "run_failures": run_failures,
+        "plant_nonfinite": stats.get("plant_nonfinite", 0),
+        "held_nan": stats.get("held_nan", 0) + tstats.get("held_nan", 0),
         "interrupted": interrupted,
         "t_start_epoch": t_start,
     }

@@ -51,8 +51,28 @@ class Scenario:
     accelerator: Table | None  # 0..1; None when a speed-following driver drives
     brake: Table | None
     speed_kmh: Table | None  # drive cycle for the speed-following driver
-    stop_in_gear: int | None  # end the run early once this gear is reached and held
+    stop_in_gear: int | None  # end the run early once the plant drives in this gear and holds it
     description: str
+    acceptance: dict  # [acceptance]: pass/fail criteria on the plant-side KPIs (hil.kpi.acceptance)
+
+
+ACCEPTANCE_KEYS = {
+    "shifts": 'the gear changes the plant must complete, in order, e.g. ["1-2", "2-3"]',
+    "max_shift_s": "longest request-to-completion time of a shift",
+    "max_prefill_s": "longest pre-fill (fill start to touch point)",
+    "min_torque_ratio": "lowest output torque against the gear-step line during a drive shift",
+    "max_jerk_mps3": "highest low-passed jerk during a shift",
+    "final_gear": "gear the plant drives in at the end",
+}
+
+
+def _acceptance(spec, path: Path) -> dict:
+    if not isinstance(spec, dict):
+        raise ScenarioError(f"{path}: [acceptance] must be a table")
+    unknown = sorted(set(spec) - set(ACCEPTANCE_KEYS))
+    if unknown:
+        raise ScenarioError(f"{path}: unknown [acceptance] key(s) {unknown}; known: {sorted(ACCEPTANCE_KEYS)}")
+    return dict(spec)
 
 
 def _table(name: str, spec, path: Path) -> Table:
@@ -114,4 +134,5 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         speed_kmh=speed,
         stop_in_gear=d.get("stop_in_gear"),
         description=d.get("description", ""),
+        acceptance=_acceptance(d.get("acceptance", {}), path),
     )

@@ -327,7 +327,12 @@ class Tcu:
                 targets[a] = (1.0 - alpha) * t_ref
                 if alpha >= 1.0:
                     off.request_open(t)
-                    self._finish(t)
+                    slip = n_e - n_on
+                    if abs(slip) < self.sh["sync_rpm"]:
+                        self._finish(t)
+                    else:  # handed over but not synchronised (a coast down-shift): pull the engine to the shaft
+                        boost = self.j_e * abs(slip) * 0.10472 / self.sh["inertia_target_s"]
+                        targets[b] = max(targets[b], abs(t_in) + boost)
         if self.phase is ShiftPhase.INERTIA:
             slip = n_e - n_on
             boost = self.j_e * abs(slip) * 0.10472 / self.sh["inertia_target_s"]
@@ -341,7 +346,7 @@ class Tcu:
                 land = min(max(1.0 - slip / (self.sh["landing_fraction"] * self.slip0), 0.0), 1.0)
                 frac = self.sh["intervention_fraction"]
                 self.intervention = (True, (frac + (1.0 - frac) * land) * t_ref)
-                if slip < self.sh["sync_rpm"]:
+                if abs(slip) < self.sh["sync_rpm"]:  # both signs: an engine dragged below the shaft is not synchronised
                     self._finish(t)
             elif power_on:
                 targets[a] = 0.7 * t_ref  # let the engine flare up to the lower gear's speed
