@@ -19,15 +19,24 @@ def upshift(tmp_path_factory):
 @pytest.mark.slow
 def test_upshift_run_reaches_seventh_with_good_shifts(upshift):
     out, rep = upshift
-    shifts = [s for s in rep["shifts"] if s["completed"]]
-    assert [(s["from_gear"], s["to_gear"]) for s in shifts] == [(str(g), str(g + 1)) for g in range(1, 7)]
-    assert rep["final_gear"] == "7"
+    assert rep["acceptance"] == {"passed": True, "failures": []}  # judged from the plant's side (tests/test_judge.py)
+    shifts = rep["shifts"]  # every requested shift: none filtered out
+    assert [(s["from_gear"], s["to_gear"], s["completed"]) for s in shifts] == [
+        (str(g), str(g + 1), True) for g in range(1, 7)
+    ]
+    assert rep["final_gear"] == "7" and rep["final_gear_claimed"] == "7"
     for s in shifts:
-        assert s["duration_s"] < 1.0 and s["prefill_s"] < 0.3
-        assert s["min_output_torque_ratio"] > 0.2
-    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0 and rep["overruns"] == 0
+        assert s["duration_s"] < 1.0 and s["prefill_s"] < 0.3 and s["findings"] == []
+        assert 0.6 < s["min_output_torque_ratio"] <= 1.0  # the torque hole alone, the gear step removed
+        assert s["peak_jerk_mps3"] < 25.0  # 5 Hz low-pass; 1->2 is the roughest (20 m/s^3)
+    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0 and rep["held_nan"] == 0 and rep["plant_nonfinite"] == 0
     assert rep["engine_stalls"] == 0
     assert max(rep["cylinder_pressure_bar"].values()) <= 16.0 + 1.0
+    # reduced pressures steadier than the supply (the paper): within the 1 bar proportional band above the 16 bar
+    # set point (+0.5 bar for the valve's lag when a gear rail hits its end stop; it was 26 bar with a 10 ms lag),
+    # and at most 6 bar of droop while a clutch fills
+    for k in ("K1", "K2"):
+        assert 10.0 <= rep["reduced_pressure_bar"][k]["min"] and rep["reduced_pressure_bar"][k]["max"] <= 17.5
     assert 44.0 <= rep["supply_pressure_bar"]["min"] and rep["supply_pressure_bar"]["max"] <= 55.5
     for key in ("scenario", "bus", "duration_s", "frames", "rtf", "capacity_tracking_rms_nm"):
         assert key in rep
@@ -37,10 +46,25 @@ def test_upshift_run_reaches_seventh_with_good_shifts(upshift):
 
 
 @pytest.mark.slow
-def test_analyze_on_the_run_trace_gives_the_same_shift_kpis(upshift):
+def test_the_same_kpis_from_the_lockstep_bus_trace(upshift, tmp_path):
+    """The arbitrated and the lockstep in-process bus stamp and order the frames differently within a step (the
+    nodes see the same frames in both); the KPIs from either trace agree within that (a 10 ms frame's transmission
+    time, < 1 ms), and `hil analyze` gives the run's verdict."""
     out, rep = upshift
+    sync = run_in_virtual_time("upshift", tmp_path, plots=False, sync=True)
+    assert sync["duration_s"] == rep["duration_s"] and len(sync["shifts"]) == len(rep["shifts"])
+    for a, b in zip(sync["shifts"], rep["shifts"], strict=True):
+        assert a.keys() == b.keys()
+        for key, va in a.items():
+            # tolerances: times one 10 ms truth sample (a 1 ms shift of a frame's stamp can move an edge across
+            # one), speeds 1 ms of a slip closing at ~2000 rpm/s, other figures 2 %
+            tol = 0.011 if key.endswith("_s") else 2.0 if key.endswith("_rpm") else 0.0
+            if isinstance(va, float):
+                assert va == pytest.approx(b[key], rel=0.02, abs=tol), key
+            else:
+                assert va == b[key], key
     res = analyze(str(out / "trace.log"))
-    assert res["shifts"] == rep["shifts"]
+    assert res["verdict"] == {"scenario": "upshift", "passed": True, "failures": []}
     assert res["e2e_errors"] == 0 and res["timeouts"] == 0
     assert res["malformed"] == {}
     assert res["bus_load"]["peak"] <= 0.5
@@ -64,9 +88,12 @@ def test_nedc_first_ece_segment_follows_the_cycle(tmp_path):
     assert cyc["within_2kmh_fraction"] == 1.0  # the regulation band, everywhere
     assert cyc["max_error_kmh"] < 2.0
     assert abs(cyc["distance_km"] - cyc["cycle_distance_km"]) < 0.05
-    gears = {s["to_gear"] for s in rep["shifts"] if s["completed"]}
+    assert all(s["completed"] and not s["findings"] for s in rep["shifts"]), rep["acceptance"]
+    gears = {s["to_gear"] for s in rep["shifts"]}
     assert {"2", "1"} <= gears  # up- and down-shifts
-    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0
+    coast = [s for s in rep["shifts"] if s["to_gear"] < s["from_gear"]]
+    assert coast and all(s["min_output_torque_ratio"] is None for s in coast)  # no drive torque: no ratio
+    assert rep["acceptance"]["passed"] and rep["e2e_errors"] == 0 and rep["timeouts"] == 0
 
 
 @pytest.mark.slow
@@ -164,3 +191,35 @@ def test_tcu_restarted_while_the_car_rolls_starts_from_the_plant_state():
     assert plant.stats.timeouts >= 1  # the plant saw its controller go
     assert gears == [0, 3]  # re-engaged in 3rd at 31 km/h
     assert max(n_after[1000:]) < 3500.0  # pulled down from the 6500 rpm it flared to while no TCU ran
+
+
+def test_a_shift_open_at_the_end_of_the_trace_is_a_failed_row(tmp_path):
+    """Cut in the middle of the 1->2 shift (requested at 4.19 s): the row is there, not completed."""
+    rep = run_in_virtual_time("upshift", tmp_path, plots=False, duration=4.4)
+    last = rep["shifts"][-1]
+    assert (last["from_gear"], last["to_gear"], last["completed"]) == ("1", "2", False)
+    assert last["duration_s"] is None and "never" in last["failure"]
+    assert not rep["acceptance"]["passed"]
+
+
+@pytest.mark.parametrize(
+    "scenario, params, seconds",
+    [
+        ("launch", "detailed", 6.0),
+        ("kickdown", "detailed", 12.0),
+        ("hillstart", "detailed", 8.0),
+        ("idle", "detailed", 3.0),
+        ("wltc", "detailed", 30.0),
+        ("upshift", "ideal", 7.0),
+    ],
+)
+def test_every_scenario_and_the_ideal_clutch_run_clean(tmp_path, scenario, params, seconds):
+    """Each scenario (shortened to its first seconds) and the ideal clutch: every requested shift completed
+    from the plant's side, no claim the plant contradicts, no E2E error, timeout, NaN or engine stall."""
+    rep = run_in_virtual_time(scenario, tmp_path, params=params, plots=False, duration=seconds)
+    assert rep["duration_s"] == pytest.approx(seconds, abs=0.002)
+    for s in rep["shifts"][:-1]:  # (the last may be cut by the shortened run)
+        assert s["completed"] and s["findings"] == [], s
+    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0 and rep["plant_nonfinite"] == 0 and rep["held_nan"] == 0
+    assert rep.get("engine_stalls", 0) == 0
+    assert max(rep["cylinder_pressure_bar"].values()) <= 17.0

@@ -51,8 +51,29 @@ def test_setup_lists_the_models():
     assert "plant.model" in COMPILED and "tcu_stub.tcu" in COMPILED and "hil.node" in COMPILED
 
 
-@pytest.mark.skipif(os.environ.get("HIL_EXPECT_COMPILED") != "1", reason="set HIL_EXPECT_COMPILED=1 (CI does)")
+def _could_compile() -> str | None:
+    """Why `pip install .` could not have compiled the models here (None: it could, so it must have)."""
+    import sysconfig
+
+    if os.environ.get("HIL_PURE_PYTHON"):
+        return "HIL_PURE_PYTHON is set"
+    if shutil.which("gcc") is None and shutil.which("cc") is None:
+        return "no C compiler"
+    if not (Path(sysconfig.get_paths()["include"]) / "Python.h").is_file():
+        return "no Python headers"
+    import plant
+
+    if Path(plant.__file__).resolve().is_relative_to(ROOT):
+        return "the sources are imported (an editable install, or run without python -P)"
+    return None
+
+
 def test_installed_models_are_compiled():
+    """Where a compiler and the headers exist, an installed package without compiled models is a broken build
+    (setup.py falls back to pure Python with a warning): fail, instead of skipping unless told."""
+    why = _could_compile()
+    if why is not None and os.environ.get("HIL_EXPECT_COMPILED") != "1":
+        pytest.skip(f"could not be compiled: {why}")
     assert [m for m in COMPILED if not _is_compiled(m)] == []
 
 

@@ -155,7 +155,9 @@ class Monitor:
             stdin=subprocess.PIPE,
             stdout=open(log, "w"),
             stderr=subprocess.STDOUT,
-            env={**os.environ, "TERM": "xterm"},
+            # TERM=screen: xterm's terminfo has REP (repeat a character), which curses uses for live updates
+            # and pyte does not render
+            env={**os.environ, "TERM": "screen"},
         )
 
     def wait_listening(self, timeout: float = 300) -> None:
@@ -165,7 +167,7 @@ class Monitor:
             time.sleep(0.5)
 
     def quit(self) -> str:
-        """Quit and return the last screen before the exit (curses redraws in place)."""
+        """Quit and return the last screen before the exit (rendered by pyte: curses redraws in place)."""
         import pyte
 
         self.proc.stdin.write(b"q")
