@@ -4,8 +4,12 @@ Both wait for absolute deadlines t0 + k*dt (time.sleep, optional spin) in one `r
 and record how late each step starts. The steps alternate in blocks (`block` steps of the plant, then
 `block` bare steps, ...), so both loops see the same machine: a noisy neighbour or a frequency change
 during the run falls on both, not on whichever happened to run second. The plant steps run the real
-plant node (model + codec + E2E + health) on an in-process bus, as `hil plant` does; with `with_tcu` a
-TCU node shares the step. The plant's simulated time advances only in its own blocks.
+plant and TCU nodes (model + codec + E2E + health) on an in-process bus, the busiest case: the up-shift
+closed loop, fast-forwarded in virtual time to just before the 1->2 shift, so the measured steps start with
+the fill, torque and inertia phases (`plant_only` measures the plant without a controller, drained and idle,
+the cheapest step). Besides the lateness of each step's start, each step's own execution time is measured
+against the period (utilisation: the headroom a lateness ratio cannot show), over all steps and over the
+steps inside a shift. The plant's simulated time advances only in its own blocks.
 """
 
 from __future__ import annotations
@@ -47,8 +51,29 @@ class _Alternating:
             self.k_plant += 1
 
 
-def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0, with_tcu: bool = False, block: int = 500) -> dict:
-    """`seconds` of wall time per loop (so twice that in all)."""
+def _utilisation(exec_us: np.ndarray, period_us: float) -> dict:
+    if not len(exec_us):
+        return {"steps": 0}
+    p99 = float(np.percentile(exec_us, 99))
+    return {
+        "steps": int(len(exec_us)),
+        "exec_p50_us": round(float(np.percentile(exec_us, 50)), 1),
+        "exec_p99_us": round(p99, 1),
+        "exec_max_us": round(float(exec_us.max()), 1),
+        "p99_utilisation": round(p99 / period_us, 4),
+    }
+
+
+def run(
+    seconds: float = 60.0,
+    dt_us: int = 1000,
+    spin_us: int = 0,
+    with_tcu: bool = True,
+    block: int = 500,
+    start_s: float = 4.0,
+) -> dict:
+    """`seconds` of wall time per loop (so twice that in all); the closed loop starts at `start_s` simulated."""
+    import time
 
     from .bench import upshift_nodes
     from .contract import Contract
@@ -60,12 +85,23 @@ def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0, with_tcu: bo
     hub = VirtualCanHub(bitrate=contract.bitrate)
     with VirtualBus(hub) as pb, VirtualBus(hub) as tb:
         plant, tcu = upshift_nodes(contract, pb, tb, dt_us)
-
-        def plant_tick(k: int) -> None:
+        k0 = int(round(start_s * 1e6 / dt_us)) if with_tcu else 0
+        for k in range(k0):  # fast-forward in virtual time to just before the first shift (requested at 4.19 s)
             hub.advance(k * dt_us * 1000)
             plant.tick(k)
+            tcu.tick(k)
+        exec_us: list[float] = []
+        in_shift: list[bool] = []
+        clock = time.perf_counter_ns
+
+        def plant_tick(k: int) -> None:
+            t0 = clock()
+            hub.advance((k0 + k) * dt_us * 1000)
+            plant.tick(k0 + k)
             if with_tcu:
-                tcu.tick(k)
+                tcu.tick(k0 + k)
+            exec_us.append((clock() - t0) / 1e3)
+            in_shift.append(with_tcu and 1 <= tcu.outputs.get("ShiftPhase", 0) <= 5)
 
         both = _Alternating(plant_tick, block)
         log = run_realtime(both, n, dt_us, opts, keep_samples=True)
@@ -75,13 +111,16 @@ def run(seconds: float = 60.0, dt_us: int = 1000, spin_us: int = 0, with_tcu: bo
     prev = np.roll(kinds, 1)
     prev[0] = kinds[0]
     b, p = _summary(late[~prev], dt_us), _summary(late[prev], dt_us)
+    ex, sh = np.asarray(exec_us), np.asarray(in_shift, dtype=bool)
     return {
         "seconds_per_loop": seconds,
         "dt_us": dt_us,
         "block_steps": block,
+        "case": f"up-shift closed loop from {start_s:.1f} s" if with_tcu else "plant alone, no controller",
         "bare_sleep_loop": b,
         "plant_and_tcu_loop" if with_tcu else "plant_loop": p,
-        "plant_sim_s": both.k_plant * dt_us / 1e6,
+        "plant_sim_s": [round(k0 * dt_us / 1e6, 3), round((k0 + both.k_plant) * dt_us / 1e6, 3)],
         "p99_ratio": round(p["p99_us"] / b["p99_us"], 2) if b["p99_us"] > 0 else None,
-        "target_p99_ratio": 1.5,
+        "step_execution": _utilisation(ex, dt_us),
+        "step_execution_in_shifts": _utilisation(ex[sh], dt_us),
     }

@@ -23,31 +23,38 @@ import can
 import can.cli
 
 from plant.params import ParameterError
-from plant.scenario import ScenarioError, list_scenarios
 
 from .buses import BusError
 from .contract import ContractError
 from .runners import Terminated
 from .sync import SyncError
-from .trace_reader import TraceError
 
-USER_ERRORS = (
-    BusError,
-    ContractError,
-    ScenarioError,
-    ParameterError,
-    TraceError,
-    SyncError,
-    FileNotFoundError,
-    can.CanError,
-)
-HINTS = {
-    BusError: "see `hil vcan up`, or use --bus virtual",
-    ContractError: "check the file with `cantools dump dbc/dct.dbc`",
-    ScenarioError: f"scenarios: {', '.join(list_scenarios())} or a path to a TOML file",
-    ParameterError: "parameter files live in plant/params/ (detailed, ideal)",
-    TraceError: "give a candump -l log (.log, .gz) or an ASC/BLF/TRC file",
-}
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "plant" / "scenarios"
+
+
+def list_scenarios() -> list[str]:
+    """The scenario names, without importing plant.scenario (numpy: seconds of start-up in the emulated VM,
+    which `hil tcu` does not need)."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def _user_errors() -> dict[type, str | None]:
+    """Errors the user can cause, with a hint each; the heavier modules are imported only when one is raised."""
+    from plant.scenario import ScenarioError
+
+    from .trace_reader import TraceError
+
+    return {
+        BusError: "see `hil vcan up`, or use --bus virtual",
+        ContractError: "check the file with `cantools dump dbc/dct.dbc`",
+        ScenarioError: f"scenarios: {', '.join(list_scenarios())} or a path to a TOML file",
+        ParameterError: "parameter files live in plant/params/ (detailed, ideal)",
+        TraceError: "give a candump -l log (.log, .gz) or an ASC/BLF/TRC file",
+        SyncError: None,
+        FileNotFoundError: None,
+        can.CanError: None,
+        subprocess.CalledProcessError: None,
+    }
 
 
 def _rt_args(p: argparse.ArgumentParser) -> None:
@@ -100,15 +107,11 @@ def _cpu_list(text: str) -> tuple[int, ...]:
 
 
 def _node_main(args: argparse.Namespace, role: str) -> int:
-    from plant.model import Plant
-    from plant.scenario import load_scenario
-    from tcu_stub.tcu import Tcu
-
     from .buses import kernel_rx_drops, open_bus
     from .contract import PLANT_ECUS, TCU_ECUS, Contract
     from .node import Node
     from .runners import RealtimeOptions, Terminated, apply_realtime_options, install_sigterm, run_realtime
-    from .session import RunEnd, write_stats
+    from .stats import write_stats
     from .sync import SyncMaster, SyncOptions, SyncParticipant
 
     if args.speed <= 0:
@@ -126,12 +129,19 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
     )
     for note in apply_realtime_options(opts):
         print(f"hil {role}: note: {note}", file=sys.stderr)
-    if role == "plant":
+    if role == "plant":  # (imported per role: the TCU process needs neither numpy nor the plant)
+        from plant.model import Plant
+        from plant.scenario import load_scenario
+
+        from .session import RunEnd
+
         sc = load_scenario(args.scenario)
         model = Plant(args.params, sc)
         ecus, sid = PLANT_ECUS, sc.scenario_id
         end = RunEnd(sc, args.dt_us)
     else:
+        from tcu_stub.tcu import Tcu
+
         model, ecus, sid, end = Tcu(h=args.dt_us / 1e6), TCU_ECUS, 0, None
     n_steps = int(args.duration * 1e6 / args.dt_us) if args.duration else None
     bus = open_bus(getattr(args, "interface", None), getattr(args, "channel", None))
@@ -290,7 +300,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "realtime":
         from .bench_realtime import run as run_rt
 
-        res = run_rt(args.seconds, spin_us=args.spin_us, with_tcu=args.with_tcu)
+        res = run_rt(args.seconds, spin_us=args.spin_us, with_tcu=not args.plant_only)
     else:
         from .bench import run_bench
 
@@ -386,7 +396,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds of the up-shift run")
     b.add_argument("--seconds", type=float, default=60.0, help="realtime: wall seconds per loop")
     b.add_argument("--spin-us", type=int, default=0, help="realtime: busy-wait before each deadline")
-    b.add_argument("--with-tcu", action="store_true", help="realtime: run the TCU node in the same loop")
+    b.add_argument(
+        "--plant-only",
+        action="store_true",
+        help="realtime: the plant without a controller (idle, the cheapest step) instead of the up-shift closed loop",
+    )
     b.add_argument("--frames", type=int, default=1_000_000, help="analyze: frames in the generated trace")
     b.add_argument("--out", default="out/bench")
     b.set_defaults(func=cmd_bench)
@@ -416,14 +430,15 @@ def main(argv: list[str] | None = None) -> int:
         args = ap.parse_args(["run", *(argv or [])])
     try:
         return args.func(args)
-    except USER_ERRORS as exc:
-        hint = next((h for cls, h in HINTS.items() if isinstance(exc, cls)), None)
+    except Exception as exc:
+        errors = _user_errors()
+        cls = next((c for c in errors if isinstance(exc, c)), None)
+        if cls is None:
+            raise
+        hint = errors[cls]
         if "hint" in str(exc).lower() or "`hil vcan" in str(exc):
             hint = None  # the message carries its own
         print(f"hil: error: {exc}" + (f" (hint: {hint})" if hint else ""), file=sys.stderr)
-        return 2
-    except subprocess.CalledProcessError as exc:
-        print(f"hil: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -194,8 +194,9 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
                 )
                 if not cond[k0 : k_stop + 1].any()
             ]
-            entry["failure"] = "; ".join(reason) or "the plant never held all of: gear engaged, off-going clutch open, "
-            "engine synchronised"
+            entry["failure"] = "; ".join(reason) or (
+                "the plant never held all of: gear engaged, off-going clutch open, engine synchronised"
+            )
             entry.update(duration_s=None, torque_phase_s=None, inertia_phase_s=None)
         else:
             t_done = float(tt[kc])

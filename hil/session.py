@@ -17,16 +17,15 @@ from plant.scenario import Scenario, load_scenario
 from tcu_stub.tcu import Tcu
 
 from . import kpi
-from .codec import Reject
 from .contract import PLANT_ECUS, TCU_ECUS, Contract
 from .node import Node
 from .runners import Terminated, run_virtual
+from .stats import E2E_KINDS, read_stats
 from .trace import CandumpWriter
 from .trace_reader import decode_trace, read_candump
 from .virtual_bus import VirtualBus, VirtualCanHub
 
 HOLD_AFTER_TARGET_GEAR_S = 3.0
-E2E_KINDS = (Reject.WRONGCRC, Reject.REPEATED, Reject.WRONGSEQUENCE)
 
 
 @dataclass
@@ -49,37 +48,6 @@ class RunEnd:
             return t - self.reached_at >= HOLD_AFTER_TARGET_GEAR_S
         self.reached_at = None
         return False
-
-
-def write_stats(path: Path, role: str, node: Node, dt_us: int, kernel_drops: int | None) -> None:
-    """The statistics of one real-time node process (`--stats-json`), read back by `run_on_bus`."""
-    st = node.stats
-    stats = {
-        "role": role,
-        "steps": st.steps,
-        "sim_s": st.steps * dt_us / 1e6,
-        "frames_rx": st.frames_rx,
-        "frames_tx": st.frames_tx,
-        "timeouts": st.timeouts,
-        "timeout_events": st.timeout_events[:50],
-        "overruns": st.overruns,
-        "worst_lateness_us": st.worst_lateness_us,
-        "late_events": st.late_events,
-        "stalls": st.stalls,
-        "stalled_wall_s": round(st.stalled_wall_s, 3),
-        "sync_steps": st.sync_steps,
-        "sync_lost": st.sync_lost,
-        "sync_joins": st.sync_joins,
-        "sync_wait_s": round(st.sync_wait_s, 3),
-        "e2e_errors": sum(node.codec.rejects[k] for k in E2E_KINDS),
-        "rejects": node.rejects,
-        "send_errors": st.send_errors,
-        "held_nan": st.held_nan,
-        "plant_nonfinite": int(getattr(node.model, "nonfinite", 0)),
-        "kernel_rx_drops": kernel_drops,
-        "last_outputs": {k: float(v) for k, v in node.outputs.items()},
-    }
-    path.write_text(json.dumps(stats, indent=2))
 
 
 def build_report(
@@ -295,11 +263,7 @@ def run_on_bus(
         rec_bus.shutdown()
         writer.close()
     wall = time.perf_counter() - wall0
-    stats, tstats = {}, {}
-    if (out_dir / "plant_stats.json").exists():
-        stats = json.loads((out_dir / "plant_stats.json").read_text())
-    if (out_dir / "tcu_stats.json").exists():
-        tstats = json.loads((out_dir / "tcu_stats.json").read_text())
+    stats, tstats = read_stats(out_dir / "plant_stats.json"), read_stats(out_dir / "tcu_stats.json")
     run_failures = [
         f"the {role} process wrote no statistics" for role, st in (("plant", stats), ("tcu", tstats)) if not st
     ]

@@ -3,12 +3,15 @@
 from hil.bench_realtime import run as run_realtime_bench
 
 
-def test_realtime_bench_alternates_plant_and_bare_blocks_in_one_schedule():
+def test_realtime_bench_measures_the_closed_loop_through_a_shift_beside_a_bare_loop():
     res = run_realtime_bench(seconds=0.3, block=50)
-    bare, plant = res["bare_sleep_loop"]["steps"], res["plant_loop"]["steps"]
+    bare, plant = res["bare_sleep_loop"]["steps"], res["plant_and_tcu_loop"]["steps"]
     assert bare + plant == 600 and abs(bare - plant) <= 2  # (a block's first step counts with the one before)
-    assert res["plant_sim_s"] == 0.3  # simulated time advanced only in the plant's blocks
-    assert res["p99_ratio"] > 0 and res["target_p99_ratio"] == 1.5
+    assert res["plant_sim_s"] == [4.0, 4.3]  # simulated time advanced only in the plant's blocks, from 4.0 s
+    ex, sh = res["step_execution"], res["step_execution_in_shifts"]
+    assert ex["steps"] == 300 and 0 < sh["steps"] < 300  # the 1->2 shift is requested at 4.19 s: inside
+    assert ex["p99_utilisation"] == round(ex["exec_p99_us"] / 1000, 4)
+    assert ex["exec_p50_us"] <= ex["exec_p99_us"] <= ex["exec_max_us"]
 
 
 def test_pure_python_baseline_runs_the_sources_interpreted(tmp_path):

@@ -6,10 +6,12 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 GROUP = "239.74.163.2"
+QUICK = Path(__file__).parent / "data" / "quick_upshift.toml"  # launch and 1->2 in 3.5 s
 # Free-running at full speed: the real-time runner at speed 1 with a stall guard of 5 ms, both processes on one
 # CPU, so that a loaded machine delays both alike. Margin: a stall of one process alone must exceed ~8 ms (RX
 # timeout 10 ms less a 2 ms cycle) to time the other out; a busy host can still do that, so the free-running
@@ -56,25 +58,25 @@ def test_sync_two_processes_over_udp_multicast_equal_virtual_time(tmp_path):
 
     out = tmp_path / "sync"
     r = in_netns(
-        f"{sys.executable} -P -m hil.cli run upshift --bus udp_multicast:{GROUP} --sync --duration 5 "
-        f"--out {out} --no-plots"
+        f"{sys.executable} -P -m hil.cli run {QUICK} --bus udp_multicast:{GROUP} --sync --out {out} --no-plots"
     )
     assert r.returncode == 0, r.stderr
     rep = json.loads((out / "report.json").read_text())
     assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]
-    ref = run_in_virtual_time("upshift", tmp_path / "virtual", plots=False, duration=5.0, sync=True)
+    ref = run_in_virtual_time(QUICK, tmp_path / "virtual", plots=False, sync=True)
 
     def frames(path):
         lines = (path / "trace.log").read_text().splitlines()
         return [ln.split()[2].upper() for ln in lines if not ln.split()[2].upper().startswith(("3F0#", "3F1#"))]
 
     got, want = frames(out), frames(tmp_path / "virtual")
-    assert len(got) == len(want) > 9000
+    assert len(got) == len(want) > 6000
     assert got == want
     assert rep["shifts"] == ref["shifts"] == analyze(str(out / "trace.log"))["shifts"]
     assert [(s["from_gear"], s["to_gear"], s["completed"]) for s in rep["shifts"]] == [("1", "2", True)]
     assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0
-    assert rep["plant_stats"]["sync_steps"] == rep["tcu_stats"]["sync_steps"] == 5000
+    assert rep["plant_stats"]["sync_steps"] == rep["tcu_stats"]["sync_steps"] == 3500
+    assert rep["acceptance"]["passed"], rep["acceptance"]
 
 
 @needs_netns

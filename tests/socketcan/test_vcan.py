@@ -141,7 +141,8 @@ def frames_without_sync(path: Path) -> list[str]:
     return out
 
 
-SYNC_UPSHIFT_S = 5.0  # launch and the 1->2 shift (requested at 4.19 s, done 0.48 s later)
+QUICK = "tests/data/quick_upshift.toml"  # launch and the 1->2 shift (requested at 2.49 s, done 0.49 s later)
+SYNC_UPSHIFT_S = 3.5
 
 
 class Monitor:
@@ -216,7 +217,7 @@ def test_sync_upshift_two_processes_equals_virtual_time(art):
         time.sleep(0.3)
         stop(dump)
     got, want = frames_without_sync(log), frames_without_sync(ref / "trace.log")
-    assert len(got) == len(want) > 9000
+    assert len(got) == len(want) > 6000
     first = next((i for i, (a, b) in enumerate(zip(got, want)) if a != b), None)
     assert first is None, f"frame {first}: {got[first]} on vcan0, {want[first]} in virtual time"
     res = analyze(str(log))
@@ -393,10 +394,10 @@ def test_free_running_single_shift(art):
     time.sleep(0.5)
     tcu = start(HIL + ["tcu", *BUS, "--stats-json", str(art / "free_tcu.json")])
     plant = start(
-        HIL + ["plant", *BUS, "--scenario", "upshift", "--duration", "5", "--stats-json", str(art / "free_plant.json")]
+        HIL + ["plant", *BUS, "--scenario", QUICK, "--stats-json", str(art / "free_plant.json")]
     )
     try:
-        assert plant.wait(timeout=wall(5) + 120) == 0, plant.stderr.read()
+        assert plant.wait(timeout=wall(3.5) + 120) == 0, plant.stderr.read()
     finally:
         stop(tcu)
         time.sleep(0.3)
@@ -406,7 +407,7 @@ def test_free_running_single_shift(art):
     assert ("1", "2", True) in [(s["from_gear"], s["to_gear"], s["completed"]) for s in res["shifts"]]
     assert res["e2e_errors"] == 0
     plant_st = json.loads((art / "free_plant.json").read_text())
-    assert plant_st["steps"] == 5000 and plant_st["kernel_rx_drops"] == 0
+    assert plant_st["steps"] == 3500 and plant_st["kernel_rx_drops"] == 0
     # every timeout is counted where it happened and published in HIL_Health (sent every 80 ms)
     assert res["health"].get("Timeouts", 0) <= plant_st["timeouts"]
     assert len(plant_st["timeout_events"]) == min(plant_st["timeouts"], 50)
