@@ -393,9 +393,7 @@ def test_free_running_single_shift(art):
     dump = start(["candump", "-L", "vcan0"], log)
     time.sleep(0.5)
     tcu = start(HIL + ["tcu", *BUS, "--stats-json", str(art / "free_tcu.json")])
-    plant = start(
-        HIL + ["plant", *BUS, "--scenario", QUICK, "--stats-json", str(art / "free_plant.json")]
-    )
+    plant = start(HIL + ["plant", *BUS, "--scenario", QUICK, "--stats-json", str(art / "free_plant.json")])
     try:
         assert plant.wait(timeout=wall(3.5) + 120) == 0, plant.stderr.read()
     finally:
