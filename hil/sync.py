@@ -290,7 +290,7 @@ class SyncMaster(_SyncEnd):
                         if not ok or not self.peers:
                             if not ok:
                                 self._lose(k)
-                            self.free, port.passthrough = True, True
+                            self.free, port.passthrough, self.joined = True, True, False
                             sched = Schedule(node, self.dt_us, self.rt, k + 1)
                     else:
                         if sched is None:
