@@ -37,7 +37,8 @@ def operating_point(cl: HydromechanicalClutch, capacity_nm: float, char) -> dict
     return {"s_plate_m": s_plate, "s_piston_m": s_p, "p_pa": p0, "spool": x0}
 
 
-def linearise(cl: HydromechanicalClutch, op: dict):
+def actuator_rhs(cl: HydromechanicalClutch):
+    """The nonlinear actuator y' = f(y, u) that is linearised: states [spool x, x', p, s, v], input S_CCV."""
     w, z = cl.valve.spool.w, cl.valve.spool.zeta
 
     def f(y, u):
@@ -46,7 +47,29 @@ def linearise(cl: HydromechanicalClutch, op: dict):
         r = cl.rhs(p, s, v, P_RED)
         return np.array([xd, w * w * (u - x) - 2 * z * w * xd, r[0], r[1], r[2]])
 
-    y0 = np.array([op["spool"], 0.0, op["p_pa"], op["s_piston_m"], 0.0])
+    return f
+
+
+def operating_state(op: dict) -> np.ndarray:
+    return np.array([op["spool"], 0.0, op["p_pa"], op["s_piston_m"], 0.0])
+
+
+def actuator(capacity_nm: float = 150.0, params: str = "detailed"):
+    """(clutch, operating point, clutch characteristic) of clutch 1 at a target capacity."""
+    prm = load_params(params)
+    tp = load_tcu_params()
+    from tcu_stub.clutch_control import ClutchCharacteristic
+
+    ch = tp["clutch_characteristic"]
+    char = ClutchCharacteristic(ch["position_m"], ch["capacity_nm"])
+    ori = Orifice(prm["orifice"]["discharge_coefficient"], prm["oil"]["density_kg_m3"], prm["orifice"]["p_critical_pa"])
+    cl = HydromechanicalClutch(prm, 1, ori)
+    return cl, operating_point(cl, capacity_nm, char), char
+
+
+def linearise(cl: HydromechanicalClutch, op: dict):
+    f = actuator_rhs(cl)
+    y0 = operating_state(op)
     u0 = op["spool"]
     n = len(y0)
     scale = np.array([1e-4, 1e-2, 1e2, 1e-7, 1e-5])
@@ -112,15 +135,8 @@ def margins(num, den, kp: float, ti: float) -> dict:
 
 
 def tune(capacity_nm: float = 150.0, params: str = "detailed") -> dict:
-    prm = load_params(params)
     tp = load_tcu_params()
-    from tcu_stub.clutch_control import ClutchCharacteristic
-
-    ch = tp["clutch_characteristic"]
-    char = ClutchCharacteristic(ch["position_m"], ch["capacity_nm"])
-    ori = Orifice(prm["orifice"]["discharge_coefficient"], prm["oil"]["density_kg_m3"], prm["orifice"]["p_critical_pa"])
-    cl = HydromechanicalClutch(prm, 1, ori)
-    op = operating_point(cl, capacity_nm, char)
+    cl, op, _char = actuator(capacity_nm, params)
     a, b, c = linearise(cl, op)
     il = tp["inner_loop"]
     a_cl, b_cl, c_cl, _ = inner_closed_loop(a, b, c, il["kp_per_bar"], il["ki_per_bar_s"])

@@ -206,7 +206,7 @@ def test_a_shift_open_at_the_end_of_the_trace_is_a_failed_row(tmp_path):
     "scenario, params, seconds",
     [
         ("launch", "detailed", 6.0),
-        ("kickdown", "detailed", 12.0),
+        ("kickdown", "detailed", 30.0),  # the kickdown at 25.2 s: power-on down-shifts
         ("hillstart", "detailed", 8.0),
         ("idle", "detailed", 3.0),
         ("wltc", "detailed", 30.0),

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from hil import tune as T
 
@@ -38,3 +39,23 @@ def test_t_sigma_gains_give_good_margins(res):
     assert ts["kp_bar_per_m"] == pytest.approx(ts["T1_s"] / (2 * ts["K_m_per_bar"] * ts["T_sigma_s"]))
     assert m["phase_margin_deg"] > 45.0
     assert res["margins_configured"]["phase_margin_deg"] > 30.0
+
+
+def test_linear_model_matches_the_nonlinear_actuator_at_the_operating_point():
+    """A 0.2 % valve step held for 4 ms from the operating point: the nonlinear model (explicit Euler at 1 us)
+    against the linear one (matrix exponential). Tolerance 2 % of each state's change: what is left is the
+    second-order terms of the small step and Euler's error (< 0.1 % at this step size)."""
+    cl, op, _ = T.actuator(150.0)
+    a, b, _c = T.linearise(cl, op)
+    f = T.actuator_rhs(cl)
+    y0 = T.operating_state(op)
+    du, h, t_end = 0.002, 1e-6, 0.004
+    y = y0.copy()
+    for _ in range(int(round(t_end / h))):
+        y = y + h * f(y, op["spool"] + du)
+    aug = np.block([[a, b], [np.zeros((1, a.shape[0] + 1))]])
+    dy_lin = (expm(aug * t_end) @ np.r_[np.zeros(a.shape[0]), du])[: a.shape[0]]
+    dy = y - y0
+    assert abs(dy[2]) > 1e3  # the pressure moved by kPa: a real test of the p-row, not of rounding
+    for i, name in enumerate(["spool", "spool rate", "pressure", "piston position", "piston velocity"]):
+        assert dy[i] == pytest.approx(dy_lin[i], rel=0.02), name

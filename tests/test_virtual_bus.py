@@ -63,3 +63,28 @@ def test_one_id_is_delivered_in_the_order_sent_and_not_before_its_end():
         hub.advance(10_000_000)
         assert [bytes(m.data) for m in _received(rx)] == [b"\x00", b"\x01", b"\x02"]
         assert _received(a) == []  # no echo of own frames by default
+
+
+def test_node_clips_out_of_range_outputs_and_counts_held_nans(contract):
+    """A model's value outside its signal's range is sent at the range limit and counted; a NaN is not sent
+    (the last value is held) and counted as a failure of the run (report: held_nan)."""
+    from hil.contract import TCU_ECUS
+    from hil.node import Node
+    from hil.virtual_bus import VirtualBus, VirtualCanHub
+
+    class Wild:
+        def step(self, t, inputs, stale):
+            return {"S_CCV1": 2.5, "S_CCV2": float("nan") if t > 0 else -0.5}
+
+    hub = VirtualCanHub()
+    with VirtualBus(hub) as tx, VirtualBus(hub) as rx:
+        node = Node("tcu", contract, TCU_ECUS, Wild(), tx, 1000)
+        for k in range(4):
+            hub.advance(k * 1_000_000)
+            node.tick(k)
+        hub.advance(10_000_000)
+        frames = [m for m in iter(lambda: rx.recv(0.0), None) if m.arbitration_id == 0x100]
+    vals = [contract.db.decode_message(0x100, m.data) for m in frames]
+    assert [v["S_CCV1"] for v in vals] == [1.0, 1.0]  # clipped to the DBC maximum, every 2 ms frame
+    assert [v["S_CCV2"] for v in vals] == [-0.5, -0.5]  # the NaN at 2 ms: the last valid value held
+    assert node.stats.clamped == 2 and node.stats.held_nan == 1
