@@ -278,7 +278,9 @@ def run_on_bus(
         "wall_s": round(wall, 3),
         "rtf": round(stats["sim_s"] / wall, 3) if stats.get("sim_s") and wall > 0 else None,
         "e2e_errors": stats.get("e2e_errors", 0) + tstats.get("e2e_errors", 0),
-        "timeouts": stats.get("timeouts", 0) + tstats.get("timeouts", 0),
+        # the TCU's timeouts once the plant had stopped sending (it is stopped after the plant) are its end
+        "timeouts": stats.get("timeouts", 0)
+        + sum(1 for t, _ in tstats.get("timeout_events", []) if t <= tstats.get("last_rx_s", float("inf"))),
         "overruns": stats.get("overruns", 0) + tstats.get("overruns", 0),
         "stalls": stats.get("stalls", 0) + tstats.get("stalls", 0),
         "kernel_rx_drops": (stats.get("kernel_rx_drops") or 0) + (tstats.get("kernel_rx_drops") or 0),

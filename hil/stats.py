@@ -22,6 +22,8 @@ def write_stats(path: Path, role: str, node: Node, dt_us: int, kernel_drops: int
         "frames_tx": st.frames_tx,
         "timeouts": st.timeouts,
         "timeout_events": st.timeout_events[:50],
+        # simulated time of the last valid frame received: timeouts after it mean the peer ended, not a fault
+        "last_rx_s": max(node._last_rx_us.values(), default=0) / 1e6,
         "overruns": st.overruns,
         "worst_lateness_us": st.worst_lateness_us,
         "late_events": st.late_events,

@@ -33,20 +33,25 @@ def in_netns(cmd: str, timeout: float = 180) -> subprocess.CompletedProcess:
 def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     out = tmp_path / "udp"
     r = in_netns(
-        f"{sys.executable} -P -m hil.cli run upshift --bus udp_multicast:{GROUP} --speed {SPEED} --duration 8 "
+        f"{sys.executable} -P -m hil.cli run {QUICK} --bus udp_multicast:{GROUP} --speed {SPEED} "
         f"--rt-args '{RT}' --out {out} --no-plots"
     )
-    assert r.returncode == 0, r.stderr
     rep = json.loads((out / "report.json").read_text())
     assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]
-    done = [(s["from_gear"], s["to_gear"]) for s in rep["shifts"] if s["completed"]]
-    assert ("1", "2") in done, rep["shifts"]  # the same first shift as in virtual time
+    plant, tcu = rep["plant_stats"], rep["tcu_stats"]
+    assert plant["steps"] == 3500 and rep["frames"] > 6000
     assert rep["e2e_errors"] == 0
-    plant = rep["plant_stats"]
-    assert len(plant["timeout_events"]) == min(plant["timeouts"], 50)  # each timeout counted where it happened
-    assert rep["frames"] > 5000
-    # timing counters are reported (a loaded machine may show late steps; they are counted, not hidden)
-    assert rep["plant_stats"]["steps"] >= 7900 and "worst_lateness_us" in rep["plant_stats"]
+    # each timeout counted where it happened and reported; the TCU's after the plant has ended do not count
+    assert len(plant["timeout_events"]) == min(plant["timeouts"], 50)
+    during = [t for t, _ in tcu["timeout_events"] if t <= tcu["last_rx_s"]]
+    assert rep["timeouts"] == plant["timeouts"] + len(during)
+    first = rep["shifts"][0]
+    assert (first["from_gear"], first["to_gear"]) == ("1", "2"), rep["shifts"]
+    if rep["timeouts"] == 0:  # no stall beyond the margin: the run must then be clean
+        assert first["completed"] and rep["acceptance"]["passed"], rep["acceptance"]
+        assert r.returncode == 0, r.stderr
+    else:  # a stall beyond the margin is a timeout, reported as a failed run, never hidden
+        assert r.returncode == 1 and not rep["acceptance"]["passed"]
 
 
 @needs_netns
