@@ -29,6 +29,10 @@ from .contract import ContractError
 from .runners import Terminated
 from .sync import SyncError
 
+SET_HELP = (
+    "change one plant parameter, e.g. clutch.touch_point_m=0.0015 (repeatable; TOML value syntax; checked like "
+    "the parameter file)"
+)
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "plant" / "scenarios"
 
 
@@ -136,7 +140,9 @@ def _node_main(args: argparse.Namespace, role: str) -> int:
         from .session import RunEnd
 
         sc = load_scenario(args.scenario)
-        model = Plant(args.params, sc)
+        from plant.params import load_params
+
+        model = Plant(load_params(args.params, tuple(args.set)), sc)
         ecus, sid = PLANT_ECUS, sc.scenario_id
         end = RunEnd(sc, args.dt_us)
     else:
@@ -200,6 +206,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             plots=not args.no_plots,
             duration=args.duration,
             sync=args.sync,
+            sets=tuple(args.set),
         )
     else:
         mode = "synchronised time" if args.sync else f"speed {args.speed}"
@@ -216,6 +223,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             duration=args.duration,
             rt_args=shlex.split(args.rt_args),
             sync=args.sync,
+            sets=tuple(args.set),
         )
     _summary(rep, out)
     if rep.get("interrupted"):
@@ -331,6 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--out", default="out", help="output directory (default ./out)")
     r.add_argument("--params", default="detailed", help="plant parameter file: detailed, ideal or a path")
+    r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help=SET_HELP)
     r.add_argument("--speed", type=float, default=1.0, help="real bus only: simulated seconds per wall second")
     r.add_argument(
         "--rt-args",
@@ -357,6 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--scenario", default="idle", help="driver inputs (default idle: no pedals)")
     p.add_argument("--params", default="detailed", help="parameter file: detailed, ideal or a TOML path")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help=SET_HELP)
     p.add_argument("--sync-peers", type=int, default=1, help="--sync: participants to wait for before step 0")
     _rt_args(p)
     p.set_defaults(func=lambda a: _node_main(a, "plant"))

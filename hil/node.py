@@ -8,6 +8,7 @@ step size, in simulated time, in both runners.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -15,7 +16,7 @@ from typing import Protocol
 import can
 
 from .codec import Codec, Reject
-from .contract import Contract, MessageSpec
+from .contract import Contract, ContractError, MessageSpec
 
 
 class Model(Protocol):
@@ -53,6 +54,13 @@ _HEALTH_PAGES = 4
 _SATURATE = 0xFFFF
 
 
+def _declared_inputs(model: object) -> tuple[str, ...] | None:
+    """The INPUTS tuple of the model's module (plant.model, tcu_stub.tcu), or None."""
+    module = sys.modules.get(type(model).__module__)
+    declared = getattr(module, "INPUTS", None) if module is not None else None
+    return tuple(declared) if declared is not None else None
+
+
 class Node:
     def __init__(
         self,
@@ -85,9 +93,44 @@ class Node:
             period = max(1, m.cycle_ms * 1000 // dt_us)
             self._tx.append((m, period, i % period))  # stagger phases to spread bus load
         self._tx_values: dict[str, float] = {s.name: s.initial for m, _, _ in self._tx for s in m.app_signals}
+        self._check_inputs(model)
+        self._outputs_checked = False
         self._health_page = 0
         self.extra_fault_flags = 0  # HIL_Health.FaultFlags bits set from outside the node (hil.sync)
         self.outputs: Mapping[str, float] = {}
+
+    # -- the contract between the model and the DBC -------------------------
+    def _check_inputs(self, model: object) -> None:
+        """The signals a model declares it reads (its module's INPUTS) must be carried by a message it receives."""
+        declared = _declared_inputs(model)
+        if declared is None:
+            return  # a model without a declaration (a test double, external code): nothing to check
+        missing = sorted(set(declared) - set(self.inputs))
+        if missing:
+            raise ContractError(
+                f"{self.name}: the model reads {', '.join(missing)}, which no message it receives in "
+                f"{self.contract.path} carries (a renamed or removed signal?)"
+            )
+
+    def _check_outputs(self, outputs: Mapping[str, float]) -> None:
+        """On the first step: the model's outputs must be exactly the signals its messages carry."""
+        self._outputs_checked = True
+        if _declared_inputs(self.model) is None:
+            return  # only the models that declare their I/O (plant, TCU stub)
+        want = {sig.name for spec, _, _ in self._tx if spec.name != _HEALTH for sig in spec.app_signals}
+        unknown, missing = sorted(set(outputs) - want), sorted(want - set(outputs))
+        if unknown or missing:
+            raise ContractError(
+                f"{self.name}: the model's outputs do not match the DBC ({self.contract.path}): "
+                + "; ".join(
+                    part
+                    for part in (
+                        f"not in the DBC: {', '.join(unknown)}" if unknown else "",
+                        f"sent but never produced: {', '.join(missing)}" if missing else "",
+                    )
+                    if part
+                )
+            )
 
     # -- receive ------------------------------------------------------------
     def _on_frame(self, msg: can.Message, t_us: int) -> None:
@@ -210,6 +253,8 @@ class Node:
             self._on_frame(msg, t_us)
         self._check_timeouts(t_us)
         self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale)
+        if not self._outputs_checked:
+            self._check_outputs(self.outputs)
         self._send_due(k, self.outputs)
         self.stats.steps = k + 1
 

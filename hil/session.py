@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from plant.model import Plant
+from plant.params import load_params
 from plant.scenario import Scenario, load_scenario
 from tcu_stub.tcu import Tcu
 
@@ -109,6 +110,7 @@ def run_in_virtual_time(
     duration: float | None = None,
     sync: bool = False,
     tcu_factory: Callable[[], object] | None = None,
+    sets: tuple[str, ...] = (),
 ) -> dict:
     """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.sync), which a
     two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus."""
@@ -119,7 +121,7 @@ def run_in_virtual_time(
     out_dir.mkdir(parents=True, exist_ok=True)
     dt_us = 1000
     hub = VirtualCanHub(bitrate=contract.bitrate, channel="vcan0", lockstep=sync)
-    plant = Plant(params, sc)
+    plant = Plant(load_params(params, sets), sc)
     tcu = tcu_factory() if tcu_factory is not None else Tcu(h=dt_us / 1e6)  # a test may bring other firmware
     trace_path = out_dir / "trace.log"
     writer = CandumpWriter(trace_path, channel="vcan0")
@@ -157,6 +159,7 @@ def run_in_virtual_time(
         "bus": "virtual",
         "sync": sync,
         "params": params,
+        "params_set": list(sets),
         "duration_s": round(sim, 4),
         "wall_s": round(wall, 3),
         "rtf": round(sim / wall, 3) if wall > 0 else None,
@@ -184,12 +187,14 @@ def run_on_bus(
     duration: float | None = None,
     rt_args: list[str] | None = None,
     sync: bool = False,
+    sets: tuple[str, ...] = (),
 ) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
     from .buses import open_bus
 
     contract = Contract.load(dbc)
     sc = load_scenario(scenario_name)
+    load_params(params, sets)  # a bad file or --set: one error here, before any process starts
     out_dir.mkdir(parents=True, exist_ok=True)
     trace_path = out_dir / "trace.log"
     writer = CandumpWriter(trace_path, channel=channel)
@@ -233,6 +238,7 @@ def run_on_bus(
                 scenario_name,
                 "--params",
                 params,
+                *[arg for item in sets for arg in ("--set", item)],
                 "--stats-json",
                 str(out_dir / "plant_stats.json"),
             ],
@@ -273,6 +279,7 @@ def run_on_bus(
         "bus": f"{interface}:{channel}",
         "sync": sync,
         "params": params,
+        "params_set": list(sets),
         "speed": speed,
         "duration_s": stats.get("sim_s"),
         "wall_s": round(wall, 3),

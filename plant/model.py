@@ -24,6 +24,8 @@ from .vehicle import Vehicle
 GEAR_CODE = {None: 0, "1": 1, "2": 2, "3": 3, "4": 4, "5": 5, "6": 6, "7": 7, "R": 8}
 _RAIL_SIGNALS = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")
 _INPUTS = ("S_CCV1", "S_CCV2", "S_GA1", "S_GA2", "S_GA3", "S_GA4")
+#: Every signal the plant reads (checked at start-up against what the DBC says MECH/ECM/ESC/HIL receive)
+INPUTS = (*_INPUTS, "DitherAmp", "DitherFreq", "TrqIntervReq", "TrqLimitReq")
 
 
 def _finite(x: float, fallback: float = 0.0) -> float:

@@ -21,6 +21,24 @@ RAIL_OF = {"1": (0, -1), "3": (0, 1), "5": (1, -1), "7": (1, 1), "2": (2, -1), "
 #: Messages whose loss is a fault: without them the clutches cannot be controlled.
 CRITICAL_RX = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine")
 X_GA = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")  # rail positions (mm), as received
+#: Every signal the TCU reads (checked at start-up against what the DBC says the TCU receives)
+INPUTS = (
+    *X_GA,
+    "AccelPedal",
+    "BrakePedal",
+    "EngineRunning",
+    "T_Engine",
+    "T_EngineDemand",
+    "n_Engine",
+    "n_Output",
+    "n_Shaft1",
+    "n_Shaft2",
+    "p_Cyl1",
+    "p_Cyl2",
+    "s_C1",
+    "s_C2",
+    "v_Vehicle",
+)
 S_GA = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")  # rail valve commands, as sent
 
 

@@ -50,8 +50,10 @@ def test_signal_leaves_complete_trace_and_report(tmp_path, sig, code):
     import time
 
     out = tmp_path / "run"
+    # the NEDC (1180 s simulated, ~45 s of wall time compiled): the signal lands mid-run however slowly this
+    # test's own process is scheduled (the 42 s up-shift, ~2 s of wall time, once ended before it on a busy host)
     p = subprocess.Popen(
-        [sys.executable, "-P", "-m", "hil.cli", "run", "--bus", "virtual", "--out", str(out), "--no-plots"],
+        [sys.executable, "-P", "-m", "hil.cli", "run", "nedc", "--bus", "virtual", "--out", str(out), "--no-plots"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
