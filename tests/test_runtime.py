@@ -1,8 +1,8 @@
 """Runtime: virtual bus, nodes, timeouts and fail-safe, rejections, deterministic traces."""
 
-import time
 
 import can
+import pytest
 
 from hil.codec import Reject
 from hil.contract import PLANT_ECUS, TCU_ECUS
@@ -157,31 +157,57 @@ def test_run_virtual_stops_on_request(contract):
     assert done == 10 and node.stats.steps == 10
 
 
+class FakeTime:
+    """The clock and sleep of hil.runners, simulated: the stall tests then count exactly, on any machine."""
+
+    def __init__(self) -> None:
+        self.now_ns = 1_000_000_000
+
+    def perf_counter_ns(self) -> int:
+        return self.now_ns
+
+    def monotonic(self) -> float:
+        return self.now_ns / 1e9
+
+    def sleep(self, seconds: float) -> None:
+        self.now_ns += round(seconds * 1e9)
+
+
 class _Sleeper:
     """A node whose step 10 stalls for 60 periods (a descheduled process, a paused VM)."""
 
-    def __init__(self, period_s: float) -> None:
+    def __init__(self, clock: FakeTime, period_s: float) -> None:
         from hil.node import NodeStats
 
         self.stats = NodeStats()
+        self.clock = clock
         self.period_s = period_s
 
     def tick(self, k: int) -> None:
         if k == 10:
-            time.sleep(60 * self.period_s)
+            self.clock.sleep(60 * self.period_s)
 
 
-def test_realtime_catches_up_after_a_stall_by_default():
-    log = run_realtime(_Sleeper(0.005), 100, 5000)
-    # the 59 steps missed during the stall run back to back, each more than a period late
-    assert log.overruns >= 55 and log.stalls == 0
+@pytest.fixture
+def fake_time(monkeypatch):
+    import hil.runners
+
+    clock = FakeTime()
+    monkeypatch.setattr(hil.runners, "time", clock)
+    return clock
 
 
-def test_realtime_re_anchors_after_a_stall_with_max_lag():
-    node = _Sleeper(0.005)
+def test_realtime_catches_up_after_a_stall_by_default(fake_time):
+    log = run_realtime(_Sleeper(fake_time, 0.005), 100, 5000)
+    # step 11 starts 59 periods late, step k (70 - k): steps 11..68 are more than a period late, run back to back
+    assert log.overruns == 58 and log.stalls == 0
+
+
+def test_realtime_re_anchors_after_a_stall_with_max_lag(fake_time):
+    node = _Sleeper(fake_time, 0.005)
     log = run_realtime(node, 100, 5000, RealtimeOptions(max_lag_ms=50))
-    assert log.stalls == 1 and node.stats.stalls == 1 and node.stats.stalled_wall_s >= 0.25
-    assert log.overruns < 20  # no burst of catch-up steps
+    assert log.stalls == 1 and node.stats.stalls == 1 and node.stats.stalled_wall_s == pytest.approx(0.295)
+    assert log.overruns == 1  # only the step after the stall: no burst of catch-up steps
 
 
 def test_cpu_lists_parse_like_taskset_and_pin_the_process():
