@@ -57,6 +57,9 @@ def test_signal_leaves_complete_trace_and_report(tmp_path, sig, code):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # a test run started in the background of a non-interactive shell inherits SIGINT ignored, and Python
+        # then installs no KeyboardInterrupt handler: give the child the default disposition, as a terminal does
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     trace = out / "trace.log"
     deadline = time.time() + 60

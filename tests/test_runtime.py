@@ -1,6 +1,5 @@
 """Runtime: virtual bus, nodes, timeouts and fail-safe, rejections, deterministic traces."""
 
-
 import can
 import pytest
 
