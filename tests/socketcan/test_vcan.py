@@ -190,18 +190,12 @@ def test_sync_upshift_two_processes_equals_virtual_time(art):
     dump = start(["candump", "-L", "vcan0"], log)
     monitor = Monitor(art / "cantools_monitor.txt")
     virtual = subprocess.Popen(  # deterministic: run beside the two processes, whatever it costs them
-        HIL
-        + ["run", "upshift", "--bus", "virtual", "--sync", "--duration", str(SYNC_UPSHIFT_S), "--no-plots"]
-        + ["--out", str(ref)],
+        HIL + ["run", QUICK, "--bus", "virtual", "--sync", "--no-plots"] + ["--out", str(ref)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
     )
-    plant = start(
-        HIL
-        + ["plant", *SBUS, "--scenario", "upshift", "--duration", str(SYNC_UPSHIFT_S)]
-        + ["--stats-json", str(art / "sync_plant.json")]
-    )
+    plant = start(HIL + ["plant", *SBUS, "--scenario", QUICK] + ["--stats-json", str(art / "sync_plant.json")])
     tcu = None
     try:
         monitor.wait_listening()
