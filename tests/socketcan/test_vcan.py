@@ -156,9 +156,8 @@ class Monitor:
             stdin=subprocess.PIPE,
             stdout=open(log, "w"),
             stderr=subprocess.STDOUT,
-            # TERM=screen: xterm's terminfo has REP (repeat a character), which curses uses for live updates
-            # and pyte does not render
-            env={**os.environ, "TERM": "screen"},
+            # TERM=screen: xterm's terminfo has REP (repeat a character), which pyte does not render
+            env={**os.environ, "TERM": "screen", "PYTHONPATH": str(Path(__file__).parent / "no_mdf")},
         )
 
     def wait_listening(self, timeout: float = 300) -> None:
@@ -167,8 +166,12 @@ class Monitor:
             assert self.proc.poll() is None and time.monotonic() < deadline, self.log.read_text(errors="replace")
             time.sleep(0.5)
 
-    def quit(self) -> str:
-        """Quit and return the last screen before the exit (rendered by pyte: curses redraws in place)."""
+    def quit(self) -> tuple[str, str]:
+        """Quit; returns the last screen (rendered by pyte) and all it drew, escape sequences removed.
+
+        curses redraws in place, inserting lines and rewriting only what changed, and pyte does not always
+        follow (a line inserted over a similar one stays mixed): the header line is reliable on the screen,
+        the decoded signals are checked in what was drawn."""
         import pyte
 
         self.proc.stdin.write(b"q")
@@ -178,7 +181,8 @@ class Monitor:
         raw = raw[: raw.rfind(b"\x1b[?1049l")] if b"\x1b[?1049l" in raw else raw  # leaving the alternate screen
         term = pyte.Screen(200, 40)
         pyte.ByteStream(term).feed(raw)
-        return "\n".join(term.display)
+        drawn = re.sub(rb"\x1b(\[[0-9;?]*[ -/]*[@-~]|[()][0-9A-Za-z]|[=>78])", b"", raw).decode(errors="replace")
+        return "\n".join(term.display), drawn
 
 
 def test_sync_upshift_two_processes_equals_virtual_time(art):
@@ -203,7 +207,7 @@ def test_sync_upshift_two_processes_equals_virtual_time(art):
         assert plant.wait(timeout=900) == 0, plant.stderr.read()
         assert tcu.wait(timeout=60) == 0, tcu.stderr.read()  # the plant's END step ends it cleanly
         assert virtual.wait(timeout=300) == 0, virtual.stderr.read()
-        screen = monitor.quit()
+        screen, drawn = monitor.quit()
     finally:
         for p in (plant, tcu, virtual, monitor.proc):
             if p is not None:
@@ -230,9 +234,11 @@ def test_sync_upshift_two_processes_equals_virtual_time(art):
         int, re.search(r"Received: (\d+), Discarded: (\d+), Errors: (\d+)", screen).groups()
     )
     assert received > 100 and discarded == 0 and errors == 0  # (under emulation it may not read them all)
-    for name in Contract.load().messages:
-        assert f"{name}(" in screen or f"{name} ::" in screen, name
-    assert "undecoded" not in screen
+    (art / "cantools_monitor_drawn.txt").write_text(drawn)
+    for name, spec in Contract.load().messages.items():  # every message decoded, with its own signals named
+        own = [sig.name for sig in spec.signals if not sig.name.startswith(name)]  # (not its CRC and counter)
+        assert any(f"{sig}: " in drawn for sig in own), name
+    assert "undecoded" not in drawn
     # `cantools decode` (candump screen format on stdin) decodes the recorded traffic
     screen_lines = []
     for line in log.read_text().splitlines()[:3000]:
