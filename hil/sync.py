@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import can
 
-from .codec import Reject
+from .codec import _E2E_REJECT, Reject
 from .e2e import E2EChecker, E2EStatus, e2e_crc
 from .node import Node
 from .runners import RealtimeOptions, Schedule, gc_paused, run_realtime
@@ -45,11 +45,6 @@ RUN, END = 0, 1  # SyncState (VAL_ table in the DBC)
 DONE, JOIN, LEAVE = 0, 1, 2  # SyncAckState
 SYNC_LOST_FLAG = 1 << 4  # HIL_Health.FaultFlags bit 4
 _JOIN_REPEAT_S = 0.2
-_E2E_REJECT = {
-    E2EStatus.WRONGCRC: Reject.WRONGCRC,
-    E2EStatus.REPEATED: Reject.REPEATED,
-    E2EStatus.WRONGSEQUENCE: Reject.WRONGSEQUENCE,
-}
 
 
 class SyncError(Exception):
