@@ -28,13 +28,13 @@ COMPILED = [
     "tcu_stub/clutch_control.py",
     "tcu_stub/shift_strategy.py",
     "tcu_stub/tcu.py",
-    "hil/e2e.py",
-    "hil/busload.py",
-    "hil/contract.py",
-    "hil/codec.py",
-    "hil/node.py",
-    "hil/trace.py",
-    "hil/virtual_hub.py",  # not virtual_bus.py: a subclass of python-can's BusABC stays Python
+    "hil/can/e2e.py",
+    "hil/can/busload.py",
+    "hil/can/contract.py",
+    "hil/can/codec.py",
+    "hil/runtime/node.py",
+    "hil/traces/writer.py",
+    "hil/can/virtual_hub.py",  # not virtual_bus.py: a subclass of python-can's BusABC stays Python
 ]
 
 

@@ -11,6 +11,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from dbc.values import Gear
+
 from .clutch import HydromechanicalClutch, IdealClutch
 from .driveline import GROUND, S1, S2, Driveline, E, Link, W
 from .driver import Driver
@@ -21,7 +23,12 @@ from .params import load_params
 from .scenario import Scenario, load_scenario
 from .vehicle import Vehicle
 
-GEAR_CODE = {None: 0, "1": 1, "2": 2, "3": 3, "4": 4, "5": 5, "6": 6, "7": 7, "R": 8}
+#: the gear actuators' gear name (None: neutral) -> its code in GearEngaged1/2 (the DBC's Gear table)
+GEAR_CODE: dict[str | None, int] = {
+    None: int(Gear.N),
+    "R": int(Gear.R),
+    **{str(i): int(Gear[f"G{i}"]) for i in range(1, 8)},
+}
 _RAIL_SIGNALS = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")
 _INPUTS = ("S_CCV1", "S_CCV2", "S_GA1", "S_GA2", "S_GA3", "S_GA4")
 #: Every signal the plant reads (checked at start-up against what the DBC says MECH/ECM/ESC/HIL receive)

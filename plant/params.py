@@ -1,21 +1,18 @@
-"""Parameter files: TOML with SI units in the names and a source beside each value."""
+"""Parameter files: TOML with SI units in the names and a source beside each value, checked against the schema."""
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 from typing import Any
+
+from .param_schema import problems
 
 PARAM_DIR = Path(__file__).resolve().parent / "params"
 
 
 class ParameterError(Exception):
     """A parameter file is missing or malformed."""
-
-
-#: Parameters that may be negative (everything else is a magnitude: finite and >= 0).
-SIGNED = frozenset({"gearbox.ratios.R"})  # reverse turns the output backwards
 
 
 def _read(path: Path) -> dict[str, Any]:
@@ -84,25 +81,16 @@ def apply_set(params: dict[str, Any], assignment: str, source: str = "--set") ->
 
 
 def validate(params: dict[str, Any], path: Path) -> None:
-    """Against the shipped file of the same clutch model: the same keys and kinds, and every number finite and
-    >= 0 unless it is in SIGNED. Raises ParameterError naming the file, the key, the value and the rule."""
+    """Against the schema (plant/param_schema.py): every key present and known, of its kind, within its
+    physical range, and the relations between keys. Raises ParameterError naming the file, the key, the value
+    and the allowed range."""
     model = params.get("clutch_model")
     if model not in ("detailed", "ideal"):
         raise ParameterError(f"{path}: clutch_model must be 'detailed' or 'ideal', not {model!r}")
-    ref_path = PARAM_DIR / f"{model}.toml"
-    ref, got = _flatten(_read(ref_path)), _flatten(params)
-    problems = [f"missing parameter {k} (see {ref_path})" for k in ref if k not in got]
-    problems += [f"unknown parameter {k} (a typo? the keys are those of {ref_path})" for k in got if k not in ref]
-    for key, value in got.items():
-        if key not in ref:
-            continue
-        if _kind(value) != _kind(ref[key]):
-            problems.append(f"{key} = {value!r} must be a {_kind(ref[key])}")
-        elif _kind(value) == "number" and not (math.isfinite(value) and (value >= 0 or key in SIGNED)):
-            problems.append(f"{key} = {value!r} is out of range (must be finite and >= 0)")
-    if problems:
-        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-        raise ParameterError(f"{path}: {problems[0]}{more}")
+    found = problems(_flatten(params))
+    if found:
+        more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
+        raise ParameterError(f"{path}: {found[0]}{more}")
 
 
 def load_params(name_or_path: str | Path = "detailed", sets: tuple[str, ...] = ()) -> dict[str, Any]:

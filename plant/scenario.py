@@ -10,9 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
+from dbc.values import ScenarioId
+
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DATA_DIR = Path(__file__).resolve().parent / "data"
-SCENARIO_IDS = {"upshift": 1, "launch": 2, "kickdown": 3, "hillstart": 4, "nedc": 5, "wltc": 6, "idle": 7}
+#: a shipped scenario's id in HIL_Health.ScenarioId (the DBC's table); a file of your own may set `id`
+SCENARIO_IDS = {s.name.lower(): int(s) for s in ScenarioId if s is not ScenarioId.NONE}
 
 
 class ScenarioError(Exception):
@@ -53,7 +56,7 @@ class Scenario:
     speed_kmh: Table | None  # drive cycle for the speed-following driver
     stop_in_gear: int | None  # end the run early once the plant drives in this gear and holds it
     description: str
-    acceptance: dict  # [acceptance]: pass/fail criteria on the plant-side KPIs (hil.kpi.acceptance)
+    acceptance: dict  # [acceptance]: pass/fail criteria on the plant-side KPIs (hil.analysis.kpi.acceptance)
 
 
 ACCEPTANCE_KEYS = {

@@ -11,16 +11,8 @@ inner integrator is reset (anti-windup) so S_CCV returns to about zero at once.
 from __future__ import annotations
 
 import bisect
-import enum
 
-
-class Phase(enum.IntEnum):
-    """Values of PhaseK1/PhaseK2 in the DBC."""
-
-    OPEN = 0
-    PREFILL = 1
-    ACTIVE = 2
-    EMPTYING = 3
+from dbc.values import ClutchPhase as Phase  # PhaseK1/PhaseK2 of the DBC
 
 
 class PI:
@@ -78,7 +70,7 @@ class ClutchController:
         il, ol = prm["inner_loop"], prm["outer_loop"]
         self.inner = PI(il["kp_per_bar"], il["ki_per_bar_s"], -1.0, 1.0)
         self.kp_active, self.kp_fill = float(il["kp_per_bar"]), float(il["fill_kp_per_bar"])
-        self.outer = PI(ol["kp_bar_per_m"], ol["kp_bar_per_m"] / ol["ti_s"], 0.0, 20.0)
+        self.outer = PI(ol["kp_bar_per_m"], ol["kp_bar_per_m"] / ol["ti_s"], 0.0, float(ol["max_pressure_bar"]))
         pf, em = prm["prefill"], prm["emptying"]
         self.p_fill = float(pf["fill_pressure_bar"])
         self.fill_margin = float(pf["approach_margin_m"])

@@ -12,6 +12,7 @@ class ShiftMap:
         self.up_base, self.up_slope = float(sh["up_rpm_base"]), float(sh["up_rpm_slope"])
         self.dn_base, self.dn_slope = float(sh["down_rpm_base"]), float(sh["down_rpm_slope"])
         self.min_time = sh["min_gear_time_s"]
+        self.up_margin = float(sh["up_margin_rpm"])
 
     def engine_rpm(self, gear: str, n_output_rpm: float) -> float:
         """Engine speed in `gear` for the output (wheel) speed; the ratios are overall (gear x final drive)."""
@@ -25,7 +26,7 @@ class ShiftMap:
         rpm = self.engine_rpm(gear, n_output_rpm)
         if i + 1 < len(GEARS) and rpm > self.up_base + self.up_slope * pedal:
             nxt = GEARS[i + 1]
-            if self.engine_rpm(nxt, n_output_rpm) > self.dn_base + self.dn_slope * pedal + 100.0:
+            if self.engine_rpm(nxt, n_output_rpm) > self.dn_base + self.dn_slope * pedal + self.up_margin:
                 return nxt
         if i > 0 and rpm < self.dn_base + self.dn_slope * pedal:
             return GEARS[i - 1]

@@ -6,17 +6,21 @@ returns every TCU signal of the DBC.
 
 from __future__ import annotations
 
-import enum
 import math
 import tomllib
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+
+from dbc.values import Gear, ShiftPhase
+from dbc.values import TcuFault as Fault
 
 from .clutch_control import ClutchController, Phase
 from .shift_strategy import GEARS, ShiftMap
 
 PARAMS = Path(__file__).resolve().parent / "params.toml"
-GEAR_CODE = {"N": 0, "1": 1, "2": 2, "3": 3, "4": 4, "5": 5, "6": 6, "7": 7, "R": 8}
+#: gear name -> its code in GearCurrent/GearTarget (the DBC's Gear table)
+GEAR_CODE: dict[str, int] = {g.name.removeprefix("G"): int(g) for g in Gear if g is not Gear.INVALID}
 RAIL_OF = {"1": (0, -1), "3": (0, 1), "5": (1, -1), "7": (1, 1), "2": (2, -1), "4": (2, 1), "6": (3, -1), "R": (3, 1)}
 #: Messages whose loss is a fault: without them the clutches cannot be controlled.
 CRITICAL_RX = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine")
@@ -40,23 +44,8 @@ INPUTS = (
     "v_Vehicle",
 )
 S_GA = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")  # rail valve commands, as sent
-
-
-class ShiftPhase(enum.IntEnum):
-    NONE = 0
-    PRESELECT = 1
-    PREFILL = 2
-    TORQUE = 3
-    INERTIA = 4
-    FINISH = 5
-    LAUNCH = 6
-
-
-class Fault(enum.IntEnum):
-    NONE = 0
-    RX_TIMEOUT = 1
-    RX_E2E = 2
-    PLANT_FAULT = 3
+RAD_S_PER_RPM = math.pi / 30.0  # was 0.10472 (rounded): the traces differ from here on
+NO_TORQUE_LIMIT_NM = 1000.0  # TrqLimitReq at the top of its DBC range: no limit
 
 
 def shaft_of(gear: str) -> int:
@@ -69,20 +58,51 @@ def load_tcu_params(path: str | Path | None = None) -> dict:
         return tomllib.load(f)
 
 
+@dataclass(frozen=True)
+class Reading:
+    """One step's inputs from the bus, in the units the calibration uses."""
+
+    n_engine_rpm: float
+    n_output_rpm: float
+    n_shaft_rpm: tuple[float, float]
+    t_engine_nm: float
+    t_demand_nm: float  # the driver's demand before interventions
+    pedal: float  # 0..1
+    brake: float  # 0..1
+    v_kmh: float
+    engine_running: bool
+
+    @classmethod
+    def of(cls, inp: Mapping[str, float]) -> Reading:
+        t_engine = inp.get("T_Engine", 0.0)
+        return cls(
+            n_engine_rpm=inp.get("n_Engine", 0.0),
+            n_output_rpm=inp.get("n_Output", 0.0),
+            n_shaft_rpm=(inp.get("n_Shaft1", 0.0), inp.get("n_Shaft2", 0.0)),
+            t_engine_nm=t_engine,
+            t_demand_nm=inp.get("T_EngineDemand", t_engine),
+            pedal=inp.get("AccelPedal", 0.0) / 100.0,
+            brake=inp.get("BrakePedal", 0.0) / 100.0,
+            v_kmh=inp.get("v_Vehicle", 0.0),
+            engine_running=inp.get("EngineRunning", 0.0) >= 0.5,
+        )
+
+
 class Tcu:
     def __init__(self, params: dict | None = None, h: float = 0.001) -> None:
         prm = params or load_tcu_params()
         self.prm = prm
         self.h = h
-        self.k = (ClutchController(prm), ClutchController(prm))
+        self.clutches = (ClutchController(prm), ClutchController(prm))
         self.map = ShiftMap(prm)
-        self.sh = prm["shift"]
-        self.la = prm["launch"]
-        self.ga = prm["gear_actuator"]
-        self.ga_hold_band_mm = float(self.ga["hold_band_mm"])
-        self.ga_gain_per_mm = float(self.ga["gain_per_mm"])
+        self.shift_cal = prm["shift"]
+        self.launch_cal = prm["launch"]
+        self.rail_cal = prm["gear_actuator"]
+        self.driver_cal = prm["driver"]
+        self.rail_hold_band_mm = float(self.rail_cal["hold_band_mm"])
+        self.rail_gain_per_mm = float(self.rail_cal["gain_per_mm"])
         self.ratios = prm["gearbox"]["ratios"]
-        self.j_e = float(prm["engine"]["inertia_kg_m2"])
+        self.j_engine = float(prm["engine"]["inertia_kg_m2"])
         self.dither = prm["dither"]
         self.recover_s = float(prm["faults"]["rx_timeout_recover_s"])
         self.gear = "1"  # gear whose clutch carries (or will carry) the torque
@@ -95,13 +115,12 @@ class Tcu:
         self.fault = Fault.NONE
         self.seen_plant = False
         self.t_fresh: float | None = None
-        self.t_before = 0.0
-        self.alpha = 0.0
+        self.t_before = 0.0  # engine torque when the shift began
         self.launching = False
         self.resuming = False  # re-engaging a gear at speed (after a fault, or started while rolling)
         self.closed = [False, False]
         self.targets = [0.0, 0.0]
-        self.intervention = (False, 1000.0)
+        self.intervention = (False, NO_TORQUE_LIMIT_NM)
         self.stopped = True
         self.off_shaft = 0
         self.slip0: float | None = None
@@ -113,7 +132,7 @@ class Tcu:
 
     def _engaged(self, inp: Mapping[str, float], gear: str) -> bool:
         rail, sign = RAIL_OF[gear]
-        return sign * inp.get(X_GA[rail], 0.0) >= self.ga["engaged_threshold_mm"]
+        return sign * inp.get(X_GA[rail], 0.0) >= self.rail_cal["engaged_threshold_mm"]
 
     def _rail_commands(self, inp: Mapping[str, float]) -> dict[str, float]:
         """Position control of the four rails towards the preselected gear on each shaft (interlock-aware)."""
@@ -124,22 +143,26 @@ class Tcu:
                 continue
             rail, sign = RAIL_OF[g]
             other = rail ^ 1
-            if abs(inp.get(X_GA[other], 0.0)) > 1.0:
+            if abs(inp.get(X_GA[other], 0.0)) > self.rail_cal["neutral_mm"]:
                 continue  # take the other rail of this shaft to neutral first
-            want[rail] = sign * self.ga["engaged_mm"]
+            want[rail] = sign * self.rail_cal["engaged_mm"]
         out = {}
-        hold, gain = self.ga_hold_band_mm, self.ga_gain_per_mm
+        hold, gain = self.rail_hold_band_mm, self.rail_gain_per_mm
         for i in range(4):
             err = want[i] - inp.get(X_GA[i], 0.0)
             out[S_GA[i]] = 0.0 if abs(err) < hold else max(-1.0, min(1.0, gain * err))
         return out
 
     def _closed_target(self, t_in: float) -> float:
-        return self.sh["closed_margin"] * max(t_in, 0.0) + self.sh["closed_offset_nm"]
+        return self.shift_cal["closed_margin"] * max(t_in, 0.0) + self.shift_cal["closed_offset_nm"]
+
+    def _sync_boost(self, slip_rpm: float) -> float:
+        """Clutch torque beyond the engine's that brings `slip_rpm` to zero in inertia_target_s."""
+        return self.j_engine * abs(slip_rpm) * RAD_S_PER_RPM / self.shift_cal["inertia_target_s"]
 
     def _open_both(self, t: float, force: bool) -> None:
         """Both clutches open (drained at once if `force`, else through emptying); no launch, resume or shift."""
-        for c in self.k:
+        for c in self.clutches:
             if force:
                 c.force_open(t)
             else:
@@ -180,30 +203,19 @@ class Tcu:
                 return self._safe_outputs(t, inp)
             self.fault = Fault.NONE  # plant is back: restart from its actual state
             self._restart(t, inp)
-        h = self.h
-        n_e = inp.get("n_Engine", 0.0)
-        n_out = inp.get("n_Output", 0.0)
-        n_shaft = (inp.get("n_Shaft1", 0.0), inp.get("n_Shaft2", 0.0))
-        t_in = inp.get("T_Engine", 0.0)
-        pedal = inp.get("AccelPedal", 0.0) / 100.0
-        brake = inp.get("BrakePedal", 0.0) / 100.0
-        v = inp.get("v_Vehicle", 0.0)
-        running = inp.get("EngineRunning", 0.0) >= 0.5
+        r = Reading.of(inp)
         targets = [0.0, 0.0]
-        self.intervention = (False, 1000.0)
-        g = self.gear
-        a = shaft_of(g)
-
-        if not running:
+        self.intervention = (False, NO_TORQUE_LIMIT_NM)
+        if not r.engine_running:
             self._open_both(t, force=False)
         elif self.phase in (ShiftPhase.NONE, ShiftPhase.LAUNCH):
-            targets = self._drive(t, inp, g, a, n_e, n_shaft, n_out, t_in, pedal, brake, v)
+            targets = self._drive(t, inp, r)
         else:
-            targets = self._shift(t, inp, n_e, n_shaft, t_in)
+            targets = self._shift(t, inp, r)
 
         cmds = []
-        for i, c in enumerate(self.k):
-            cmds.append(c.update(t, h, targets[i], inp.get(f"p_Cyl{i + 1}", 0.0), inp.get(f"s_C{i + 1}", 0.0)))
+        for i, c in enumerate(self.clutches):
+            cmds.append(c.update(t, self.h, targets[i], inp.get(f"p_Cyl{i + 1}", 0.0), inp.get(f"s_C{i + 1}", 0.0)))
         self.targets = targets
         return self._outputs(inp, cmds, self._rail_commands(inp))
 
@@ -227,18 +239,21 @@ class Tcu:
             if nxt == gear:
                 break
             gear = nxt
-        return gear if self.map.engine_rpm(gear, n_out) >= self.la["resume_min_rpm"] else None
+        return gear if self.map.engine_rpm(gear, n_out) >= self.launch_cal["resume_min_rpm"] else None
 
-    def _drive(self, t, inp, g, a, n_e, n_shaft, n_out, t_in, pedal, brake, v) -> list[float]:
+    def _drive(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
+        """Not shifting: stop, launch, resume, or drive in gear and decide the next shift."""
         targets = [0.0, 0.0]
+        g = self.gear
+        a = shaft_of(g)
         b = 1 - a
-        # preselect the likely next gear on the idle shaft
-        if self.phase is ShiftPhase.NONE and self.closed[a]:
+        pedal_on = r.pedal > self.driver_cal["pedal_on"]
+        if self.phase is ShiftPhase.NONE and self.closed[a]:  # preselect the likely next gear on the idle shaft
             i = GEARS.index(g)
-            nxt = GEARS[min(i + 1, 6)] if pedal > 0.02 else GEARS[max(i - 1, 0)]
+            nxt = GEARS[min(i + 1, len(GEARS) - 1)] if pedal_on else GEARS[max(i - 1, 0)]
             if shaft_of(nxt) == b:
                 self.preselect[b] = nxt
-        if v < self.la["open_below_kmh"] and brake > 0.05 and pedal < 0.02:
+        if r.v_kmh < self.launch_cal["open_below_kmh"] and r.brake > self.driver_cal["brake_on"] and not pedal_on:
             # stop: clutch open, first gear on shaft 1, second on shaft 2
             self._open_both(t, force=False)
             self.gear = self.target = "1"
@@ -246,33 +261,38 @@ class Tcu:
             self.stopped = True
             return targets
         if self.resuming:
-            return self._resume(t, inp, g, a, n_e, n_shaft, t_in)
+            return self._resume(t, inp, r)
         if self.stopped or self.launching:
-            return self._launch(t, inp, n_e, n_shaft, t_in, pedal)
+            return self._launch(t, inp, r)
         # in gear, clutch a closed
-        if n_e < 950.0 and g == "1":
+        if r.n_engine_rpm < self.launch_cal["relaunch_below_rpm"] and g == "1":
             self.launching = True
             self.closed[a] = False
-            return self._launch(t, inp, n_e, n_shaft, t_in, pedal)
-        targets[a] = self._closed_target(t_in)
-        if self.k[a].phase is not Phase.ACTIVE:
-            self.k[a].request_prefill(t)
+            return self._launch(t, inp, r)
+        targets[a] = self._closed_target(r.t_engine_nm)
+        if self.clutches[a].phase is not Phase.ACTIVE:
+            self.clutches[a].request_prefill(t)
         self.t_gear += self.h
-        want = self.map.desired(g, n_out, pedal, self.t_gear)
-        if n_e < 1000.0 and GEARS.index(g) > 0:
+        want = self.map.desired(g, r.n_output_rpm, r.pedal, self.t_gear)
+        if r.n_engine_rpm < self.shift_cal["lug_down_below_rpm"] and GEARS.index(g) > 0:
             want = GEARS[GEARS.index(g) - 1]
         if want != g:
-            self.target = want
-            self.preselect[shaft_of(want)] = want
-            self.t_before = max(t_in, 0.0)
-            self.off_shaft = a
-            self.slip0 = None
-            self.shift_up = GEARS.index(want) > GEARS.index(g)
-            self._enter(ShiftPhase.PRESELECT, t)
+            self._begin_shift(t, want, a, r.t_engine_nm)
         return targets
 
-    def _launch(self, t, inp, n_e, n_shaft, t_in, pedal) -> list[float]:
+    def _begin_shift(self, t: float, want: str, off_shaft: int, t_in: float) -> None:
+        self.target = want
+        self.preselect[shaft_of(want)] = want
+        self.t_before = max(t_in, 0.0)
+        self.off_shaft = off_shaft
+        self.slip0 = None
+        self.shift_up = GEARS.index(want) > GEARS.index(self.gear)
+        self._enter(ShiftPhase.PRESELECT, t)
+
+    def _launch(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
+        """Slip K1 in 1st, holding the engine at a pedal-dependent speed, until the shaft catches it."""
         targets = [0.0, 0.0]
+        cal = self.launch_cal
         self.gear = self.target = "1"
         if not self._engaged(inp, "1"):
             self.preselect[0] = "1"
@@ -280,108 +300,130 @@ class Tcu:
         self.stopped = False
         self.launching = True
         self.phase = ShiftPhase.LAUNCH
-        c = self.k[0]
+        c = self.clutches[0]
         if c.phase in (Phase.OPEN, Phase.EMPTYING):
             c.request_prefill(t)
-        n_target = self.la["target_rpm_base"] + self.la["target_rpm_slope"] * pedal
-        if pedal < 0.02:
-            targets[0] = self.la["creep_torque_nm"]
+        n_target = cal["target_rpm_base"] + cal["target_rpm_slope"] * r.pedal
+        if r.pedal < self.driver_cal["pedal_on"]:
+            targets[0] = cal["creep_torque_nm"]
         else:
-            targets[0] = max(0.0, inp.get("T_EngineDemand", t_in) + self.la["speed_gain_nm_per_rpm"] * (n_e - n_target))
-        if abs(n_e - n_shaft[0]) < self.la["lock_rpm"] and n_e > 900.0 and c.ready:
-            self._lock(0, targets, t_in)
+            targets[0] = max(0.0, r.t_demand_nm + cal["speed_gain_nm_per_rpm"] * (r.n_engine_rpm - n_target))
+        slip = r.n_engine_rpm - r.n_shaft_rpm[0]
+        if abs(slip) < cal["lock_rpm"] and r.n_engine_rpm > cal["lock_min_rpm"] and c.ready:
+            self._lock(0, targets, r.t_engine_nm)
         return targets
 
-    def _resume(self, t, inp, g, a, n_e, n_shaft, t_in) -> list[float]:
-        """Re-engage gear g at speed: engage it on its shaft, then close its clutch with slip control, which
+    def _resume(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
+        """Re-engage the gear at speed: engage it on its shaft, then close its clutch with slip control, which
         pulls the engine to the shaft speed from above or below, and lock when the slip is gone."""
         targets = [0.0, 0.0]
+        g = self.gear
+        a = shaft_of(g)
         self.phase = ShiftPhase.LAUNCH
         if not self._engaged(inp, g):
             return targets
-        c = self.k[a]
+        c = self.clutches[a]
         if c.phase in (Phase.OPEN, Phase.EMPTYING):
             c.request_prefill(t)
-        slip = n_e - n_shaft[a]
-        targets[a] = max(inp.get("T_EngineDemand", t_in), 0.0) + self.la["speed_gain_nm_per_rpm"] * abs(slip)
-        if abs(slip) < self.la["lock_rpm"] and c.ready:
-            self._lock(a, targets, t_in)
+        slip = r.n_engine_rpm - r.n_shaft_rpm[a]
+        targets[a] = max(r.t_demand_nm, 0.0) + self.launch_cal["speed_gain_nm_per_rpm"] * abs(slip)
+        if abs(slip) < self.launch_cal["lock_rpm"] and c.ready:
+            self._lock(a, targets, r.t_engine_nm)
         return targets
 
-    def _shift(self, t, inp, n_e, n_shaft, t_in) -> list[float]:
-        _g, tgt = self.gear, self.target
-        a, b = self.off_shaft, shaft_of(tgt)
-        up = self.shift_up
-        power_on = self.t_before > 15.0
+    # -- a shift: PRESELECT -> PREFILL -> TORQUE <-> INERTIA -> FINISH -----------
+    def _shift(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
+        a, b = self.off_shaft, shaft_of(self.target)
         targets = [0.0, 0.0]
-        off, on = self.k[a], self.k[b]
         t_hold = self._closed_target(self.t_before)
-        n_on = n_shaft[b]
         if self.phase is ShiftPhase.PRESELECT:
             targets[a] = t_hold
-            if self._engaged(inp, tgt):
-                on.request_prefill(t)
+            if self._engaged(inp, self.target):
+                self.clutches[b].request_prefill(t)
                 self._enter(ShiftPhase.PREFILL, t)
         if self.phase is ShiftPhase.PREFILL:
             targets[a] = t_hold
-            if on.ready:
-                self._enter(ShiftPhase.TORQUE if up or not power_on else ShiftPhase.INERTIA, t)
-                if not up and not power_on:
-                    off.request_open(t)
+            self._after_prefill(t, a, b)
         if self.phase is ShiftPhase.TORQUE:
-            alpha = min(1.0, (t - self.t_phase) / self.sh["torque_phase_s"])
-            t_ref = max(self.t_before, 10.0)
-            if up:
-                targets[b] = alpha * t_ref * self.sh["handover_lead"]
-                targets[a] = (1.0 - alpha) * t_hold
-                # hand over when the on-coming clutch carries the torque (capacity from its position), not by time
-                carried = on.char.capacity(inp.get(f"s_C{b + 1}", 0.0))
-                late = t - self.t_phase > self.sh["torque_phase_s"] + self.sh["handover_wait_s"]
-                if alpha >= 1.0 and (carried >= self.sh["handover_fraction"] * t_ref or late):
-                    off.request_open(t)
-                    self._enter(ShiftPhase.INERTIA, t)
-            else:
-                targets[b] = alpha * t_hold + (1 - alpha) * t_ref
-                targets[a] = (1.0 - alpha) * t_ref
-                if alpha >= 1.0:
-                    off.request_open(t)
-                    slip = n_e - n_on
-                    if abs(slip) < self.sh["sync_rpm"]:
-                        self._finish(t)
-                    else:  # handed over but not synchronised (a coast down-shift): pull the engine to the shaft
-                        boost = self.j_e * abs(slip) * 0.10472 / self.sh["inertia_target_s"]
-                        targets[b] = max(targets[b], abs(t_in) + boost)
+            self._torque_phase(t, inp, r, a, b, t_hold, targets)
         if self.phase is ShiftPhase.INERTIA:
-            slip = n_e - n_on
-            boost = self.j_e * abs(slip) * 0.10472 / self.sh["inertia_target_s"]
-            t_ref = max(self.t_before, 10.0)
-            if up:
-                if self.slip0 is None:
-                    self.slip0 = max(slip, 1.0)
-                targets[b] = t_ref + boost
-                # soft landing: give the engine its torque back as the slip closes, so that locking up
-                # does not cut the engine's inertia torque from the output at once
-                land = min(max(1.0 - slip / (self.sh["landing_fraction"] * self.slip0), 0.0), 1.0)
-                frac = self.sh["intervention_fraction"]
-                self.intervention = (True, (frac + (1.0 - frac) * land) * t_ref)
-                if abs(slip) < self.sh["sync_rpm"]:  # both signs: an engine dragged below the shaft is not synchronised
-                    self._finish(t)
-            elif power_on:
-                targets[a] = 0.7 * t_ref  # let the engine flare up to the lower gear's speed
-                targets[b] = 0.0
-                if slip > -self.sh["sync_rpm"]:
-                    self._enter(ShiftPhase.TORQUE, t)
-            else:
-                targets[b] = abs(t_in) + boost
-                if abs(slip) < self.sh["sync_rpm"]:
-                    self._finish(t)
+            self._inertia_phase(t, r, a, b, targets)
         if self.phase is ShiftPhase.FINISH:
-            targets[b] = self._closed_target(max(t_in, self.t_before))
+            targets[b] = self._closed_target(max(r.t_engine_nm, self.t_before))
             # hold FINISH for at least two status cycles so every trace shows it
-            if off.phase is Phase.OPEN and t - self.t_phase >= 0.02:
+            if self.clutches[a].phase is Phase.OPEN and t - self.t_phase >= self.shift_cal["finish_hold_s"]:
                 self.preselect[a] = None
                 self.phase = ShiftPhase.NONE
         return targets
+
+    def _power_on(self) -> bool:
+        return self.t_before > self.shift_cal["power_on_above_nm"]
+
+    def _reference_torque(self) -> float:
+        return max(self.t_before, self.shift_cal["min_reference_torque_nm"])
+
+    def _after_prefill(self, t: float, a: int, b: int) -> None:
+        """The on-coming clutch is at its touch point: up-shifts and power-on down-shifts hand over torque first;
+        a coast down-shift opens the off-going clutch and synchronises first."""
+        if not self.clutches[b].ready:
+            return
+        up, power_on = self.shift_up, self._power_on()
+        self._enter(ShiftPhase.TORQUE if up or not power_on else ShiftPhase.INERTIA, t)
+        if not up and not power_on:
+            self.clutches[a].request_open(t)
+
+    def _torque_phase(
+        self, t: float, inp: Mapping[str, float], r: Reading, a: int, b: int, t_hold: float, targets: list[float]
+    ) -> None:
+        cal = self.shift_cal
+        alpha = min(1.0, (t - self.t_phase) / cal["torque_phase_s"])
+        t_ref = self._reference_torque()
+        on = self.clutches[b]
+        if self.shift_up:
+            targets[b] = alpha * t_ref * cal["handover_lead"]
+            targets[a] = (1.0 - alpha) * t_hold
+            # hand over when the on-coming clutch carries the torque (capacity from its position), not by time
+            carried = on.char.capacity(inp.get(f"s_C{b + 1}", 0.0))
+            late = t - self.t_phase > cal["torque_phase_s"] + cal["handover_wait_s"]
+            if alpha >= 1.0 and (carried >= cal["handover_fraction"] * t_ref or late):
+                self.clutches[a].request_open(t)
+                self._enter(ShiftPhase.INERTIA, t)
+            return
+        targets[b] = alpha * t_hold + (1 - alpha) * t_ref
+        targets[a] = (1.0 - alpha) * t_ref
+        if alpha >= 1.0:
+            self.clutches[a].request_open(t)
+            slip = r.n_engine_rpm - r.n_shaft_rpm[b]
+            if abs(slip) < cal["sync_rpm"]:
+                self._finish(t)
+            else:  # handed over but not synchronised (a coast down-shift): pull the engine to the shaft
+                targets[b] = max(targets[b], abs(r.t_engine_nm) + self._sync_boost(slip))
+
+    def _inertia_phase(self, t: float, r: Reading, a: int, b: int, targets: list[float]) -> None:
+        cal = self.shift_cal
+        slip = r.n_engine_rpm - r.n_shaft_rpm[b]
+        boost = self._sync_boost(slip)
+        t_ref = self._reference_torque()
+        if self.shift_up:
+            if self.slip0 is None:
+                self.slip0 = max(slip, 1.0)
+            targets[b] = t_ref + boost
+            # soft landing: give the engine its torque back as the slip closes, so that locking up
+            # does not cut the engine's inertia torque from the output at once
+            land = min(max(1.0 - slip / (cal["landing_fraction"] * self.slip0), 0.0), 1.0)
+            frac = cal["intervention_fraction"]
+            self.intervention = (True, (frac + (1.0 - frac) * land) * t_ref)
+            if abs(slip) < cal["sync_rpm"]:  # both signs: an engine dragged below the shaft is not synchronised
+                self._finish(t)
+        elif self._power_on():
+            targets[a] = cal["flare_hold_fraction"] * t_ref  # let the engine flare up to the lower gear's speed
+            targets[b] = 0.0
+            if slip > -cal["sync_rpm"]:
+                self._enter(ShiftPhase.TORQUE, t)
+        else:
+            targets[b] = abs(r.t_engine_nm) + boost
+            if abs(slip) < cal["sync_rpm"]:
+                self._finish(t)
 
     def _finish(self, t: float) -> None:
         b = shaft_of(self.target)
@@ -394,22 +436,23 @@ class Tcu:
 
     def _outputs(self, inp: Mapping[str, float], cmds: list[float], rails: dict[str, float]) -> dict[str, float]:
         iv, limit = self.intervention
+        k1, k2 = self.clutches
         out = {
             "S_CCV1": cmds[0],
             "S_CCV2": cmds[1],
             **rails,
             "TrqIntervReq": float(iv),
-            "TrqLimitReq": min(max(limit, 0.0), 1000.0),
+            "TrqLimitReq": min(max(limit, 0.0), NO_TORQUE_LIMIT_NM),
             "DitherAmp": self.dither["amplitude"] if self.fault is Fault.NONE else 0.0,
             "DitherFreq": self.dither["frequency_hz"],
             "GearCurrent": GEAR_CODE[self.gear] if self.closed[shaft_of(self.gear)] else 0,
             "GearTarget": GEAR_CODE[self.target],
-            "PhaseK1": int(self.k[0].phase),
-            "PhaseK2": int(self.k[1].phase),
+            "PhaseK1": int(k1.phase),
+            "PhaseK2": int(k2.phase),
             "ShiftPhase": int(self.phase),
             "TcuFault": int(self.fault),
-            "T_C1_Target": min(self.k[0].target_nm, 1000.0),
-            "T_C2_Target": min(self.k[1].target_nm, 1000.0),
+            "T_C1_Target": min(k1.target_nm, 1000.0),
+            "T_C2_Target": min(k2.target_nm, 1000.0),
             "ShiftCount": self.shift_count,
         }
         return out

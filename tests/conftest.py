@@ -1,6 +1,6 @@
 import pytest
 
-from hil.contract import Contract
+from hil.can.contract import Contract
 
 
 @pytest.fixture(scope="session")

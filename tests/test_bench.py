@@ -1,6 +1,6 @@
 """The benchmarks' plumbing (not their figures: those depend on the machine)."""
 
-from hil.bench_realtime import run as run_realtime_bench
+from hil.tools.bench_realtime import run as run_realtime_bench
 
 
 def test_realtime_bench_measures_the_closed_loop_through_a_shift_beside_a_bare_loop():
@@ -16,7 +16,7 @@ def test_realtime_bench_measures_the_closed_loop_through_a_shift_beside_a_bare_l
 
 def test_pure_python_baseline_runs_the_sources_interpreted(tmp_path):
     """The baseline of `hil bench` (compiled_speedup): the installed packages' .py files, no extension modules."""
-    from hil.bench import _pure_python_rtf, copy_python_sources
+    from hil.tools.bench import _pure_python_rtf, copy_python_sources
 
     src = copy_python_sources(tmp_path)
     assert (src / "plant" / "model.py").is_file() and (src / "dbc" / "dct.dbc").is_file()

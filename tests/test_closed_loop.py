@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from hil.analyze import analyze
-from hil.session import run_in_virtual_time
+from hil.analysis.analyze import analyze
+from hil.runtime.session import run_in_virtual_time
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +110,7 @@ def test_whole_nedc_stays_in_the_2kmh_band(tmp_path):
 
 def test_engine_stalls_count_stops_with_the_ignition_on():
     """A stop after ignition off is a shut-down, not a stall."""
-    from hil.kpi import engine_stalls
+    from hil.analysis.kpi import engine_stalls
 
     t = np.arange(10.0)
     running = np.array([0, 1, 1, 0, 0, 1, 1, 1, 0, 0], dtype=float)  # stops at t = 3 and t = 8
@@ -125,7 +125,7 @@ def test_plant_silence_at_speed_resumes_in_gear_without_a_relaunch():
     the TCU times out, opens both clutches and asks the engine to hold its speed; once the frames are back it
     re-engages the gear the shift map holds (4th) instead of launching again in 1st (which would drag the
     engine far past its rev limit), and the up-shifts go on."""
-    from hil.bench import upshift_closed_loop
+    from hil.tools.bench import upshift_closed_loop
 
     k_silent = range(11_000, 11_040)
     gears, faults, n_max, n_fault_max = [], [], 0.0, 0.0
@@ -166,9 +166,9 @@ def test_resume_gear_follows_the_shift_map():
 def test_tcu_restarted_while_the_car_rolls_starts_from_the_plant_state():
     """The TCU dies mid 1-2 shift (the plant drains both clutches) and a new TCU comes up 3 s later at
     ~30 km/h: it takes the gear the shift map holds from what the plant reports, not a launch in 1st."""
-    from hil.bench import upshift_closed_loop
-    from hil.contract import TCU_ECUS, Contract
-    from hil.node import Node
+    from hil.can.contract import TCU_ECUS, Contract
+    from hil.runtime.node import Node
+    from hil.tools.bench import upshift_closed_loop
     from tcu_stub.tcu import Tcu
 
     gears, n_after = [], []

@@ -18,18 +18,19 @@ from pathlib import Path
 
 import pytest
 
-from hil.bench import COMPILED_PACKAGES, is_compiled
+from hil.tools.bench import COMPILED_PACKAGES, is_compiled
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPILED = [
-    p.removesuffix(".py").replace("/", ".") for p in re.findall(r'"(\w+/\w+\.py)"', (ROOT / "setup.py").read_text())
+    p.removesuffix(".py").replace("/", ".")
+    for p in re.findall(r'"(\w+(?:/\w+)+\.py)"', (ROOT / "setup.py").read_text())
 ]
 
 # 1.5 s of the up-shift run in virtual time: start-up, launch on K1, prefill of K2
 SCRIPT = """
 import json, sys
 sys.path.insert(0, sys.argv[1]) if len(sys.argv) > 1 else None
-from hil.bench import upshift_closed_loop
+from hil.tools.bench import upshift_closed_loop
 import plant.model
 with upshift_closed_loop() as (hub, p, t):
     rows = []
@@ -48,7 +49,7 @@ def _is_compiled(module: str) -> bool:
 
 
 def test_setup_lists_the_models():
-    assert "plant.model" in COMPILED and "tcu_stub.tcu" in COMPILED and "hil.node" in COMPILED
+    assert "plant.model" in COMPILED and "tcu_stub.tcu" in COMPILED and "hil.runtime.node" in COMPILED
 
 
 def _could_compile() -> str | None:

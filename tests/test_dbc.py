@@ -7,8 +7,8 @@ import subprocess
 
 import pytest
 
-from hil.busload import bus_load, frame_bits
-from hil.codec import Codec, Reject
+from hil.can.busload import bus_load, frame_bits
+from hil.can.codec import Codec, Reject
 
 CONTROL_FRAMES = ("TCU_ClutchCmd", "MECH_Clutch")
 
@@ -92,7 +92,7 @@ def test_health_frame_pages_round_trip(contract):
 
 
 def test_strict_encoding_refuses_out_of_range(contract):
-    from hil.codec import EncodeError
+    from hil.can.codec import EncodeError
 
     with pytest.raises(EncodeError):
         Codec(contract).encode("TCU_ClutchCmd", {"S_CCV1": 1.5, "S_CCV2": 0.0})
@@ -129,7 +129,7 @@ def test_generated_c_source_compiles(tmp_path, contract):
 
 
 def test_bad_dbc_is_a_clear_error(tmp_path):
-    from hil.contract import Contract, ContractError
+    from hil.can.contract import Contract, ContractError
 
     bad = tmp_path / "bad.dbc"
     bad.write_text("BO_ 1 X: 8 Y\n SG_ broken")
@@ -137,3 +137,53 @@ def test_bad_dbc_is_a_clear_error(tmp_path):
         Contract.load(bad)
     with pytest.raises(ContractError):
         Contract.load(tmp_path / "missing.dbc")
+
+
+def test_generated_enums_are_up_to_date_with_the_dbc(contract):
+    """dbc/values.py is what `hil dbc values` writes from the shipped DBC (a stale file fails here first)."""
+    from hil.tools.dbc_values import OUTPUT, render
+
+    assert OUTPUT.read_text() == render(contract.db, "dbc/dct.dbc")
+
+
+def test_the_enums_are_the_dbc_tables(contract):
+    from dbc.values import SIGNAL_ENUMS, FaultFlag, Gear, ShiftPhase
+
+    assert Gear.G7 == 7 and Gear.R == 8 and ShiftPhase.FINISH == 5 and FaultFlag.SYNC_LOST == 16
+    tables = {s.name: dict(s.choices) for m in contract.db.messages for s in m.signals if s.choices}
+    assert set(tables) == set(SIGNAL_ENUMS)  # every value table has its enum, and no enum lacks a table
+    for sig, (cls, values) in SIGNAL_ENUMS.items():
+        assert {v: str(n) for v, n in tables[sig].items()} == {v: cls(v).name for v in values}
+
+
+def test_a_changed_value_table_stops_start_up_with_one_line(tmp_path):
+    from hil.can.contract import Contract, ContractError
+
+    text = Contract.load().path.read_text().replace('5 "FINISH"', '5 "DONE"')
+    dbc = tmp_path / "changed.dbc"
+    dbc.write_text(text)
+    with pytest.raises(ContractError, match=r"value table of ShiftPhase differs from dbc/values.py ShiftPhase"):
+        Contract.load(dbc)
+
+
+def test_the_health_frame_names_timed_out_messages_by_the_fault_flag_table(contract):
+    """FaultFlags bits come from the DBC's table: the plant sets each TCU message's bit while it is timed out."""
+    from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+    from hil.runtime.node import _TIMEOUT_FLAGS
+
+    assert [name for _, name in _TIMEOUT_FLAGS] == ["TCU_ClutchCmd", "TCU_GearCmd", "TCU_EngineReq", "TCU_ValveCfg"]
+    from hil.runtime.wiring import build_plant, plant_node
+
+    hub = VirtualCanHub()
+    with VirtualBus(hub) as bus, VirtualBus(hub) as listener:
+        node = plant_node(contract, bus, build_plant("idle")[0])
+        flags = None
+        for k in range(400):  # no TCU: every TCU message times out
+            hub.advance(k * 1_000_000)
+            node.tick(k)
+            while (msg := listener.recv(0)) is not None:
+                if msg.arbitration_id == contract.messages["HIL_Health"].frame_id:
+                    vals = contract.messages["HIL_Health"].message.decode(msg.data, decode_choices=False)
+                    if vals["HealthPage"] == 1:
+                        flags = int(vals["FaultFlags"])
+        assert flags == 0b1111

@@ -1,4 +1,4 @@
-from hil.e2e import E2EChecker, E2EStatus, crc8_sae_j1850, e2e_crc, protect
+from hil.can.e2e import E2EChecker, E2EStatus, crc8_sae_j1850, e2e_crc, protect
 
 
 def test_crc8_sae_j1850_check_value():

@@ -11,9 +11,9 @@ from collections.abc import Mapping
 
 import pytest
 
-from hil.analyze import analyze
-from hil.kpi import FINISH, INERTIA, PREFILL, TORQUE, acceptance, driving_gear_now
-from hil.session import run_in_virtual_time
+from hil.analysis.analyze import analyze
+from hil.analysis.kpi import FINISH, INERTIA, PREFILL, TORQUE, acceptance, driving_gear_now
+from hil.runtime.session import run_in_virtual_time
 from tcu_stub.tcu import Tcu
 
 TWO_SHIFTS_S = 7.0  # launch, 1->2 (requested at 4.2 s) and 2->3 (5.7 s), each done within 0.5 s

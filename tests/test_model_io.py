@@ -7,9 +7,9 @@ import sys
 
 import pytest
 
-from hil.contract import TCU_ECUS, Contract, ContractError
-from hil.node import Node
-from hil.virtual_bus import VirtualBus, VirtualCanHub
+from hil.can.contract import TCU_ECUS, Contract, ContractError
+from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+from hil.runtime.node import Node
 from tcu_stub.tcu import Tcu
 
 INPUTS = ("n_Engine",)  # this module's test model declares what it reads, as plant.model and tcu_stub.tcu do
@@ -37,7 +37,7 @@ def test_a_misspelt_output_fails_on_the_first_step(contract):
 def test_the_models_outputs_are_exactly_what_the_dbc_says_they_send(contract):
     """The plant and the stub produce every signal of the frames their ECUs send, and nothing else (checked
     by the node on the first step: it would raise)."""
-    from hil.contract import PLANT_ECUS
+    from hil.can.contract import PLANT_ECUS
     from plant.model import Plant
     from plant.scenario import load_scenario
 

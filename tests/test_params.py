@@ -1,4 +1,5 @@
-"""Parameter files: validated against the shipped file's keys, partial files on a base, `--set` changes."""
+"""Parameter files: validated against the schema (units, physical ranges, sources), partial files on a base,
+`--set` changes."""
 
 from __future__ import annotations
 
@@ -28,9 +29,39 @@ def test_a_missing_key_names_the_file_and_the_key(tmp_path):
 def test_a_negative_magnitude_names_the_key_the_value_and_the_rule(tmp_path):
     path = _file(tmp_path, re.sub(r"^friction_static = [0-9.]+", "friction_static = -3", DETAILED, flags=re.M))
     with pytest.raises(
-        ParameterError, match=r"clutch.friction_static = -3 is out of range \(must be finite and >= 0\)"
+        ParameterError, match=r"clutch.friction_static = -3 is out of range \(allowed 0.1 .. 0.7; source Q"
     ):
         load_params(path)
+
+
+def test_a_wrong_unit_is_out_of_range(tmp_path):
+    """Bar where Pa is meant: in range for a magnitude check, not for the schema."""
+    with pytest.raises(
+        ParameterError, match=r"supply.pump_on_below_pa = 45 is out of range \(allowed 1e\+06 .. 2e\+07 Pa"
+    ):
+        load_params("detailed", ("supply.pump_on_below_pa=45",))
+
+
+def test_relations_between_keys_are_checked():
+    with pytest.raises(ParameterError, match=r"clutch.friction_kinetic = 0.3 must be below clutch.friction_static"):
+        load_params("detailed", ("clutch.friction_static=0.25",))
+    with pytest.raises(ParameterError, match=r"pump_on_below_pa = 5600000.0 must be below supply.pump_off_above_pa"):
+        load_params("detailed", ("supply.pump_on_below_pa=56e5",))
+
+
+def test_every_shipped_value_has_a_row_with_unit_range_and_source():
+    from plant.param_schema import SCHEMA, Param, problems
+    from plant.params import _flatten
+
+    for name in ("detailed", "ideal"):
+        flat = _flatten(load_params(name))
+        assert sorted(flat) == sorted(SCHEMA) and problems(flat) == []
+    for key, spec in SCHEMA.items():
+        assert isinstance(spec, Param) and spec.tag in "QCES" and spec.unit, key
+        if spec.kind in ("number", "integer", "numbers"):
+            assert spec.lo is not None and spec.hi is not None and spec.lo < spec.hi, key
+        if spec.tag in "QE":
+            assert spec.source, f"{key}: a stated or estimated value needs its source or reason"
 
 
 def test_a_misspelt_key_is_refused(tmp_path):
@@ -77,7 +108,7 @@ def test_bad_parameters_end_hil_run_with_one_line(tmp_path):
 
 
 def test_set_reaches_the_plant_in_a_run(tmp_path):
-    from hil.session import run_in_virtual_time
+    from hil.runtime.session import run_in_virtual_time
 
     rep = run_in_virtual_time("idle", tmp_path, plots=False, duration=0.5, sets=("vehicle.mass_kg=1700.0",))
     assert rep["params_set"] == ["vehicle.mass_kg=1700.0"]

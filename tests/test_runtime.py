@@ -3,12 +3,12 @@
 import can
 import pytest
 
-from hil.codec import Reject
-from hil.contract import PLANT_ECUS, TCU_ECUS
-from hil.node import Node
-from hil.runners import RealtimeOptions, run_realtime, run_virtual
-from hil.trace import CandumpWriter
-from hil.virtual_bus import VirtualBus, VirtualCanHub
+from hil.can.codec import Reject
+from hil.can.contract import PLANT_ECUS, TCU_ECUS
+from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+from hil.runtime.node import Node
+from hil.runtime.runners import RealtimeOptions, run_realtime, run_virtual
+from hil.traces.writer import CandumpWriter
 
 
 class EchoTcu:
@@ -104,7 +104,7 @@ def test_bad_frames_are_counted_by_kind_and_last_value_held(contract):
     plant = MirrorPlant()
     with VirtualBus(hub) as pb, VirtualBus(hub) as attacker:
         pn = Node("plant", contract, PLANT_ECUS, plant, pb)
-        from hil.codec import Codec
+        from hil.can.codec import Codec
 
         good = Codec(contract)
         k = 0
@@ -157,7 +157,7 @@ def test_run_virtual_stops_on_request(contract):
 
 
 class FakeTime:
-    """The clock and sleep of hil.runners, simulated: the stall tests then count exactly, on any machine."""
+    """The clock and sleep of hil.runtime.runners, simulated: the stall tests then count exactly, on any machine."""
 
     def __init__(self) -> None:
         self.now_ns = 1_000_000_000
@@ -176,7 +176,7 @@ class _Sleeper:
     """A node whose step 10 stalls for 60 periods (a descheduled process, a paused VM)."""
 
     def __init__(self, clock: FakeTime, period_s: float) -> None:
-        from hil.node import NodeStats
+        from hil.runtime.node import NodeStats
 
         self.stats = NodeStats()
         self.clock = clock
@@ -189,10 +189,10 @@ class _Sleeper:
 
 @pytest.fixture
 def fake_time(monkeypatch):
-    import hil.runners
+    import hil.runtime.runners
 
     clock = FakeTime()
-    monkeypatch.setattr(hil.runners, "time", clock)
+    monkeypatch.setattr(hil.runtime.runners, "time", clock)
     return clock
 
 
@@ -216,7 +216,7 @@ def test_cpu_lists_parse_like_taskset_and_pin_the_process():
 
     import pytest
 
-    from hil.runners import parse_cpu_list
+    from hil.runtime.runners import parse_cpu_list
 
     assert parse_cpu_list("1") == (1,) and parse_cpu_list("0,2-3") == (0, 2, 3)
     for bad in ("", "3-1", "x", "-1"):
@@ -224,7 +224,7 @@ def test_cpu_lists_parse_like_taskset_and_pin_the_process():
             parse_cpu_list(bad)
     cpu = min(os.sched_getaffinity(0))
     code = (
-        "import os; from hil.runners import RealtimeOptions, apply_realtime_options; "
+        "import os; from hil.runtime.runners import RealtimeOptions, apply_realtime_options; "
         f"print(apply_realtime_options(RealtimeOptions(cpus=({cpu},))), sorted(os.sched_getaffinity(0)))"
     )
     out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, check=True).stdout
@@ -240,7 +240,7 @@ def test_kernel_drop_counter_and_receive_buffer_on_a_real_socket():
     import socket
     import types
 
-    from hil.buses import enlarge_rx_buffer, kernel_rx_drops
+    from hil.can.buses import enlarge_rx_buffer, kernel_rx_drops
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
         rx.bind(("127.0.0.1", 0))

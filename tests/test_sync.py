@@ -1,4 +1,4 @@
-"""Synchronised time (hil.sync): master and participant in two threads on python-can's in-process `virtual`
+"""Synchronised time (hil.runtime.sync): master and participant in two threads on python-can's in-process `virtual`
 bus, against the lockstep in-process run; lost and joining partners; E2E on the sync frames.
 
 Every verdict here is on frames and steps, not on wall time: the sync protocol makes the run the same on a
@@ -13,12 +13,12 @@ import threading
 import can
 import pytest
 
-from hil.codec import Reject
-from hil.contract import PLANT_ECUS, TCU_ECUS, Contract
-from hil.node import Node
-from hil.runners import RealtimeOptions
-from hil.session import run_in_virtual_time
-from hil.sync import JOIN, SyncError, SyncMaster, SyncOptions, SyncParticipant
+from hil.can.codec import Reject
+from hil.can.contract import PLANT_ECUS, TCU_ECUS, Contract
+from hil.runtime.node import Node
+from hil.runtime.runners import RealtimeOptions
+from hil.runtime.session import run_in_virtual_time
+from hil.runtime.sync import JOIN, SyncError, SyncMaster, SyncOptions, SyncParticipant
 from plant.model import Plant
 from plant.scenario import load_scenario
 from tcu_stub.tcu import Tcu
@@ -198,7 +198,7 @@ def test_forged_sync_frames_are_rejected_and_counted(contract):
         pt, _ = _start(part.run, None)
         master.await_peers()
         forger = Contract.load()
-        from hil.codec import Codec
+        from hil.can.codec import Codec
 
         codec = Codec(forger)
 

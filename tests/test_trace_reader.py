@@ -7,9 +7,9 @@ import can
 import numpy as np
 import pytest
 
-from hil.codec import Codec
-from hil.trace import CandumpWriter, format_frame
-from hil.trace_reader import TraceError, decode_trace, read_candump
+from hil.can.codec import Codec
+from hil.traces.reader import TraceError, decode_trace, read_candump
+from hil.traces.writer import CandumpWriter, format_frame
 
 DATA = Path(__file__).parent / "data"
 
@@ -74,7 +74,7 @@ def test_python_can_reads_our_trace(tmp_path):
 def test_multiplexed_and_big_endian_decoding(tmp_path):
     import cantools
 
-    from hil.contract import Contract
+    from hil.can.contract import Contract
 
     dbc = tmp_path / "mux.dbc"
     dbc.write_text("""VERSION ""
@@ -105,7 +105,7 @@ def test_vectorised_reader_equals_line_parser(tmp_path):
     """The numpy fast path and the line-by-line parser agree on a mixed file, frame for frame."""
     import random
 
-    from hil.trace_reader import parse_line
+    from hil.traces.reader import parse_line
 
     rng = random.Random(3)
     lines = []
@@ -141,7 +141,7 @@ def test_vectorised_reader_equals_line_parser(tmp_path):
 
 @pytest.mark.parametrize("suffix", [".csv", ".parquet", ".mf4"])
 def test_export_round_trip(tmp_path, contract, suffix):
-    from hil.export import export
+    from hil.traces.export import export
 
     codec = Codec(contract)
     with CandumpWriter(tmp_path / "w.log") as w:
@@ -174,7 +174,7 @@ def test_export_round_trip(tmp_path, contract, suffix):
 
 @pytest.mark.parametrize("suffix", [".asc", ".blf", ".trc"])
 def test_python_can_formats_through_logreader(tmp_path, contract, suffix):
-    from hil.analyze import analyze
+    from hil.analysis.analyze import analyze
 
     codec = Codec(contract)
     path = tmp_path / f"t{suffix}"
@@ -194,7 +194,7 @@ def test_python_can_formats_through_logreader(tmp_path, contract, suffix):
 
 def test_period_and_jitter_statistics_analytic(tmp_path, contract):
     """Frames every 10 ms with a known deterministic jitter: +-1 ms on alternate frames and one 60 ms gap."""
-    from hil import kpi
+    from hil.analysis import kpi
 
     codec = Codec(contract)
     t, times = 0.0, []
@@ -236,7 +236,7 @@ def test_candump_screen_format_sample():
 
 @pytest.mark.parametrize("name", ["sample.asc", "sample.blf", "sample.trc"])
 def test_stored_python_can_samples(name):
-    from hil.analyze import analyze
+    from hil.analysis.analyze import analyze
 
     res = analyze(str(DATA / name))
     assert res["messages"]["TCU_ClutchCmd"]["count"] == 10
@@ -245,8 +245,8 @@ def test_stored_python_can_samples(name):
 
 
 def test_bus_wide_pause_is_closed_but_one_senders_gap_is_kept():
-    from hil.kpi import remove_bus_pauses
-    from hil.trace_reader import Frames, Trace
+    from hil.analysis.kpi import remove_bus_pauses
+    from hil.traces.reader import Frames, Trace
 
     def frames(t):
         t = np.asarray(t, dtype=float)

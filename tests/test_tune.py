@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from hil import tune as T
+from hil.tools import tune as T
 
 
 @pytest.fixture(scope="module")

@@ -58,8 +58,8 @@ def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
 def test_sync_two_processes_over_udp_multicast_equal_virtual_time(tmp_path):
     """`hil run --sync` on a real multi-process bus: the recorded frames equal the lockstep in-process run's
     byte for byte (timestamps and the sync pair aside), and so do the KPIs, however busy the machine is."""
-    from hil.analyze import analyze
-    from hil.session import run_in_virtual_time
+    from hil.analysis.analyze import analyze
+    from hil.runtime.session import run_in_virtual_time
 
     out = tmp_path / "sync"
     r = in_netns(

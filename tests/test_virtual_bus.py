@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import can
 
-from hil.busload import frame_bits
-from hil.virtual_bus import VirtualBus, VirtualCanHub
+from hil.can.busload import frame_bits
+from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 
 BITRATE = 500_000
 
@@ -68,9 +68,9 @@ def test_one_id_is_delivered_in_the_order_sent_and_not_before_its_end():
 def test_node_clips_out_of_range_outputs_and_counts_held_nans(contract):
     """A model's value outside its signal's range is sent at the range limit and counted; a NaN is not sent
     (the last value is held) and counted as a failure of the run (report: held_nan)."""
-    from hil.contract import TCU_ECUS
-    from hil.node import Node
-    from hil.virtual_bus import VirtualBus, VirtualCanHub
+    from hil.can.contract import TCU_ECUS
+    from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+    from hil.runtime.node import Node
 
     class Wild:
         def step(self, t, inputs, stale):

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.analyze import analyze
-from hil.buses import vcan_exists
-from hil.contract import Contract
+from hil.analysis.analyze import analyze
+from hil.can.buses import vcan_exists
+from hil.can.contract import Contract
 
 pytestmark = [
     pytest.mark.socketcan,
@@ -62,7 +62,7 @@ class BusWatch:
     def __init__(self) -> None:
         import can
 
-        from hil.contract import Contract
+        from hil.can.contract import Contract
 
         self.db = Contract.load().db
         self.bus = can.Bus(interface="socketcan", channel="vcan0")
@@ -122,9 +122,9 @@ def stop(p, sig=signal.SIGTERM, timeout=30):
 
 def decode_lines(path: Path):
     """Decode a candump log with its times as plant (simulated) times, as `hil analyze --speed` reads them."""
-    from hil.analyze import read_in_sim_time
-    from hil.contract import Contract
-    from hil.trace_reader import decode_trace
+    from hil.analysis.analyze import read_in_sim_time
+    from hil.can.contract import Contract
+    from hil.traces.reader import decode_trace
 
     contract = Contract.load()
     trace, _pauses = read_in_sim_time(path, contract, SPEED)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .trace_reader import TraceError
+from hil.traces.reader import TraceError
 
 
 def _long(dec: dict):

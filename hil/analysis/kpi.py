@@ -11,13 +11,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .busload import frame_bits
-from .contract import Contract
-from .e2e import E2EChecker, E2EStatus
-from .trace_reader import Frames, Trace, decode_frames
+from dbc.values import ClutchPhase, Gear, ShiftPhase
+from hil.can.busload import frame_bits
+from hil.can.contract import Contract
+from hil.can.e2e import E2EChecker, E2EStatus
+from hil.traces.reader import Frames, Trace, decode_frames
 
-SHIFT_NONE, PRESELECT, PREFILL, TORQUE, INERTIA, FINISH, LAUNCH = range(7)
-GEAR_NAMES = {0: "N", 1: "1", 2: "2", 3: "3", 4: "4", 5: "5", 6: "6", 7: "7", 8: "R"}
+SHIFT_NONE, PRESELECT, PREFILL, TORQUE, INERTIA, FINISH, LAUNCH = (int(p) for p in ShiftPhase)
+#: gear code -> the name reports use ("N", "1".."7", "R")
+GEAR_NAMES = {int(g): g.name.removeprefix("G") for g in Gear if g is not Gear.INVALID}
 E_SLIP_WRAP = 1 << 20
 MIN_DRIVE_TORQUE_NM = 50.0  # output torque before a shift below which min_output_torque_ratio is not defined
 
@@ -308,7 +310,7 @@ def run_summary(dec: dict) -> dict:
     if st is not None and truth is not None and len(truth["t"]) and len(st["t"]):
         rms = {}
         for k in (1, 2):
-            active = st[f"PhaseK{k}"] == 2
+            active = st[f"PhaseK{k}"] == ClutchPhase.ACTIVE
             if active.sum() < 2:
                 rms[f"K{k}"] = None
                 continue
@@ -337,7 +339,7 @@ def e2e_stats(contract: Contract, trace: Trace) -> dict:
 def sync_time_axis(contract: Contract, trace: Trace, speed: float = 1.0) -> dict | None:
     """A trace of a synchronised run (it has HIL_SyncStep frames) put on the plant's time axis, in place.
 
-    A frame belongs to the step of the last HIL_SyncStep before it (hil.sync: the participants' and the
+    A frame belongs to the step of the last HIL_SyncStep before it (hil.runtime.sync: the participants' and the
     master's frames of step k follow HIL_SyncStep(k)), so it gets that step's time, as in the lockstep
     virtual trace. Where the steps jump (the master ran free after losing its participant) the time in
     between is interpolated over the wall clock. Returns None for a trace without sync frames.

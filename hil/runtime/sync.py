@@ -34,16 +34,17 @@ from dataclasses import dataclass
 
 import can
 
-from .codec import _E2E_REJECT, Reject
-from .e2e import E2EChecker, E2EStatus, e2e_crc
-from .node import Node
-from .runners import RealtimeOptions, Schedule, gc_paused, run_realtime
+from dbc.values import FaultFlag, SyncAckState, SyncState
+from hil.can.codec import _E2E_REJECT, Reject
+from hil.can.e2e import E2EChecker, E2EStatus, e2e_crc
+from hil.runtime.node import Node
+from hil.runtime.runners import RealtimeOptions, Schedule, gc_paused, run_realtime
 
 SYNC_STEP = "HIL_SyncStep"
 SYNC_ACK = "HIL_SyncAck"
-RUN, END = 0, 1  # SyncState (VAL_ table in the DBC)
-DONE, JOIN, LEAVE = 0, 1, 2  # SyncAckState
-SYNC_LOST_FLAG = 1 << 4  # HIL_Health.FaultFlags bit 4
+RUN, END = int(SyncState.RUN), int(SyncState.END)
+DONE, JOIN, LEAVE = int(SyncAckState.DONE), int(SyncAckState.JOIN), int(SyncAckState.LEAVE)
+SYNC_LOST_FLAG = int(FaultFlag.SYNC_LOST)
 _JOIN_REPEAT_S = 0.2
 
 

@@ -13,7 +13,7 @@ import collections
 
 import can
 
-from .virtual_hub import VirtualCanHub
+from hil.can.virtual_hub import VirtualCanHub
 
 __all__ = ["VirtualBus", "VirtualCanHub"]
 

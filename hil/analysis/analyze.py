@@ -6,16 +6,16 @@ from pathlib import Path
 
 import numpy as np
 
-from . import kpi
-from .contract import Contract
-from .trace_reader import TraceError, decode_trace, read_candump
+from hil.analysis import kpi
+from hil.can.contract import Contract
+from hil.traces.reader import TraceError, decode_trace, read_candump
 
 
 def _read_any(path: Path):
     if path.suffix.lower() in (".asc", ".blf", ".trc"):
         import can
 
-        from .trace_reader import Frames, Trace
+        from hil.traces.reader import Frames, Trace
 
         rows: dict[int, list] = {}
         try:
@@ -99,9 +99,9 @@ def analyze(
     res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
     res["verdict"] = verdict(contract, dec, res, scenario)
     if plots_dir:
-        from .plots import bus_load as plot_bus_load
-        from .plots import signals as plot_signals
-        from .plots import standard_plots
+        from hil.analysis.plots import bus_load as plot_bus_load
+        from hil.analysis.plots import signals as plot_signals
+        from hil.analysis.plots import standard_plots
 
         out = Path(plots_dir)
         paths = standard_plots(dec, res["shifts"], out)
@@ -110,7 +110,7 @@ def analyze(
             paths.append(plot_signals(dec, signals, out / "signals.png"))
         res["plots"] = [str(p) for p in paths]
     if export:
-        from .export import export as export_signals
+        from hil.traces.export import export as export_signals
 
         res["export"] = export_signals(dec, export)
     return res

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .contract import Contract
+from hil.can.contract import Contract
 
 
 class TraceError(Exception):
@@ -101,8 +101,8 @@ def parse_line(line: str):
 
 
 def read_candump(path: str | Path, max_examples: int = 5) -> Trace:
-    """Read a candump log: the common form vectorised (hil.fast_candump), the rest line by line."""
-    from .fast_candump import parse
+    """Read a candump log: the common form vectorised (hil.traces.fast_candump), the rest line by line."""
+    from hil.traces.fast_candump import parse
 
     path = Path(path)
     if not path.is_file():

@@ -9,22 +9,19 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from plant.model import Plant
+from hil.analysis import kpi
+from hil.can.contract import Contract
+from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+from hil.runtime.runners import Terminated, run_virtual
+from hil.runtime.stats import E2E_KINDS, ProcessStats
+from hil.runtime.wiring import build_plant, plant_node, tcu_node
+from hil.traces.reader import decode_trace, read_candump
+from hil.traces.writer import CandumpWriter
 from plant.params import load_params
 from plant.scenario import Scenario, load_scenario
-from tcu_stub.tcu import Tcu
-
-from . import kpi
-from .contract import PLANT_ECUS, TCU_ECUS, Contract
-from .node import Node
-from .runners import Terminated, run_virtual
-from .stats import E2E_KINDS, read_stats
-from .trace import CandumpWriter
-from .trace_reader import decode_trace, read_candump
-from .virtual_bus import VirtualBus, VirtualCanHub
 
 HOLD_AFTER_TARGET_GEAR_S = 3.0
 
@@ -58,7 +55,7 @@ def build_report(
     if speed is None:
         trace = read_candump(trace_path)
     else:
-        from .analyze import read_in_sim_time
+        from hil.analysis.analyze import read_in_sim_time
 
         trace, _pauses = read_in_sim_time(trace_path, contract, speed)
     dec = decode_trace(contract, trace)
@@ -88,7 +85,7 @@ def write_report(
     """KPIs from the run's own trace (so `hil analyze` on it agrees), plots, and report.json."""
     report, dec = build_report(contract, trace_path, base, sc, speed)
     if plots:
-        from .plots import standard_plots
+        from hil.analysis.plots import standard_plots
 
         report["plots"] = [p.name for p in standard_plots(dec, report["shifts"], out_dir)]
     (out_dir / "report.json").write_text(json.dumps(report, indent=2))
@@ -112,24 +109,23 @@ def run_in_virtual_time(
     tcu_factory: Callable[[], object] | None = None,
     sets: tuple[str, ...] = (),
 ) -> dict:
-    """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.sync), which a
+    """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
     two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus."""
     contract = Contract.load(dbc)
-    sc = load_scenario(scenario_name)
+    plant, sc = build_plant(scenario_name, params, sets)
     if duration:
         sc.duration_s = min(sc.duration_s, duration)
     out_dir.mkdir(parents=True, exist_ok=True)
     dt_us = 1000
     hub = VirtualCanHub(bitrate=contract.bitrate, channel="vcan0", lockstep=sync)
-    plant = Plant(load_params(params, sets), sc)
-    tcu = tcu_factory() if tcu_factory is not None else Tcu(h=dt_us / 1e6)  # a test may bring other firmware
+    tcu = tcu_factory() if tcu_factory is not None else None  # a test may bring other firmware
     trace_path = out_dir / "trace.log"
     writer = CandumpWriter(trace_path, channel="vcan0")
     hub.taps.append(writer)
     interrupted = None
     with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
-        pn = Node("plant", contract, PLANT_ECUS, plant, plant_bus, dt_us, scenario_id=sc.scenario_id)
-        tn = Node("tcu", contract, TCU_ECUS, tcu, tcu_bus, dt_us)
+        pn = plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id)
+        tn = tcu_node(contract, tcu_bus, dt_us, tcu)
         end = RunEnd(sc, dt_us)
         n_max = int(round(sc.duration_s * 1e6 / dt_us))
         tty = progress and sys.stderr.isatty()
@@ -142,7 +138,7 @@ def run_in_virtual_time(
         wall0 = time.perf_counter()
         steps = 0
         try:
-            # lockstep: the participant's frames of a step go on the bus before the master's (hil.sync)
+            # lockstep: the participant's frames of a step go on the bus before the master's (hil.runtime.sync)
             steps = run_virtual([tn, pn] if sync else [pn, tn], hub, n_max, dt_us, on_step)
         except (KeyboardInterrupt, Terminated) as exc:
             interrupted = type(exc).__name__
@@ -175,6 +171,70 @@ def run_in_virtual_time(
     return write_report(contract, trace_path, base, sc, out_dir, plots)
 
 
+class _Recorder:
+    """Records every frame on the bus into a candump trace, from a thread, until closed."""
+
+    def __init__(self, interface: str, channel: str, trace_path: Path) -> None:
+        from hil.can.buses import open_bus
+
+        self.writer = CandumpWriter(trace_path, channel=channel)
+        self.bus = open_bus(interface, channel)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._record, daemon=True)
+        self._thread.start()
+
+    def _record(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.05)
+            if msg is not None:
+                self.writer.write(msg.timestamp or time.time(), msg)
+
+    def close(self) -> None:
+        time.sleep(0.1)  # the last frames in flight
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.bus.shutdown()
+        self.writer.close()
+
+
+def _spawn(args: list[str]) -> subprocess.Popen:
+    exe = [sys.executable, "-P", "-m", "hil.cli"]  # -P: the installed (compiled) package, not a checkout in the cwd
+    return subprocess.Popen(exe + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _stop_all(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def _process_figures(stats: ProcessStats | None, tstats: ProcessStats | None) -> dict:
+    """The report's figures from both processes' statistics (a missing file counts as zeros and a failure)."""
+    pl, tc = stats or ProcessStats("plant"), tstats or ProcessStats("tcu")
+    both = (pl, tc)
+    return {
+        "e2e_errors": pl.e2e_errors + tc.e2e_errors,
+        # the TCU's timeouts once the plant had stopped sending (it is stopped after the plant) are its end
+        "timeouts": pl.timeouts + (tc.timeouts_while_peer_sent() if tstats else 0),
+        "overruns": sum(s.overruns for s in both),
+        "stalls": sum(s.stalls for s in both),
+        "kernel_rx_drops": sum(s.kernel_rx_drops or 0 for s in both),
+        "plant_stats": asdict(stats) if stats else {},
+        "tcu_stats": asdict(tstats) if tstats else {},
+        "run_failures": [
+            f"the {role} process wrote no statistics" for role, st in (("plant", stats), ("tcu", tstats)) if not st
+        ],
+        "plant_nonfinite": pl.plant_nonfinite,
+        "held_nan": pl.held_nan + tc.held_nan,
+    }
+
+
 def run_on_bus(
     scenario_name: str,
     out_dir: Path,
@@ -190,90 +250,36 @@ def run_on_bus(
     sets: tuple[str, ...] = (),
 ) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
-    from .buses import open_bus
-
     contract = Contract.load(dbc)
     sc = load_scenario(scenario_name)
     load_params(params, sets)  # a bad file or --set: one error here, before any process starts
     out_dir.mkdir(parents=True, exist_ok=True)
     trace_path = out_dir / "trace.log"
-    writer = CandumpWriter(trace_path, channel=channel)
     common = ["--interface", interface, "--channel", channel, "--speed", str(speed), *(rt_args or [])]
-    if sync:
-        common.append("--sync")
-    if dbc:
-        common += ["--dbc", dbc]
-    exe = [sys.executable, "-P", "-m", "hil.cli"]  # -P: the installed (compiled) package, not a checkout in the cwd
-    rec_bus = open_bus(interface, channel)
-    stop = threading.Event()
+    common += ["--sync"] if sync else []
+    common += ["--dbc", dbc] if dbc else []
+    plant_args = ["--scenario", scenario_name, "--params", params, *[a for item in sets for a in ("--set", item)]]
+    plant_args += ["--duration", str(duration)] if duration else []
     t_start = time.time()
-
-    def record() -> None:
-        while not stop.is_set():
-            msg = rec_bus.recv(0.05)
-            if msg is not None:
-                writer.write(msg.timestamp or time.time(), msg)
-
-    rec = threading.Thread(target=record, daemon=True)
-    rec.start()
-    procs = []
+    recorder = _Recorder(interface, channel, trace_path)
+    procs: list[subprocess.Popen] = []
     interrupted = None
     wall0 = time.perf_counter()
     try:
-        tcu = subprocess.Popen(
-            exe + ["tcu", *common, "--stats-json", str(out_dir / "tcu_stats.json")],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        procs.append(tcu)
-        extra = ["--duration", str(duration)] if duration else []
-        plant = subprocess.Popen(
-            exe
-            + [
-                "plant",
-                *common,
-                *extra,
-                "--scenario",
-                scenario_name,
-                "--params",
-                params,
-                *[arg for item in sets for arg in ("--set", item)],
-                "--stats-json",
-                str(out_dir / "plant_stats.json"),
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        procs.append(plant)
-        while plant.poll() is None:
+        procs.append(_spawn(["tcu", *common, "--stats-json", str(out_dir / "tcu_stats.json")]))
+        procs.append(_spawn(["plant", *common, *plant_args, "--stats-json", str(out_dir / "plant_stats.json")]))
+        while procs[1].poll() is None and procs[0].poll() is None:
             time.sleep(0.1)
-            if tcu.poll() is not None:
-                break
     except (KeyboardInterrupt, Terminated) as exc:
         interrupted = type(exc).__name__
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        time.sleep(0.1)
-        stop.set()
-        rec.join(timeout=2)
-        rec_bus.shutdown()
-        writer.close()
+        _stop_all(procs)
+        recorder.close()
     wall = time.perf_counter() - wall0
-    stats, tstats = read_stats(out_dir / "plant_stats.json"), read_stats(out_dir / "tcu_stats.json")
-    run_failures = [
-        f"the {role} process wrote no statistics" for role, st in (("plant", stats), ("tcu", tstats)) if not st
-    ]
-    errors = {p.args[3] if len(p.args) > 3 else "?": (p.stderr.read() if p.stderr else "")[-2000:] for p in procs}
+    stats = ProcessStats.read(out_dir / "plant_stats.json", "plant")
+    tstats = ProcessStats.read(out_dir / "tcu_stats.json", "tcu")
+    errors = {p.args[4] if len(p.args) > 4 else "?": (p.stderr.read() if p.stderr else "")[-2000:] for p in procs}
+    sim_s = stats.sim_s if stats else None
     base = {
         "scenario": sc.name,
         "bus": f"{interface}:{channel}",
@@ -281,26 +287,15 @@ def run_on_bus(
         "params": params,
         "params_set": list(sets),
         "speed": speed,
-        "duration_s": stats.get("sim_s"),
+        "duration_s": sim_s,
         "wall_s": round(wall, 3),
-        "rtf": round(stats["sim_s"] / wall, 3) if stats.get("sim_s") and wall > 0 else None,
-        "e2e_errors": stats.get("e2e_errors", 0) + tstats.get("e2e_errors", 0),
-        # the TCU's timeouts once the plant had stopped sending (it is stopped after the plant) are its end
-        "timeouts": stats.get("timeouts", 0)
-        + sum(1 for t, _ in tstats.get("timeout_events", []) if t <= tstats.get("last_rx_s", float("inf"))),
-        "overruns": stats.get("overruns", 0) + tstats.get("overruns", 0),
-        "stalls": stats.get("stalls", 0) + tstats.get("stalls", 0),
-        "kernel_rx_drops": (stats.get("kernel_rx_drops") or 0) + (tstats.get("kernel_rx_drops") or 0),
-        "plant_stats": stats,
-        "tcu_stats": tstats,
+        "rtf": round(sim_s / wall, 3) if sim_s and wall > 0 else None,
+        **_process_figures(stats, tstats),
         "exit_codes": {
             "tcu": procs[0].returncode if procs else None,
             "plant": procs[1].returncode if len(procs) > 1 else None,
         },
         "stderr": {k: v for k, v in errors.items() if v},
-        "run_failures": run_failures,
-        "plant_nonfinite": stats.get("plant_nonfinite", 0),
-        "held_nan": stats.get("held_nan", 0) + tstats.get("held_nan", 0),
         "interrupted": interrupted,
         "t_start_epoch": t_start,
     }

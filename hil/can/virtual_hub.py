@@ -1,6 +1,6 @@
 """The wire of the in-process CAN bus: arbitration by ID and frame timing in simulated time.
 
-Compiled with mypyc (setup.py); the endpoints (`hil.virtual_bus.VirtualBus`, a python-can `BusABC`)
+Compiled with mypyc (setup.py); the endpoints (`hil.can.virtual_bus.VirtualBus`, a python-can `BusABC`)
 stay Python classes, as mypyc cannot compile a subclass of a Python class.
 """
 
@@ -12,14 +12,14 @@ from typing import TYPE_CHECKING
 
 import can
 
-from .busload import frame_bits
+from hil.can.busload import frame_bits
 
 if TYPE_CHECKING:
-    from .virtual_bus import VirtualBus
+    from hil.can.virtual_bus import VirtualBus
 
 
 class VirtualCanHub:
-    """The wire. `lockstep=True` is the bus of synchronised time (hil.sync): no arbitration and no
+    """The wire. `lockstep=True` is the bus of synchronised time (hil.runtime.sync): no arbitration and no
     transmission time; a frame sent in step k is delivered at the start of step k+1, in the order sent,
     stamped with the time of the step that sent it."""
 

@@ -9,7 +9,7 @@ import shutil
 import subprocess
 import sys
 
-from .buses import BusError, vcan_exists
+from hil.can.buses import BusError, vcan_exists
 
 GUEST_SETUP = "modprobe vcan && modprobe can_raw && ip link add dev vcan0 type vcan && ip link set up vcan0"
 

@@ -13,11 +13,11 @@ import sys
 import time
 from pathlib import Path
 
-from .contract import Contract
+from hil.can.contract import Contract
 
 
 def make_trace(path: Path, n_frames: int = 1_000_000) -> Path:
-    from .codec import Codec
+    from hil.can.codec import Codec
 
     contract = Contract.load()
     codec = Codec(contract)
@@ -48,7 +48,7 @@ def _baseline(path: str) -> dict:
 
 
 def _ours(path: str) -> dict:
-    from .trace_reader import decode_trace, read_candump
+    from hil.traces.reader import decode_trace, read_candump
 
     contract = Contract.load()
     t0 = time.perf_counter()
@@ -74,7 +74,7 @@ def run(n_frames: int = 1_000_000, workdir: Path = Path("out/bench")) -> dict:
     out = {}
     for which in ("baseline", "ours"):
         r = subprocess.run(
-            [sys.executable, "-P", "-m", "hil.bench_analyze", which, str(path)],
+            [sys.executable, "-P", "-m", "hil.tools.bench_analyze", which, str(path)],
             capture_output=True,
             text=True,
             check=True,

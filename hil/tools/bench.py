@@ -8,10 +8,10 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from .codec import Codec
-from .contract import Contract
-from .node import Node
-from .virtual_hub import VirtualCanHub
+from hil.can.codec import Codec
+from hil.can.contract import Contract
+from hil.can.virtual_hub import VirtualCanHub
+from hil.runtime.node import Node
 
 
 def _codec_ratio(contract: Contract, n: int = 20000) -> dict:
@@ -49,9 +49,8 @@ def _codec_ratio(contract: Contract, n: int = 20000) -> dict:
 
 
 def _plant_alone(seconds: float) -> float:
+    from hil.runtime.runners import gc_paused
     from plant.model import Plant
-
-    from .runners import gc_paused
 
     plant = Plant("detailed", "upshift")
     cmd = {"S_CCV1": 0.0, "S_CCV2": 0.0, "S_GA1": 0.0, "S_GA2": 0.0, "S_GA3": 0.0, "S_GA4": 0.0}
@@ -65,20 +64,17 @@ def _plant_alone(seconds: float) -> float:
 
 def upshift_nodes(contract: Contract, plant_bus, tcu_bus, dt_us: int = 1000):
     """The plant and TCU nodes of the up-shift run on in-process buses, as the benchmarks use them."""
-    from plant.model import Plant
-    from tcu_stub.tcu import Tcu
+    from hil.runtime.wiring import build_plant, plant_node, tcu_node
 
-    from .contract import PLANT_ECUS, TCU_ECUS
-
-    plant = Node("plant", contract, PLANT_ECUS, Plant("detailed", "upshift"), plant_bus, dt_us, scenario_id=1)
-    return plant, Node("tcu", contract, TCU_ECUS, Tcu(h=dt_us / 1e6), tcu_bus, dt_us)
+    plant, sc = build_plant("upshift")
+    return plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id), tcu_node(contract, tcu_bus, dt_us)
 
 
 @contextlib.contextmanager
 def upshift_closed_loop() -> Iterator[tuple[VirtualCanHub, Node, Node]]:
     """(hub, plant node, TCU node) of the up-shift run on one in-process hub, GC paused as run_virtual does."""
-    from .runners import gc_paused
-    from .virtual_bus import VirtualBus
+    from hil.can.virtual_bus import VirtualBus
+    from hil.runtime.runners import gc_paused
 
     contract = Contract.load()
     hub = VirtualCanHub(bitrate=contract.bitrate)
@@ -149,7 +145,7 @@ def _pure_python_rtf(seconds: float) -> float:
     import sys
     import tempfile
 
-    code = "import sys; sys.path.insert(0, sys.argv[1]); from hil.bench import closed_loop_rtf; "
+    code = "import sys; sys.path.insert(0, sys.argv[1]); from hil.tools.bench import closed_loop_rtf; "
     code += f"print(closed_loop_rtf({seconds!r}))"
     with tempfile.TemporaryDirectory() as tmp:
         src = copy_python_sources(Path(tmp))
@@ -158,7 +154,7 @@ def _pure_python_rtf(seconds: float) -> float:
 
 
 def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
-    from .session import run_in_virtual_time
+    from hil.runtime.session import run_in_virtual_time
 
     contract = Contract.load()
     rep = run_in_virtual_time("upshift", out, plots=False, duration=duration)

@@ -12,8 +12,8 @@ import enum
 from collections import Counter
 from collections.abc import Mapping
 
-from .contract import Contract, MessageSpec
-from .e2e import E2EChecker, E2EStatus, e2e_crc
+from hil.can.contract import Contract, MessageSpec
+from hil.can.e2e import E2EChecker, E2EStatus, e2e_crc
 
 
 class Reject(enum.Enum):

@@ -15,8 +15,9 @@ from typing import Protocol
 
 import can
 
-from .codec import Codec, Reject
-from .contract import Contract, ContractError, MessageSpec
+from dbc.values import FaultFlag
+from hil.can.codec import Codec, Reject
+from hil.can.contract import Contract, ContractError, MessageSpec
 
 
 class Model(Protocol):
@@ -50,6 +51,10 @@ class NodeStats:
 
 
 _HEALTH = "HIL_Health"
+#: (FaultFlags mask, message): the bit set while that message is timed out (FaultFlags' value table)
+_TIMEOUT_FLAGS = tuple(
+    (int(f), str(f.name).removesuffix("_TIMEOUT")) for f in FaultFlag if str(f.name).endswith("_TIMEOUT")
+)
 _HEALTH_PAGES = 4
 _SATURATE = 0xFFFF
 
@@ -96,7 +101,7 @@ class Node:
         self._check_inputs(model)
         self._outputs_checked = False
         self._health_page = 0
-        self.extra_fault_flags = 0  # HIL_Health.FaultFlags bits set from outside the node (hil.sync)
+        self.extra_fault_flags = 0  # HIL_Health.FaultFlags bits set from outside the node (hil.runtime.sync)
         self.outputs: Mapping[str, float] = {}
 
     # -- the contract between the model and the DBC -------------------------
@@ -182,9 +187,9 @@ class Node:
             values.update(StepCounter=self.stats.steps & 0xFFFFFFFF, StepSize=self.dt_us, ScenarioId=self.scenario_id)
         elif page == 1:
             flags = self.extra_fault_flags
-            for bit, name in enumerate(("TCU_ClutchCmd", "TCU_GearCmd", "TCU_EngineReq", "TCU_ValveCfg")):
+            for mask, name in _TIMEOUT_FLAGS:
                 if name in self._stale:
-                    flags |= 1 << bit
+                    flags |= mask
             values.update(
                 Overruns=sat(self.stats.overruns),
                 WorstLateness=min(round(self.stats.worst_lateness_us / 10) * 10, 655350),

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .runners import RealtimeOptions, run_realtime
+from hil.runtime.runners import RealtimeOptions, run_realtime
 
 
 def _summary(samples: list[float], period_us: float) -> dict:
@@ -35,7 +35,7 @@ class _Alternating:
     """One schedule, two loops: blocks of plant steps and blocks of bare (empty) steps."""
 
     def __init__(self, plant_tick, block: int) -> None:
-        from .node import NodeStats
+        from hil.runtime.node import NodeStats
 
         self.stats = NodeStats()
         self.plant_tick = plant_tick
@@ -75,9 +75,9 @@ def run(
     """`seconds` of wall time per loop (so twice that in all); the closed loop starts at `start_s` simulated."""
     import time
 
-    from .bench import upshift_nodes
-    from .contract import Contract
-    from .virtual_bus import VirtualBus, VirtualCanHub
+    from hil.can.contract import Contract
+    from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+    from hil.tools.bench import upshift_nodes
 
     n = 2 * int(seconds * 1e6 / dt_us)
     opts = RealtimeOptions(speed=1.0, spin_us=spin_us)

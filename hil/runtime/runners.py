@@ -12,8 +12,8 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
-from .node import Node
-from .virtual_bus import VirtualCanHub
+from hil.can.virtual_bus import VirtualCanHub
+from hil.runtime.node import Node
 
 _MAX_LATE_EVENTS = 200  # steps more than two periods late, kept for diagnosis
 

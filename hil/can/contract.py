@@ -12,7 +12,9 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message
 
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "dct.dbc"
+from dbc.values import SIGNAL_ENUMS
+
+DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "dct.dbc"
 #: Nodes that the plant process plays (the whole rest bus around the TCU).
 PLANT_ECUS = frozenset({"MECH", "ECM", "ESC", "HIL"})
 TCU_ECUS = frozenset({"TCU"})
@@ -125,12 +127,43 @@ def _message_spec(msg: Message) -> MessageSpec:
     return spec
 
 
+def value_tables(db: Database) -> dict[str, dict[int, str]]:
+    """Signal name -> {value: name} for every signal with a value table (first message wins: names are unique)."""
+    tables: dict[str, dict[int, str]] = {}
+    for msg in db.messages:
+        for sig in msg.signals:
+            if sig.choices and sig.name not in tables:
+                tables[sig.name] = {int(v): str(n) for v, n in sig.choices.items()}
+    return tables
+
+
+def value_table_mismatches(db: Database, signal_enums: dict[str, tuple[type, tuple[int, ...]]]) -> list[str]:
+    """Each disagreement between the DBC's value tables and the generated enums (dbc/values.py), one line each."""
+    tables = value_tables(db)
+    present = {s.name for m in db.messages for s in m.signals}
+    out: list[str] = []
+    for sig, (cls, values) in signal_enums.items():
+        want = {v: cls(v).name for v in values}
+        got = tables.get(sig)
+        if sig not in present:
+            continue  # another database (hil analyze reads any DBC); the models' I/O check covers a rename
+        if got is None:
+            out.append(f"signal {sig} has no value table (dbc/values.py expects {cls.__name__})")
+        elif got != want:
+            diff = sorted(set(got.items()) ^ set(want.items()))
+            out.append(f"value table of {sig} differs from dbc/values.py {cls.__name__}: {diff}")
+    return out
+
+
 class Contract:
     """The loaded DBC with the project's attributes resolved."""
 
     def __init__(self, db: Database, path: Path | None = None) -> None:
         self.db = db
         self.path = path
+        mismatches = value_table_mismatches(db, SIGNAL_ENUMS)
+        if mismatches:  # the code's enumerations come from the shipped DBC: a changed table would be misread
+            raise ContractError(f"{path or 'DBC'}: {mismatches[0]} (regenerate with `hil dbc values`)")
         self.messages = {m.name: _message_spec(m) for m in db.messages}
         self.by_id = {m.frame_id: m for m in self.messages.values()}
         self.bitrate = (

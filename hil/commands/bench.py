@@ -1,0 +1,46 @@
+"""`hil bench`: closed-loop speed, trace analysis and real-time lateness, each against a baseline."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(sub) -> None:
+    b = sub.add_parser("bench", help="closed-loop speed in virtual time (simulated s per wall s) and codec ratios")
+    b.add_argument(
+        "what",
+        nargs="?",
+        choices=["loop", "analyze", "realtime"],
+        default="loop",
+        help="loop: closed-loop speed; analyze: 1M-frame trace vs python-can+cantools; realtime: lateness vs bare loop",
+    )
+    b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds of the up-shift run")
+    b.add_argument("--seconds", type=float, default=60.0, help="realtime: wall seconds per loop")
+    b.add_argument("--spin-us", type=int, default=0, help="realtime: busy-wait before each deadline")
+    b.add_argument(
+        "--plant-only",
+        action="store_true",
+        help="realtime: the plant without a controller (idle, the cheapest step) instead of the up-shift closed loop",
+    )
+    b.add_argument("--frames", type=int, default=1_000_000, help="analyze: frames in the generated trace")
+    b.add_argument("--out", default="out/bench")
+    b.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.what == "analyze":
+        from hil.tools.bench_analyze import run
+
+        res = run(args.frames, Path(args.out))
+    elif args.what == "realtime":
+        from hil.tools.bench_realtime import run as run_rt
+
+        res = run_rt(args.seconds, spin_us=args.spin_us, with_tcu=not args.plant_only)
+    else:
+        from hil.tools.bench import run_bench
+
+        res = run_bench(args.duration, Path(args.out))
+    print(json.dumps(res, indent=2))
+    return 0

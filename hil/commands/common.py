@@ -1,0 +1,22 @@
+"""Arguments shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+SET_HELP = (
+    "change one plant parameter, e.g. clutch.touch_point_m=0.0015 (repeatable; TOML value syntax; checked like "
+    "the parameter file)"
+)
+SCENARIO_DIR = Path(__file__).resolve().parents[2] / "plant" / "scenarios"
+
+
+def list_scenarios() -> list[str]:
+    """The scenario names, without importing plant.scenario (numpy: seconds of start-up in the emulated VM,
+    which `hil tcu` does not need)."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def add_set_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help=SET_HELP)

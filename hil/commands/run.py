@@ -1,0 +1,126 @@
+"""`hil run`: a scenario in virtual time or as two processes on a real bus; the report and its summary."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from hil.commands.common import add_set_argument, list_scenarios
+
+
+def register(sub) -> None:
+    r = sub.add_parser("run", help="run a scenario (default: the paper's up-shift run) and write trace, report, plots")
+    r.add_argument(
+        "scenario", nargs="?", default="upshift", help=f"one of {', '.join(list_scenarios())} or a TOML path"
+    )
+    r.add_argument(
+        "--bus", default="auto", help="auto (vcan0 if present, else virtual), virtual, or <interface>:<channel>"
+    )
+    r.add_argument("--out", default="out", help="output directory (default ./out)")
+    r.add_argument("--params", default="detailed", help="plant parameter file: detailed, ideal or a path")
+    add_set_argument(r)
+    r.add_argument("--speed", type=float, default=1.0, help="real bus only: simulated seconds per wall second")
+    r.add_argument(
+        "--rt-args",
+        default="",
+        help="real bus only: extra options for both processes, e.g. '--fifo 10 --max-lag-ms 50'",
+    )
+    r.add_argument("--dbc", default=None)
+    r.add_argument("--duration", type=float, default=None, help="cut the scenario to this many simulated seconds")
+    r.add_argument("--no-plots", action="store_true")
+    r.add_argument(
+        "--sync",
+        action="store_true",
+        help="synchronised time: on a real bus, the TCU process steps in lockstep with the plant; on --bus "
+        "virtual, the lockstep bus that such a run reproduces frame for frame",
+    )
+    r.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from hil.can.buses import resolve
+    from hil.runtime.runners import install_sigterm
+    from hil.runtime.session import run_in_virtual_time, run_on_bus
+
+    install_sigterm()  # SIGTERM unwinds like Ctrl-C: the trace is flushed and the report written
+
+    iface, chan = resolve(args.bus)
+    out = Path(args.out)
+    if iface == "virtual":
+        print(
+            f"hil run: bus virtual (in-process, simulated time){' [auto: no vcan0]' if args.bus == 'auto' else ''}",
+            file=sys.stderr,
+        )
+        rep = run_in_virtual_time(
+            args.scenario,
+            out,
+            args.params,
+            progress=True,
+            dbc=args.dbc,
+            plots=not args.no_plots,
+            duration=args.duration,
+            sync=args.sync,
+            sets=tuple(args.set),
+        )
+    else:
+        mode = "synchronised time" if args.sync else f"speed {args.speed}"
+        print(f"hil run: bus {iface}:{chan}, two processes, {mode}", file=sys.stderr)
+        rep = run_on_bus(
+            args.scenario,
+            out,
+            iface,
+            chan,
+            args.speed,
+            args.params,
+            args.dbc,
+            not args.no_plots,
+            duration=args.duration,
+            rt_args=shlex.split(args.rt_args),
+            sync=args.sync,
+            sets=tuple(args.set),
+        )
+    _summary(rep, out)
+    if rep.get("interrupted"):
+        return {"KeyboardInterrupt": 130}.get(rep["interrupted"], 143)
+    return 0 if rep["acceptance"]["passed"] else 1
+
+
+def _s(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f} s"
+
+
+def _summary(rep: dict, out: Path) -> None:
+    print(
+        f"scenario {rep['scenario']} on {rep['bus']}: {rep['duration_s']} s simulated, rtf {rep['rtf']}, "
+        f"{rep['frames']} frames, e2e errors {rep['e2e_errors']}, timeouts {rep['timeouts']}, "
+        f"overruns {rep['overruns']}"
+    )
+    for s in rep.get("shifts", []):
+        print(
+            f"  {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:7.3f} s: "
+            + (
+                f"duration {s['duration_s']:.3f} s, prefill {_s(s['prefill_s'])}, torque {_s(s['torque_phase_s'])}, "
+                f"inertia {_s(s['inertia_phase_s'])}, min torque ratio {s.get('min_output_torque_ratio')}, "
+                f"peak jerk {s.get('peak_jerk_mps3')} m/s^3"
+                if s["completed"]
+                else f"NOT COMPLETED ({s.get('failure')})"
+            )
+        )
+    if "final_gear" in rep:
+        print(f"  final gear {rep['final_gear']}")
+    if "cycle" in rep and "within_2kmh_fraction" in rep["cycle"]:
+        c = rep["cycle"]
+        print(
+            f"  cycle {c['name']}: {c['within_2kmh_fraction']:.1%} of samples within +-2 km/h, "
+            f"max error {c['max_error_kmh']} km/h, {c['distance_km']} km of {c['cycle_distance_km']} km"
+        )
+    acc = rep.get("acceptance", {"passed": True, "failures": []})
+    print("acceptance: passed" if acc["passed"] else "acceptance: FAILED")
+    for f in acc["failures"]:
+        print(f"  - {f}")
+    print(
+        f"wrote {out / 'trace.log'}, {out / 'report.json'}"
+        + (f", {len(rep.get('plots', []))} plots" if rep.get("plots") else "")
+    )

@@ -1,0 +1,87 @@
+"""A node process on a real bus: `hil plant` and `hil tcu`, free-running real time or synchronised time."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hil.can.buses import BusError, kernel_rx_drops, open_bus
+from hil.can.contract import Contract
+from hil.runtime.node import Node
+from hil.runtime.runners import RealtimeOptions, Terminated, apply_realtime_options, install_sigterm, run_realtime
+from hil.runtime.stats import ProcessStats
+from hil.runtime.sync import SyncMaster, SyncOptions, SyncParticipant
+from hil.runtime.wiring import build_plant, plant_node, tcu_node
+
+
+@dataclass
+class ProcessConfig:
+    role: str  # "plant" or "tcu"
+    realtime: RealtimeOptions = field(default_factory=RealtimeOptions)
+    dt_us: int = 1000
+    dbc: str | None = None
+    interface: str | None = None
+    channel: str | None = None
+    duration_s: float | None = None
+    stats_json: Path | None = None
+    sync: bool = False
+    sync_options: SyncOptions = field(default_factory=SyncOptions)
+    # the plant's
+    scenario: str = "idle"
+    params: str = "detailed"
+    sets: tuple[str, ...] = ()
+
+
+def _log(role: str, text: str) -> None:
+    print(f"hil {role}: {text}", file=sys.stderr)
+
+
+def _make_node(cfg: ProcessConfig, contract: Contract, bus) -> tuple[Node, object]:
+    """The node, and what ends the run (the plant's RunEnd; the TCU runs until stopped)."""
+    if cfg.role == "plant":
+        from hil.runtime.session import RunEnd
+
+        plant, sc = build_plant(cfg.scenario, cfg.params, cfg.sets)
+        node = plant_node(contract, bus, plant, cfg.dt_us, sc.scenario_id)
+        end = RunEnd(sc, cfg.dt_us)
+        return node, (lambda k: end.done(k, node.outputs))
+    return tcu_node(contract, bus, cfg.dt_us), None
+
+
+def _run(cfg: ProcessConfig, node: Node, bus, stop) -> None:
+    n_steps = int(cfg.duration_s * 1e6 / cfg.dt_us) if cfg.duration_s else None
+    if not cfg.sync:
+        run_realtime(node, n_steps, cfg.dt_us, cfg.realtime, on_step=stop)
+    elif cfg.role == "plant":
+        master = SyncMaster(node, bus, cfg.dt_us, cfg.sync_options, cfg.realtime)
+        master.await_peers()
+        master.run(n_steps, on_step=stop)
+    else:
+        SyncParticipant(node, bus, cfg.dt_us, cfg.sync_options, cfg.realtime).run(n_steps)
+
+
+def run_node_process(cfg: ProcessConfig) -> int:
+    """Run one node until its end, Ctrl-C or SIGTERM; the statistics are written in every case."""
+    if cfg.realtime.speed <= 0:
+        raise BusError("--speed must be positive")
+    install_sigterm()
+    contract = Contract.load(cfg.dbc)
+    for note in apply_realtime_options(cfg.realtime):
+        _log(cfg.role, f"note: {note}")
+    bus = open_bus(cfg.interface, cfg.channel)
+    mode = "synchronised time" if cfg.sync else f"speed {cfg.realtime.speed}"
+    _log(cfg.role, f"on {bus.channel_info}, step {cfg.dt_us} us, {mode}")
+    with bus:
+        node, stop = _make_node(cfg, contract, bus)
+        try:
+            _run(cfg, node, bus, stop)
+        except (KeyboardInterrupt, Terminated):
+            pass
+        finally:
+            drops = kernel_rx_drops(bus)
+            if drops:
+                _log(cfg.role, f"the kernel dropped {drops} received frames (receive buffer full)")
+            if cfg.stats_json:
+                ProcessStats.of(cfg.role, node, cfg.dt_us, drops).write(cfg.stats_json)
+    return 0
