@@ -160,8 +160,7 @@ class HydromechanicalClutch:
         self.c_leak = float(cyl["leakage_m3_per_s_pa"])
         self.beta = float(oil["bulk_modulus_pa"])
         self.air = float(oil["air_fraction"])
-        self.mu_k = float(cl["friction_kinetic"])
-        self.mu_s = float(cl["friction_static"])
+        self.mu = 0.3  # kinetic friction of the lining, set by the plant each step (plant/friction.py)
         self.z = float(cl["surfaces"])
         self.r_m = float(cl["mean_radius_m"])
         self.p = 0.0  # cylinder pressure, Pa gauge
@@ -180,7 +179,7 @@ class HydromechanicalClutch:
 
     @property
     def capacity(self) -> float:
-        return capacity(self.clamp_force, self.mu_k, self.z, self.r_m)
+        return capacity(self.clamp_force, self.mu, self.z, self.r_m)
 
     def rhs(
         self, p: float, s: float, v: float, p_red: float
@@ -254,7 +253,7 @@ class IdealClutch:
         self.spring = ClutchSpring(prm["disc_spring"], cl)
         self.r = chain_ratio(lever_chain(prm[f"lever{clutch_no}"], clutch_no))
         self.area = float(prm["cylinder"]["area_m2"])
-        self.mu_k, self.mu_s = float(cl["friction_kinetic"]), float(cl["friction_static"])
+        self.mu = 0.3  # set by the plant each step: the clamp force that gives the capacity depends on it
         self.z, self.r_m = float(cl["surfaces"]), float(cl["mean_radius_m"])
         self.capacity = 0.0
         self.p = self.s = self.v = 0.0
@@ -267,7 +266,7 @@ class IdealClutch:
     def step(self, h: float, command: float, p_red: float) -> None:
         target = max(0.0, command) * self.t_max
         self.capacity += (target - self.capacity) * h / (self.tau + h)
-        clamp = self.capacity / (self.mu_k * self.z * self.r_m)
+        clamp = self.capacity / (self.mu * self.z * self.r_m)
         # invert the cushion for the plate travel past the touch point
         k1, k2 = self.spring.k1, self.spring.k2
         d = (-k1 + math.sqrt(k1 * k1 + 4 * k2 * clamp)) / (2 * k2) if clamp > 0 else 0.0

@@ -32,6 +32,7 @@ class Engine:
         self.t_demand = 0.0
         self.throttle = 0.0
         self.intervention_active = False
+        self.t_cut = 0.0  # torque taken away by the intervention, after its lag
 
     def full_load(self, rpm: float) -> float:
         return self._map(rpm)
@@ -67,8 +68,10 @@ class Engine:
         self.t_comb += (comb_target - self.t_comb) * h / (self.tau + h)
         t_comb = self.t_comb
         self.intervention_active = bool(limit_active) and self.running
-        if self.intervention_active:
-            t_comb = min(t_comb, max(limit_nm + fric, 0.0))  # spark retard: fast torque cut
+        # spark retard: a fast torque cut that still takes a few firings (first order, tau_iv) to act and to end
+        cut = max(t_comb - max(limit_nm + fric, 0.0), 0.0) if self.intervention_active else 0.0
+        self.t_cut += (cut - self.t_cut) * h / (self.tau_iv + h)
+        t_comb = max(t_comb - self.t_cut, 0.0)
         starter = self.starter if ignition and not self.running and rpm < self.start_rpm else 0.0
         self.t_net = t_comb - fric + starter
         return self.t_net

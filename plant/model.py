@@ -17,10 +17,13 @@ from .clutch import HydromechanicalClutch, IdealClutch
 from .driveline import GROUND, S1, S2, Driveline, E, Link, W
 from .driver import Driver
 from .engine import RPM_PER_RAD_S, Engine
+from .friction import LiningFriction
 from .gear_actuators import GearActuators
 from .hydraulics import Orifice, ReducingValve, Supply
+from .oil import Oil
 from .params import load_params
 from .scenario import Scenario, load_scenario
+from .thermal import ClutchThermal
 from .vehicle import Vehicle
 
 #: the gear actuators' gear name (None: neutral) -> its code in GearEngaged1/2 (the DBC's Gear table)
@@ -47,6 +50,7 @@ class Plant:
         self.n_sub = int(prm["solver"]["hydraulic_substeps"])
         oil, ori = prm["oil"], prm["orifice"]
         orifice = Orifice(ori["discharge_coefficient"], oil["density_kg_m3"], ori["p_critical_pa"])
+        self.orifice = orifice
         self.supply = Supply(prm["supply"], oil)
         self.reducers = (
             ReducingValve(prm["reducing_valve"], oil, orifice),
@@ -69,8 +73,11 @@ class Plant:
             [prm["engine"]["inertia_kg_m2"], gb["shaft_inertia_kg_m2"], gb["shaft_inertia_kg_m2"], self.vehicle.inertia]
         )
         cl = prm["clutch"]
-        self.mu_ratio = float(cl["friction_static"]) / float(cl["friction_kinetic"])
-        self.k_links = [Link(E, S1, static_factor=self.mu_ratio), Link(E, S2, static_factor=self.mu_ratio)]
+        self.friction = LiningFriction(prm["friction"])
+        ratio = self.friction.static_ratio
+        self.k_links = [Link(E, S1, static_factor=ratio), Link(E, S2, static_factor=ratio)]
+        self.thermal = ClutchThermal(prm["clutch_thermal"], float(prm["environment"]["ambient_degc"]))
+        self.touch_point = float(cl["touch_point_m"])
         self.sync_links = [Link(S1, W), Link(S2, W)]
         self.gear_links = [Link(S1, W, rigid=True), Link(S2, W, rigid=True)]
         self.ground = Link(W, GROUND)
@@ -91,7 +98,43 @@ class Plant:
         self.noise = (float(sen["noise_pressure_pa"]), float(sen["noise_position_m"]), float(sen["noise_speed_rpm"]))
         self.quant = (float(sen["quant_pressure_pa"]), float(sen["quant_position_m"]), float(sen["quant_speed_rpm"]))
         self.p_offset = float(sen["offset_pressure_pa"])
-        self.t_oil = float(prm["oil"]["temperature_degc"])
+        self.oil = Oil(prm["oil"], float(prm["environment"]["ambient_degc"]))
+        self._oil_refs = self._hydraulic_references()
+        self._apply_oil_temperature()
+        self._oil_steps = 0
+
+    # -- oil temperature ----------------------------------------------------
+    def _hydraulic_references(self) -> dict[str, float]:
+        """The parameters that depend on the oil's temperature, as given (at oil.reference_degc)."""
+        ref = {
+            "p_cr": math.sqrt(self.orifice.p_cr2),
+            "supply_leak": self.supply.c_leak,
+            "supply_beta": self.supply.beta,
+            "red_leak": self.reducers[0].c_leak,
+            "red_tau": self.reducers[0].tau,
+            "red_beta": self.reducers[0].beta,
+        }
+        c = self.clutches[0]
+        if isinstance(c, HydromechanicalClutch):
+            ref.update(cyl_leak=c.c_leak, cyl_beta=c.beta, seal_c_v=c.c_v, spool_zeta=c.valve.spool.zeta)
+        return ref
+
+    def _apply_oil_temperature(self) -> None:
+        """Viscosity and bulk modulus at the oil's temperature into the components (plant/oil.py gives the laws)."""
+        ref = self._oil_refs
+        r = self.oil.viscosity_ratio()
+        damping = r**self.oil.damping_exponent
+        beta = self.oil.bulk_modulus_factor()
+        p_cr = ref["p_cr"] * r * r
+        self.orifice.p_cr2 = p_cr * p_cr
+        self.supply.c_leak = ref["supply_leak"] / r
+        self.supply.beta = ref["supply_beta"] * beta
+        for red in self.reducers:
+            red.c_leak, red.tau, red.beta = ref["red_leak"] / r, ref["red_tau"] * damping, ref["red_beta"] * beta
+        for c in self.clutches:
+            if isinstance(c, HydromechanicalClutch):
+                c.c_leak, c.beta, c.c_v = ref["cyl_leak"] / r, ref["cyl_beta"] * beta, ref["seal_c_v"] * damping
+                c.valve.spool.zeta = ref["spool_zeta"] * damping
 
     # -- helpers ------------------------------------------------------------
     def _command(self, inputs: Mapping[str, float], name: str, fallback: float) -> float:
@@ -116,13 +159,33 @@ class Plant:
         freq = min(max(_finite(inputs.get("DitherFreq", 0.0)), 0.0), 500.0)
         iv_active = inputs.get("TrqIntervReq", 0.0) >= 0.5
         iv_limit = _finite(inputs.get("TrqLimitReq", 1000.0), 1000.0)
-
-        dl = self.driveline
-        w = dl.w
-        v_kmh = w[W] * self.vehicle.r * 3.6
         if self.driver is not None:
+            v_kmh = self.driveline.w[W] * self.vehicle.r * 3.6
             self.ignition, self.pedal, self.brake = self.driver.pedals(t, h, v_kmh)
+        self._update_linings()
+        self._hydraulics(t, h, s_ccv, s_ga, amp, freq)
+        self._couple_links()
+        self._mechanics(t, h, iv_active, iv_limit)
+        sup = self.supply
+        q_pump = sup.q_pump * max(0.0, 1.0 - sup.loss * sup.p) if sup.pump_on else 0.0
+        self.oil.step(h, sup.p * q_pump)
+        self._oil_steps += 1
+        if self._oil_steps % 10 == 0:  # the oil's temperature changes over seconds: every 10 ms is exact enough
+            self._apply_oil_temperature()
+        return self._outputs()
 
+    def _update_linings(self) -> None:
+        """Friction over slip and temperature, and the touch point over temperature and wear, for this step."""
+        w = self.driveline.w
+        for i, shaft in enumerate((S1, S2)):
+            c = self.clutches[i]
+            c.mu = self.friction.kinetic(w[E] - w[shaft], self.thermal.plate[i])
+            c.spring.s_tp = self.touch_point + self.thermal.touch_point_shift(i)
+
+    def _hydraulics(
+        self, t: float, h: float, s_ccv: tuple[float, float], s_ga: list[float], amp: float, freq: float
+    ) -> None:
+        """Gear actuators, then the clutch valves, reducing valves and supply, sub-stepped."""
         # gear actuators: slow (tens of ms per stroke), one step per tick; their flow is drawn during the tick
         red0, red1 = self.reducers
         q_ga = self.actuators.step(
@@ -151,7 +214,9 @@ class Plant:
                 dq_sup += red.dq_in_dps
             self.supply.step(hs, q_sup, dq_sup)
 
-        # driveline links for this step
+    def _couple_links(self) -> None:
+        """The driveline links of this step: clutch capacities, engaged gears (rigid), synchronisers."""
+        dl = self.driveline
         for i, k in enumerate((1, 2)):
             self.k_links[i].capacity = self.clutches[i].capacity
             gear = self.actuators.engaged(k)
@@ -170,6 +235,11 @@ class Plant:
                 sl.ratio, sl.capacity = self.ratio[sync_gear], t_sync
             else:
                 sl.capacity, sl.stuck = 0.0, False
+
+    def _mechanics(self, t: float, h: float, iv_active: bool, iv_limit: float) -> None:
+        """Engine, vehicle loads and the driveline step; output torque, acceleration and slip energy."""
+        dl = self.driveline
+        w = dl.w
         grade = self.scenario.grade_pct(t) if self.scenario else 0.0
         self.ground.capacity = self.vehicle.friction_capacity(self.brake, grade)
         t_eng = self.engine.step(h, w[E], self.ignition, self.pedal, iv_active, iv_limit)
@@ -185,10 +255,12 @@ class Plant:
         w = dl.w
         self.a_vehicle = (w[W] - w_old_wheel) / h * self.vehicle.r
         self.t_output = sum(gl.torque * gl.ratio for gl in self.gear_links if gl.rigid)
+        power = [0.0, 0.0]
         for i, k in enumerate((S1, S2)):
-            slip = w[E] - w[k]
-            self.e_slip[i] += abs(self.k_links[i].torque * slip) * h if not self.k_links[i].stuck else 0.0
-        return self._outputs()
+            if not self.k_links[i].stuck:
+                power[i] = abs(self.k_links[i].torque * (w[E] - w[k]))
+            self.e_slip[i] += power[i] * h
+        self.thermal.step(h, (power[0], power[1]), w[E])
 
     def _synchronised(self, shaft: int) -> bool:
         sl = self.sync_links[shaft - 1]
@@ -232,7 +304,7 @@ class Plant:
             "p_Supply": self.supply.p / 1e5,
             "p_Red1": self.reducers[0].p / 1e5,
             "p_Red2": self.reducers[1].p / 1e5,
-            "T_Oil": self.t_oil,
+            "T_Oil": self.oil.temp,
             "T_C1_Cap": c1.capacity,
             "T_C2_Cap": c2.capacity,
             "T_Output": self.t_output,
@@ -243,6 +315,15 @@ class Plant:
             "E_Slip2": self.e_slip[1] % 1048576.0,
             "T_K1": self.k_links[0].torque,
             "T_K2": self.k_links[1].torque,
+            "T_Plate1": self.thermal.plate[0],
+            "T_Plate2": self.thermal.plate[1],
+            "T_Housing": self.thermal.housing,
+            "s_Touch1": c1.spring.s_tp,
+            "s_Touch2": c2.spring.s_tp,
+            "Mu_K1": c1.mu,
+            "Mu_K2": c2.mu,
+            "Wear1": self.thermal.wear[0],
+            "Wear2": self.thermal.wear[1],
         }
         for name, rail in zip(_RAIL_SIGNALS, self.actuators.rails):
             out[name] = rail.x * 1000.0

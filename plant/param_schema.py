@@ -46,7 +46,16 @@ SCHEMA: dict[str, Param] = {
         "Pa", 0.5e9, 2.5e9, "Q", "0.8-1.4 GPa; with 0.5 % air it gives the C figures 0.47/1.13/1.36 GPa"
     ),
     "oil.air_fraction": Param("-", 0, 0.2, "Q", "entrained air 0.5 % at atmospheric pressure"),
-    "oil.temperature_degc": Param("degC", -40, 150, "E", "warm transmission"),
+    "oil.temperature_degc": Param("degC", -40, 150, "E", "at the start (a warm transmission); a state since"),
+    "oil.reference_degc": Param("degC", -40, 150, "S", "the hydraulic parameters hold at this temperature"),
+    "oil.viscosity_40c_mm2_s": Param("mm^2/s", 5, 200, "E", "synthetic central hydraulic fluid, 18 at 40 degC"),
+    "oil.viscosity_100c_mm2_s": Param("mm^2/s", 1, 50, "E", "... 6 at 100 degC (Walther, ASTM D341)"),
+    "oil.bulk_modulus_per_k": Param("1/K", 0, 0.02, "E", "oils lose 0.3-0.5 % of their bulk modulus per K"),
+    "oil.damping_viscosity_exponent": Param("-", 0, 1, "E", "spool damping, valve lag, seal friction ~ (nu/nu_ref)^n"),
+    "oil.mass_kg": Param("kg", 0.1, 20, "E", "fluid in the mechatronic's circuit"),
+    "oil.specific_heat_j_per_kg_k": Param("J/(kg K)", 1500, 2500, "Q", "oils 1.8-2.1 kJ/(kg K)"),
+    "oil.to_ambient_w_per_k": Param("W/K", 0.01, 100, "E", "the mechatronic's housing to the air"),
+    "oil.pump_efficiency": Param("-", 0.1, 1.0, "E", "electric gear pump overall"),
     "oil.p_atm_pa": Param("Pa", 0.5e5, 1.1e5, "S", ""),
     "orifice.discharge_coefficient": Param("-", 0.5, 1.0, "Q", "Modelica hydraulics default"),
     "orifice.p_critical_pa": Param("Pa", 1e3, 1e6, "E", "laminar-turbulent transition at 0.2 bar"),
@@ -115,12 +124,32 @@ SCHEMA: dict[str, Param] = {
     "clutch.touch_point_m": Param("m", 1e-4, 5e-3, "E", "air gap at the pressure plate"),
     "clutch.cushion_linear_n_per_m": Param("N/m", 1e5, 1e8, "E", "lining cushion, ~8 kN at 0.6 mm past touch"),
     "clutch.cushion_quadratic_n_per_m2": Param("N/m^2", 0, 1e12, "E", "progressive cushion"),
-    "clutch.friction_kinetic": Param("-", 0.1, 0.6, "Q", "organic dry lining 0.30-0.45"),
-    "clutch.friction_static": Param("-", 0.1, 0.7, "Q", "MathWorks DCT example mu_s"),
     "clutch.surfaces": Param("-", 1, 4, "Q", "z = 2 per disc", "integer"),
     "clutch.mean_radius_m": Param("m", 0.05, 0.2, "Q", "4.4 kN for 250 Nm at mu 0.3, r_m 95 mm"),
     "clutch.ideal_time_constant_s": Param("s", 1e-3, 1, "E", "only for clutch_model = 'ideal'"),
     "clutch.ideal_max_capacity_nm": Param("N m", 10, 2000, "E", "only for clutch_model = 'ideal'"),
+    "friction.slip_rad_s": Param("rad/s", 0, 2000, "E", "slip speeds of the friction table", "numbers"),
+    "friction.mu_kinetic": Param("-", 0.1, 0.6, "Q", "organic dry 0.30-0.45; mild positive gradient (E)", "numbers"),
+    "friction.static_over_kinetic": Param("-", 1.0, 1.5, "Q", "MathWorks DCT example mu_s/mu_k = 0.31/0.30"),
+    "friction.fade_start_degc": Param("degC", 100, 500, "E", "organic linings keep their friction to ~250 degC"),
+    "friction.fade_full_degc": Param("degC", 150, 700, "E", "full fade"),
+    "friction.fade_factor": Param("-", 0.2, 1.0, "E", "friction left at full fade"),
+    "friction.judder_gradient_per_rad_s": Param("1/(rad/s)", -0.05, 0.0, "S", "negative friction gradient (judder)"),
+    "friction.judder_band_rad_s": Param("rad/s", 0.1, 200, "S", "slip below which the judder gradient acts"),
+    "clutch_thermal.plate_mass_kg": Param("kg", 0.5, 20, "E", "pressure plate and half the centre plate"),
+    "clutch_thermal.plate_specific_heat_j_per_kg_k": Param("J/(kg K)", 300, 1000, "Q", "cast iron 460-540"),
+    "clutch_thermal.housing_mass_kg": Param("kg", 1, 50, "E", "cover, flywheel rim and bell housing share"),
+    "clutch_thermal.housing_specific_heat_j_per_kg_k": Param("J/(kg K)", 300, 1000, "E", "steel/aluminium"),
+    "clutch_thermal.plate_to_housing_w_per_k": Param("W/K", 0.1, 200, "E", "conduction and radiation"),
+    "clutch_thermal.housing_to_air_w_per_k": Param("W/K", 0.1, 200, "E", "natural convection"),
+    "clutch_thermal.housing_to_air_w_per_k_per_rad_s": Param("W s/(K rad)", 0, 1, "E", "forced convection"),
+    "clutch_thermal.start_degc": Param("degC", -40, 300, "E", "a warm transmission"),
+    "clutch_thermal.touch_point_expansion_m_per_k": Param("m/K", 0, 5e-6, "E", "cast iron over the plate stack"),
+    "clutch_thermal.touch_point_reference_degc": Param("degC", -40, 200, "E", "where clutch.touch_point_m holds"),
+    "clutch_thermal.wear_m_per_j": Param("m/J", 0, 1e-11, "E", "~0.5 mm of lining over 10 GJ of friction work"),
+    "clutch_thermal.initial_wear_m": Param("m", 0, 3e-3, "S", "lining already worn"),
+    "clutch_thermal.lining_limit_degc": Param("degC", 150, 600, "E", "organic lining damage above ~350 degC"),
+    "environment.ambient_degc": Param("degC", -40, 60, "S", "air around the transmission"),
     "gear_actuator.area_m2": Param("m^2", 1e-5, 1e-2, "E", "20 mm double-acting piston"),
     "gear_actuator.max_speed_m_per_s": Param(
         "m/s", 0.01, 2, "E", "neutral to engaged (8.5 mm) in ~45 ms at full command"
@@ -195,13 +224,15 @@ ORDER: tuple[tuple[str, str, str], ...] = (
     ("supply.pump_on_below_pa", "supply.pump_off_above_pa", "the pump switch needs a hysteresis band"),
     ("reducing_valve.set_pressure_pa", "supply.pump_on_below_pa", "a reducing valve cannot raise its supply pressure"),
     ("disc_spring.inner_diameter_m", "disc_spring.outer_diameter_m", "a disc spring's inner diameter is the smaller"),
-    ("clutch.friction_kinetic", "clutch.friction_static", "static friction is at least the kinetic"),
     ("clutch_valve.coulomb_friction", "clutch_valve.static_friction", "breakaway friction is at least the sliding"),
     ("gear_actuator.sync_position_m", "gear_actuator.engage_position_m", "the blocker ring comes before the dog teeth"),
     ("gear_actuator.engage_position_m", "gear_actuator.end_position_m", "the teeth mesh before the end stop"),
+    ("oil.viscosity_100c_mm2_s", "oil.viscosity_40c_mm2_s", "oil thins when hot"),
     ("engine.stall_rpm", "engine.start_rpm", "combustion takes over above the stall speed"),
     ("engine.start_rpm", "engine.idle_rpm", "idle is above the start speed"),
     ("engine.idle_rpm", "engine.rev_limit_rpm", "the rev limit is above idle"),
+    ("friction.fade_start_degc", "friction.fade_full_degc", "fade starts before it is full"),
+    ("friction.fade_start_degc", "clutch_thermal.lining_limit_degc", "a lining fades before it is damaged"),
 )
 GEARS = ("1", "2", "3", "4", "5", "6", "7", "R")
 
@@ -239,6 +270,9 @@ def problems(flat: dict[str, Any]) -> list[str]:
     for lo_key, hi_key, why in ORDER:
         if not flat[lo_key] < flat[hi_key]:
             out.append(f"{lo_key} = {flat[lo_key]!r} must be below {hi_key} = {flat[hi_key]!r} ({why})")
+    slip, mu = flat["friction.slip_rad_s"], flat["friction.mu_kinetic"]
+    if len(slip) != len(mu) or slip[0] != 0.0 or any(b <= a for a, b in zip(slip, slip[1:])):
+        out.append("friction.slip_rad_s must start at 0, rise and have as many points as friction.mu_kinetic")
     rpm, nm = flat["engine.full_load_rpm"], flat["engine.full_load_nm"]
     if len(rpm) != len(nm) or any(b <= a for a, b in zip(rpm, rpm[1:])):
         out.append("engine.full_load_rpm must rise and have as many points as engine.full_load_nm")

@@ -21,15 +21,15 @@ def _file(tmp_path, text: str, name: str = "p.toml"):
 
 
 def test_a_missing_key_names_the_file_and_the_key(tmp_path):
-    path = _file(tmp_path, re.sub(r"^friction_static.*$", "", DETAILED, flags=re.M))
-    with pytest.raises(ParameterError, match=r"p.toml: missing parameter clutch.friction_static"):
+    path = _file(tmp_path, re.sub(r"^mean_radius_m.*$", "", DETAILED, flags=re.M))
+    with pytest.raises(ParameterError, match=r"p.toml: missing parameter clutch.mean_radius_m"):
         load_params(path)
 
 
 def test_a_negative_magnitude_names_the_key_the_value_and_the_rule(tmp_path):
-    path = _file(tmp_path, re.sub(r"^friction_static = [0-9.]+", "friction_static = -3", DETAILED, flags=re.M))
+    path = _file(tmp_path, re.sub(r"^mean_radius_m = [0-9.]+", "mean_radius_m = -3", DETAILED, flags=re.M))
     with pytest.raises(
-        ParameterError, match=r"clutch.friction_static = -3 is out of range \(allowed 0.1 .. 0.7; source Q"
+        ParameterError, match=r"clutch.mean_radius_m = -3 is out of range \(allowed 0.05 .. 0.2 m; source Q"
     ):
         load_params(path)
 
@@ -43,8 +43,8 @@ def test_a_wrong_unit_is_out_of_range(tmp_path):
 
 
 def test_relations_between_keys_are_checked():
-    with pytest.raises(ParameterError, match=r"clutch.friction_kinetic = 0.3 must be below clutch.friction_static"):
-        load_params("detailed", ("clutch.friction_static=0.25",))
+    with pytest.raises(ParameterError, match=r"friction.fade_start_degc = 250.0 must be below friction.fade_full_degc"):
+        load_params("detailed", ("friction.fade_full_degc=200.0",))
     with pytest.raises(ParameterError, match=r"pump_on_below_pa = 5600000.0 must be below supply.pump_off_above_pa"):
         load_params("detailed", ("supply.pump_on_below_pa=56e5",))
 
@@ -65,8 +65,8 @@ def test_every_shipped_value_has_a_row_with_unit_range_and_source():
 
 
 def test_a_misspelt_key_is_refused(tmp_path):
-    path = _file(tmp_path, DETAILED.replace("friction_static", "friction_statik"))
-    with pytest.raises(ParameterError, match=r"missing parameter clutch.friction_static \(.*\) \(and 1 more\)"):
+    path = _file(tmp_path, DETAILED.replace("mean_radius_m", "mean_radius_mm"))
+    with pytest.raises(ParameterError, match=r"missing parameter clutch.mean_radius_m \(.*\) \(and 1 more\)"):
         load_params(path)
 
 
@@ -94,8 +94,8 @@ def test_set_changes_one_value_and_is_checked():
 
 
 def test_bad_parameters_end_hil_run_with_one_line(tmp_path):
-    path = _file(tmp_path, re.sub(r"^friction_static.*$", "", DETAILED, flags=re.M))
-    for extra in (["--params", str(path)], ["--set", "clutch.friction_static=-3"]):
+    path = _file(tmp_path, re.sub(r"^mean_radius_m.*$", "", DETAILED, flags=re.M))
+    for extra in (["--params", str(path)], ["--set", "clutch.mean_radius_m=-3"]):
         r = subprocess.run(
             [sys.executable, "-P", "-m", "hil.cli", "run", "idle", "--bus", "virtual", "--no-plots"]
             + ["--out", str(tmp_path / "out"), *extra],
@@ -104,7 +104,7 @@ def test_bad_parameters_end_hil_run_with_one_line(tmp_path):
             timeout=120,
         )
         assert r.returncode == 2 and "Traceback" not in r.stderr
-        assert r.stderr.strip().splitlines()[-1].startswith("hil: error: ") and "friction_static" in r.stderr
+        assert r.stderr.strip().splitlines()[-1].startswith("hil: error: ") and "mean_radius_m" in r.stderr
 
 
 def test_set_reaches_the_plant_in_a_run(tmp_path):

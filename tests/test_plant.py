@@ -56,7 +56,7 @@ def test_pump_hysteresis_switch_keeps_the_band():
     sup = Supply(P["supply"], P["oil"])
     h, trace, states = 1e-3, [], []
     for _k in range(30000):
-        sup.step(h, 40e-6, 0.0)  # a steady 40 cm^3/s draw
+        sup.step(h, 30e-6, 0.0)  # a steady 30 cm^3/s draw (the pump gives ~43 at 50 bar after its 10 % loss)
         trace.append(sup.p)
         states.append(sup.pump_on)
     p = np.array(trace[5000:]) / 1e5

@@ -275,6 +275,38 @@ def engine_stalls(dec: dict) -> dict:
     return {"engine_stalls": int(np.sum(ignition >= 0.5))}
 
 
+def clutch_thermal(dec: dict) -> dict:
+    """The clutches' temperatures, touch points, friction and wear from the plant's truth frames (HIL_Thermal,
+    HIL_Friction); {} for a trace without them."""
+    th, fr = dec.get("HIL_Thermal"), dec.get("HIL_Friction")
+    if th is None or not len(th["t"]):
+        return {}
+    res: dict = {
+        "housing_degc": {"max": round(float(th["T_Housing"].max()), 2), "end": round(float(th["T_Housing"][-1]), 2)}
+    }
+    for k in (1, 2):
+        temp, touch = th[f"T_Plate{k}"], th[f"s_Touch{k}"]
+        res[f"K{k}"] = {
+            "plate_degc": {
+                "start": round(float(temp[0]), 2),
+                "max": round(float(temp.max()), 2),
+                "end": round(float(temp[-1]), 2),
+            },
+            "touch_point_mm": {
+                "start": round(float(touch[0]) * 1e3, 4),
+                "min": round(float(touch.min()) * 1e3, 4),
+                "max": round(float(touch.max()) * 1e3, 4),
+            },
+        }
+        if fr is not None and len(fr["t"]):
+            res[f"K{k}"]["mu"] = {
+                "min": round(float(fr[f"Mu_K{k}"].min()), 4),
+                "max": round(float(fr[f"Mu_K{k}"].max()), 4),
+            }
+            res[f"K{k}"]["wear_mm_end"] = round(float(fr[f"Wear{k}"][-1]) * 1e3, 5)
+    return res
+
+
 def run_summary(dec: dict) -> dict:
     """Top-level figures of the up-shift acceptance: final gear, pressures, capacity tracking."""
     res: dict = {}

@@ -95,9 +95,33 @@ def signals(dec: dict, names: list[str], path: Path) -> Path:
     return _save(fig, path)
 
 
+def clutch_thermal(dec: dict, path: Path, limit_degc: float | None = None) -> Path:
+    """Plate and housing temperatures, touch points and friction of both clutches over the run (truth)."""
+    fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for k in (1, 2):
+        ax[0].plot(*_get(dec, "HIL_Thermal", f"T_Plate{k}"), label=f"plate K{k}")
+        t, s = _get(dec, "HIL_Thermal", f"s_Touch{k}")
+        ax[1].plot(t, s * 1e3, label=f"touch point K{k}")
+        ax[2].plot(*_get(dec, "HIL_Friction", f"Mu_K{k}"), label=f"mu K{k}")
+    ax[0].plot(*_get(dec, "HIL_Thermal", "T_Housing"), label="housing")
+    ax[0].plot(*_get(dec, "MECH_Supply", "T_Oil"), label="oil")
+    if limit_degc is not None:
+        ax[0].axhline(limit_degc, color="r", ls="--", lw=0.8, label="lining limit")
+    ax[0].set_ylabel("degC")
+    ax[1].set_ylabel("mm")
+    ax[2].set_ylabel("kinetic friction")
+    ax[2].set_xlabel("t [s]")
+    for a in ax:
+        a.legend(loc="upper right", fontsize=8)
+        a.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
 def standard_plots(dec: dict, shifts: list[dict], out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [figure9(dec, out_dir / "figure9_run.png")]
+    if "HIL_Thermal" in dec:
+        paths.append(clutch_thermal(dec, out_dir / "clutch_thermal.png"))
     pick = next((s for s in shifts if s["from_gear"] == "3" and s["to_gear"] == "4"), shifts[0] if shifts else None)
     if pick is not None:
         t0 = pick["t_request_s"]

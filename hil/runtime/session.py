@@ -69,6 +69,9 @@ def build_report(
     load.pop("series")
     report["bus_load"] = load
     report["health"] = kpi.health(dec)
+    thermal = kpi.clutch_thermal(dec)
+    if thermal:
+        report["clutch_thermal"] = thermal
     report["acceptance"] = kpi.acceptance(report, scenario.acceptance if scenario is not None else {})
     return report, dec
 

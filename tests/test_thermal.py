@@ -1,0 +1,95 @@
+"""Lining friction over slip and temperature, the clutch's thermal lumps and the moving touch point, against
+analytic cases."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from plant.friction import LiningFriction
+from plant.params import load_params
+from plant.thermal import ClutchThermal
+
+PRM = load_params("detailed")
+
+
+def _thermal(**over) -> ClutchThermal:
+    prm = {**PRM["clutch_thermal"], **over}
+    return ClutchThermal(prm, ambient_c=20.0)
+
+
+def test_friction_follows_its_table_and_fades_linearly():
+    f = LiningFriction(PRM["friction"])
+    slips, mus = PRM["friction"]["slip_rad_s"], PRM["friction"]["mu_kinetic"]
+    for x, mu in zip(slips, mus):
+        assert f.kinetic(x, 100.0) == pytest.approx(mu)
+        assert f.kinetic(-x, 100.0) == pytest.approx(mu)  # symmetric in the slip's sign
+    mid = 0.5 * (slips[1] + slips[2])
+    assert f.kinetic(mid, 100.0) == pytest.approx(0.5 * (mus[1] + mus[2]))
+    start, full, factor = f.fade_start, f.fade_full, f.fade_factor
+    assert f.fade(start) == 1.0 and f.fade(full) == pytest.approx(factor) and f.fade(2 * full) == factor
+    assert f.fade(0.5 * (start + full)) == pytest.approx(0.5 * (1.0 + factor))
+
+
+def test_a_negative_gradient_raises_friction_at_low_slip():
+    f = LiningFriction({**PRM["friction"], "judder_gradient_per_rad_s": -0.002, "judder_band_rad_s": 20.0})
+    nominal = LiningFriction(PRM["friction"])
+    assert f.kinetic(0.0, 80.0) == pytest.approx(nominal.kinetic(0.0, 80.0) + 0.04)
+    assert f.kinetic(20.0, 80.0) == pytest.approx(nominal.kinetic(20.0, 80.0))
+    assert f.kinetic(5.0, 80.0) > f.kinetic(15.0, 80.0) - (nominal.kinetic(15.0, 80.0) - nominal.kinetic(5.0, 80.0))
+
+
+def test_without_conduction_the_plate_stores_the_slip_energy_exactly():
+    th = _thermal(plate_to_housing_w_per_k=1e-9, start_degc=20.0)
+    c = PRM["clutch_thermal"]["plate_mass_kg"] * PRM["clutch_thermal"]["plate_specific_heat_j_per_kg_k"]
+    for _ in range(1000):  # 10 kW for 1 s into clutch 1
+        th.step(1e-3, (10_000.0, 0.0), 0.0)
+    assert th.plate[0] - 20.0 == pytest.approx(10_000.0 / c, rel=1e-5)
+    assert th.plate[1] == pytest.approx(20.0, abs=1e-3)
+
+
+def test_constant_power_settles_at_the_series_conductances():
+    """Steady state: P = G_p (T_p - T_h) and 2P... here one plate heated: T_h - T_a = P / G_air."""
+    g_air = PRM["clutch_thermal"]["housing_to_air_w_per_k"]
+    gp = PRM["clutch_thermal"]["plate_to_housing_w_per_k"]
+    th = _thermal(housing_to_air_w_per_k_per_rad_s=0.0, start_degc=20.0)
+    for _ in range(40_000):
+        th.step(1.0, (30.0, 0.0), 0.0)  # backward Euler: large steps converge to the exact steady state
+    assert th.housing - 20.0 == pytest.approx(30.0 / g_air, rel=1e-4)
+    assert th.plate[0] - th.housing == pytest.approx(30.0 / gp, rel=1e-4)
+    assert th.plate[1] == pytest.approx(th.housing, rel=1e-6)  # the unheated plate at the housing's
+
+
+def test_the_spinning_clutch_cools_faster():
+    still, spinning = _thermal(start_degc=200.0), _thermal(start_degc=200.0)
+    for _ in range(600):
+        still.step(1.0, (0.0, 0.0), 0.0)
+        spinning.step(1.0, (0.0, 0.0), 3000 * math.pi / 30)
+    assert 20.0 < spinning.housing < still.housing < 200.0
+
+
+def test_the_touch_point_moves_earlier_when_hot_and_later_when_worn():
+    th = _thermal(start_degc=PRM["clutch_thermal"]["touch_point_reference_degc"])
+    assert th.touch_point_shift(0) == 0.0
+    th.plate[0] += 100.0
+    assert th.touch_point_shift(0) == pytest.approx(-100.0 * PRM["clutch_thermal"]["touch_point_expansion_m_per_k"])
+    worn = _thermal(initial_wear_m=0.3e-3, start_degc=PRM["clutch_thermal"]["touch_point_reference_degc"])
+    assert worn.touch_point_shift(1) == pytest.approx(0.3e-3)
+    rate = PRM["clutch_thermal"]["wear_m_per_j"]
+    worn.step(1e-3, (0.0, 1e6), 0.0)  # 1 kJ of friction work
+    assert worn.wear[1] - 0.3e-3 == pytest.approx(rate * 1e3)
+
+
+def test_a_launch_heats_clutch_1_and_the_plant_publishes_it(tmp_path):
+    from hil.can.contract import Contract
+    from hil.runtime.session import run_in_virtual_time
+    from hil.traces.reader import decode_trace, read_candump
+
+    run_in_virtual_time("launch", tmp_path, plots=False, duration=6.0)
+    th = decode_trace(Contract.load(), read_candump(tmp_path / "trace.log"))["HIL_Thermal"]
+    start = PRM["clutch_thermal"]["start_degc"]
+    assert th["T_Plate1"][0] == pytest.approx(start, abs=0.25)
+    assert th["T_Plate1"].max() > start + 5.0  # the launch slips K1
+    assert abs(th["T_Plate2"].max() - start) < th["T_Plate1"].max() - start
+    assert th["s_Touch1"].min() < PRM["clutch"]["touch_point_m"]  # hot: earlier
