@@ -57,6 +57,7 @@ class ScenarioId(enum.IntEnum):
     NEDC = 5
     WLTC = 6
     IDLE = 7
+    HILLSTARTS = 8
 
 
 class ShiftPhase(enum.IntEnum):
@@ -93,6 +94,8 @@ class TcuFault(enum.IntEnum):
     RX_TIMEOUT = 1
     RX_E2E = 2
     PLANT_FAULT = 3
+    CLUTCH_HOT = 4
+    CLUTCH_OVERHEAT = 5
 
 
 #: signal -> (its enum, the values its own table has): checked against a DBC at start-up
@@ -105,9 +108,9 @@ SIGNAL_ENUMS: dict[str, tuple[type, tuple[int, ...]]] = {
     "GearEngaged1": (Gear, (0, 1, 3, 5, 7)),
     "GearEngaged2": (Gear, (0, 2, 4, 6, 8)),
     "HealthPage": (HealthPage, (0, 1, 2, 3)),
-    "ScenarioId": (ScenarioId, (0, 1, 2, 3, 4, 5, 6, 7)),
+    "ScenarioId": (ScenarioId, (0, 1, 2, 3, 4, 5, 6, 7, 8)),
     "ShiftPhase": (ShiftPhase, (0, 1, 2, 3, 4, 5, 6)),
     "SyncAckState": (SyncAckState, (0, 1, 2)),
     "SyncState": (SyncState, (0, 1)),
-    "TcuFault": (TcuFault, (0, 1, 2, 3)),
+    "TcuFault": (TcuFault, (0, 1, 2, 3, 4, 5)),
 }

@@ -20,7 +20,7 @@ import can
 
 from hil.can.buses import BusError
 from hil.can.contract import ContractError
-from hil.commands import analyze, bench, dbc, node, params, run, tune, vcan
+from hil.commands import analyze, bench, dbc, envelope, node, params, run, tune, vcan
 from hil.commands.common import list_scenarios
 from hil.runtime.runners import Terminated
 from hil.runtime.sync import SyncError
@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hil", description="CAN-bus HIL emulator for a hydromechanical dual-clutch transmission."
     )
     sub = ap.add_subparsers(dest="command")
-    for command in (run, node, analyze, bench, tune, params, vcan, dbc):
+    for command in (run, node, analyze, bench, tune, params, envelope, vcan, dbc):
         command.register(sub)
     return ap
 

@@ -15,8 +15,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-E, S1, S2, W = 0, 1, 2, 3
-GROUND = 4
+# Bodies: clutch side of the engine (dual-mass flywheel secondary, clutch housing), input shafts, wheels with
+# the vehicle, gearbox output (final drive, differential, inner ends of the half-shafts), engine crank with the
+# flywheel primary. The springs between P and E (dual-mass flywheel) and between OUT and W (half-shafts) are
+# torques from outside (plant/model.py), not links.
+E, S1, S2, W, OUT, P = 0, 1, 2, 3, 4, 5
+N_BODIES = 6
+GROUND = N_BODIES
 
 
 @dataclass
@@ -46,7 +51,8 @@ class Driveline:
 
     def __init__(self, inertias: list[float]) -> None:
         self.J = list(inertias)
-        self.w = [0.0, 0.0, 0.0, 0.0]
+        self.w = [0.0] * len(self.J)
+        self.n = len(self.J)
         self._cache: dict = {}
 
     def _clusters(self, links: list[Link], skip: Link | None = None) -> tuple[list[int], list[float]]:
@@ -61,8 +67,9 @@ class Driveline:
         return hit
 
     def _union(self, links: list[Link]) -> tuple[list[int], list[float]]:
-        parent = list(range(5))
-        factor = [1.0] * 5  # w_body = factor * w_parent
+        n = self.n + 1  # the bodies and the ground
+        parent = list(range(n))
+        factor = [1.0] * n  # w_body = factor * w_parent
 
         def find(i: int) -> tuple[int, float]:
             k = 1.0
@@ -84,7 +91,7 @@ class Driveline:
             else:
                 parent[ra], factor[ra] = rb, ln.ratio * kb / ka
         roots, ks = [], []
-        for i in range(5):
+        for i in range(n):
             r, k = find(i)
             roots.append(r)
             ks.append(k)
@@ -102,18 +109,18 @@ class Driveline:
                     t[ln.b] += ln.torque * ln.ratio
         j_c: dict[int, float] = {}
         t_c: dict[int, float] = {}
-        for i in range(4):
+        for i in range(self.n):
             r, k = roots[i], ks[i]
             j_c[r] = j_c.get(r, 0.0) + self.J[i] * k * k
             t_c[r] = t_c.get(r, 0.0) + t[i] * k
         acc = []
-        for i in range(4):
+        for i in range(self.n):
             r = roots[i]
             acc.append(0.0 if r == GROUND or j_c[r] == 0.0 else ks[i] * t_c[r] / j_c[r])
         return acc, t
 
     def step(self, h: float, tau: list[float], links: list[Link]) -> None:
-        """Advance speeds by h with external torques tau (E, S1, S2, W) and the given links."""
+        """Advance speeds by h with external torques tau (one per body) and the given links."""
         for ln in links:
             if not ln.locked:
                 ln.torque = ln.capacity * math.copysign(1.0, ln.slip(self.w)) if ln.slip(self.w) != 0.0 else 0.0
@@ -138,7 +145,7 @@ class Driveline:
             if ln.rigid:
                 ln.torque = self._carried(ln, links, acc, t)
         w_old = list(self.w)
-        self.w = [self.w[i] + h * acc[i] for i in range(4)]
+        self.w = [self.w[i] + h * acc[i] for i in range(self.n)]
         # stick where a slipping link's slip changed sign during the step
         for ln in links:
             if ln.locked or ln.capacity <= 0.0:
@@ -165,7 +172,7 @@ class Driveline:
             return 0.0
         ka = ks[ln.a]
         total = 0.0
-        for i in range(4):
+        for i in range(self.n):
             if roots[i] == side:
                 total += (t[i] - self.J[i] * acc[i]) * ks[i]
         return total / ka if ka != 0.0 else 0.0
@@ -184,7 +191,7 @@ class Driveline:
         """Merge speeds of newly rigid clusters, conserving angular momentum."""
         roots, ks = self._clusters(links)
         groups: dict[int, list[int]] = {}
-        for i in range(4):
+        for i in range(self.n):
             groups.setdefault(roots[i], []).append(i)
         for r, members in groups.items():
             if r == GROUND:

@@ -14,7 +14,7 @@ import numpy as np
 from dbc.values import Gear
 
 from .clutch import HydromechanicalClutch, IdealClutch
-from .driveline import GROUND, S1, S2, Driveline, E, Link, W
+from .driveline import GROUND, OUT, S1, S2, Driveline, E, Link, P, W
 from .driver import Driver
 from .engine import RPM_PER_RAD_S, Engine
 from .friction import LiningFriction
@@ -35,7 +35,7 @@ GEAR_CODE: dict[str | None, int] = {
 _RAIL_SIGNALS = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")
 _INPUTS = ("S_CCV1", "S_CCV2", "S_GA1", "S_GA2", "S_GA3", "S_GA4")
 #: Every signal the plant reads (checked at start-up against what the DBC says MECH/ECM/ESC/HIL receive)
-INPUTS = (*_INPUTS, "DitherAmp", "DitherFreq", "TrqIntervReq", "TrqLimitReq")
+INPUTS = (*_INPUTS, "DitherAmp", "DitherFreq", "TrqIntervReq", "TrqLimitReq", "HoldReq")
 
 
 def _finite(x: float, fallback: float = 0.0) -> float:
@@ -69,17 +69,26 @@ class Plant:
         self.sync_slip = float(gb["sync_slip_rad_s"])
         self.engine = Engine(prm["engine"])
         self.vehicle = Vehicle(prm["vehicle"])
-        self.driveline = Driveline(
-            [prm["engine"]["inertia_kg_m2"], gb["shaft_inertia_kg_m2"], gb["shaft_inertia_kg_m2"], self.vehicle.inertia]
-        )
+        co = prm["compliance"]
+        j_primary = float(co["dmf_primary_inertia_kg_m2"])
+        j_engine = float(prm["engine"]["inertia_kg_m2"])  # crank, both flywheel masses and the clutch housing
+        j_shaft = float(gb["shaft_inertia_kg_m2"])
+        inertias = [j_engine - j_primary, j_shaft, j_shaft, self.vehicle.inertia, float(co["output_inertia_kg_m2"])]
+        self.driveline = Driveline([*inertias, j_primary])
+        self.k_dmf, self.c_dmf = float(co["dmf_stiffness_nm_per_rad"]), float(co["dmf_damping_nm_s_per_rad"])
+        self.k_hs, self.c_hs = float(co["halfshaft_stiffness_nm_per_rad"]), float(co["halfshaft_damping_nm_s_per_rad"])
+        self.twist_dmf = 0.0  # rad, primary ahead of secondary
+        self.twist_hs = 0.0  # rad, output ahead of wheels
+        self.t_dmf = 0.0
+        self.t_halfshaft = 0.0
         cl = prm["clutch"]
         self.friction = LiningFriction(prm["friction"])
         ratio = self.friction.static_ratio
         self.k_links = [Link(E, S1, static_factor=ratio), Link(E, S2, static_factor=ratio)]
         self.thermal = ClutchThermal(prm["clutch_thermal"], float(prm["environment"]["ambient_degc"]))
         self.touch_point = float(cl["touch_point_m"])
-        self.sync_links = [Link(S1, W), Link(S2, W)]
-        self.gear_links = [Link(S1, W, rigid=True), Link(S2, W, rigid=True)]
+        self.sync_links = [Link(S1, OUT), Link(S2, OUT)]
+        self.gear_links = [Link(S1, OUT, rigid=True), Link(S2, OUT, rigid=True)]
         self.ground = Link(W, GROUND)
         self.scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
         self.driver = Driver(self.scenario) if self.scenario is not None else None
@@ -87,6 +96,7 @@ class Plant:
         self.clamped = 0
         self.nonfinite = 0
         self.ignition = False
+        self.hold = False
         self.pedal = 0.0
         self.brake = 0.0
         self.dither_phase = 0.0
@@ -159,6 +169,7 @@ class Plant:
         freq = min(max(_finite(inputs.get("DitherFreq", 0.0)), 0.0), 500.0)
         iv_active = inputs.get("TrqIntervReq", 0.0) >= 0.5
         iv_limit = _finite(inputs.get("TrqLimitReq", 1000.0), 1000.0)
+        self.hold = inputs.get("HoldReq", 0.0) >= 0.5
         if self.driver is not None:
             v_kmh = self.driveline.w[W] * self.vehicle.r * 3.6
             self.ignition, self.pedal, self.brake = self.driver.pedals(t, h, v_kmh)
@@ -241,9 +252,16 @@ class Plant:
         dl = self.driveline
         w = dl.w
         grade = self.scenario.grade_pct(t) if self.scenario else 0.0
-        self.ground.capacity = self.vehicle.friction_capacity(self.brake, grade)
-        t_eng = self.engine.step(h, w[E], self.ignition, self.pedal, iv_active, iv_limit)
+        brake = self.brake
+        if self.hold and abs(w[W] * self.vehicle.r * 3.6) < self.vehicle.hold_max_kmh:
+            brake = max(brake, self.vehicle.hold_brake)  # the ESC holds the car at standstill (HoldReq)
+        self.ground.capacity = self.vehicle.friction_capacity(brake, grade)
+        t_eng = self.engine.step(h, w[P], self.ignition, self.pedal, iv_active, iv_limit)
         t_wheel = -self.vehicle.drag_torque(w[W]) - self.vehicle.grade_torque(grade)
+        # dual-mass flywheel and half-shafts: spring-dampers, explicit (symplectic: the twist below uses the new
+        # speeds); both modes resolve with >= 30 steps per period at 1 ms
+        self.t_dmf = self.k_dmf * self.twist_dmf + self.c_dmf * (w[P] - w[E])
+        self.t_halfshaft = self.k_hs * self.twist_hs + self.c_hs * (w[OUT] - w[W])
         if self.eff < 1.0 and w[W] != 0.0:
             # lossy gear pair: mesh loss (1 - eta) of the torque each engaged gear carried in the last step,
             # as a drag at the wheels (keeps the rigid constraints exact)
@@ -251,10 +269,13 @@ class Plant:
             t_wheel -= math.copysign((1.0 - self.eff) * carried, w[W])
         links = [*self.k_links, *self.sync_links, *self.gear_links, self.ground]
         w_old_wheel = w[W]
-        dl.step(h, [t_eng, 0.0, 0.0, t_wheel], links)
+        tau = [self.t_dmf, 0.0, 0.0, t_wheel + self.t_halfshaft, -self.t_halfshaft, t_eng - self.t_dmf]
+        dl.step(h, tau, links)
         w = dl.w
+        self.twist_dmf += h * (w[P] - w[E])
+        self.twist_hs += h * (w[OUT] - w[W])
         self.a_vehicle = (w[W] - w_old_wheel) / h * self.vehicle.r
-        self.t_output = sum(gl.torque * gl.ratio for gl in self.gear_links if gl.rigid)
+        self.t_output = self.t_halfshaft  # what a torque sensor on the half-shafts reads
         power = [0.0, 0.0]
         for i, k in enumerate((S1, S2)):
             if not self.k_links[i].stuck:
@@ -291,7 +312,7 @@ class Plant:
             "n_Output": w[W] * RPM_PER_RAD_S,
             "EngineRunning": float(eng.running),
             "TrqIntervActive": float(eng.intervention_active),
-            "n_Engine": sensor(w[E] * RPM_PER_RAD_S, noise_n, q_n),
+            "n_Engine": sensor(w[P] * RPM_PER_RAD_S, noise_n, q_n),  # the crank sensor, on the primary
             "T_Engine": eng.t_net,
             "T_EngineDemand": eng.t_demand,
             "Ignition": float(self.ignition),

@@ -15,6 +15,8 @@ class Vehicle:
         self.j_wheels = float(prm["wheel_inertia_kg_m2"])
         self.t_brake_max = float(prm["max_brake_torque_nm"])
         self.g = float(prm["gravity_m_s2"])
+        self.hold_brake = float(prm["hold_brake"])
+        self.hold_max_kmh = float(prm["hold_max_speed_kmh"])
 
     @property
     def inertia(self) -> float:

@@ -65,18 +65,32 @@ class ClutchController:
     def __init__(self, prm: dict) -> None:
         ch = prm["clutch_characteristic"]
         self.char = ClutchCharacteristic(ch["position_m"], ch["capacity_nm"])
-        self.s_touch = float(ch["touch_point_m"])
+        self.s_touch_cal = float(ch["touch_point_m"])
+        self.s_touch = self.s_touch_cal  # with the learnt offset (set_learnt)
+        self.touch_offset = 0.0
+        self.friction_factor = 1.0
         self.p_touch = float(ch["touch_pressure_bar"])
         il, ol = prm["inner_loop"], prm["outer_loop"]
         self.inner = PI(il["kp_per_bar"], il["ki_per_bar_s"], -1.0, 1.0)
         self.kp_active, self.kp_fill = float(il["kp_per_bar"]), float(il["fill_kp_per_bar"])
         self.outer = PI(ol["kp_bar_per_m"], ol["kp_bar_per_m"] / ol["ti_s"], 0.0, float(ol["max_pressure_bar"]))
         pf, em = prm["prefill"], prm["emptying"]
-        self.p_fill = float(pf["fill_pressure_bar"])
-        self.fill_margin = float(pf["approach_margin_m"])
+        self.p_fill_cal = float(pf["fill_pressure_bar"])
+        self.p_fill = self.p_fill_cal
+        self.fill_temps = [float(x) for x in pf["oil_temperature_degc"]]
+        self.fill_pressure_factors = [float(x) for x in pf["fill_pressure_factor"]]
+        self.fill_timeout_factors = [float(x) for x in pf["timeout_factor"]]
         self.fast_margin = float(pf["fast_fill_margin_m"])
         self.p_hold = self.p_touch + float(pf["hold_pressure_margin_bar"])
-        self.fill_timeout = float(pf["timeout_s"])
+        self.fill_timeout_cal = float(pf["timeout_s"])
+        self.fill_timeout = self.fill_timeout_cal
+        self.rest_speed = float(pf["rest_speed_m_per_s"])
+        self.rest_time = float(pf["rest_time_s"])
+        self.rest_pressure_tol = float(pf["rest_pressure_tolerance_bar"])
+        self._s_prev: float | None = None
+        self._v = 0.0  # plate speed, filtered (m/s)
+        self._resting = 0.0
+        self.fill_rest: float | None = None  # where the last fill came to rest at the hold pressure: kiss point
         self.p_empty = float(em["done_pressure_bar"])
         self.empty_timeout = float(em["timeout_s"])
         self.phase = Phase.OPEN
@@ -89,10 +103,32 @@ class ClutchController:
     def _enter(self, phase: Phase, t: float) -> None:
         self.phase, self.t_phase = phase, t
 
+    # what the TCU has learnt and measured (tcu_stub/adaptation.py)
+    def set_learnt(self, touch_offset_m: float, friction_factor: float) -> None:
+        self.touch_offset, self.friction_factor = touch_offset_m, friction_factor
+        self.s_touch = self.s_touch_cal + touch_offset_m
+
+    def set_oil_temperature(self, oil_degc: float) -> None:
+        """Cold oil fills slower (laminar orifices, stiffer spools): a higher fill pressure, a longer timeout."""
+        self.p_fill = self.p_fill_cal * _interp(oil_degc, self.fill_temps, self.fill_pressure_factors)
+        self.fill_timeout = self.fill_timeout_cal * _interp(oil_degc, self.fill_temps, self.fill_timeout_factors)
+
+    def characteristic_at(self, s_m: float) -> float:
+        """The calibrated characteristic at s, shifted by the learnt touch point (no friction factor)."""
+        return self.char.capacity(s_m - self.touch_offset)
+
+    def capacity_at(self, s_m: float) -> float:
+        """Capacity at plate position s as the TCU now believes it (characteristic, learnt offset and friction)."""
+        return self.friction_factor * self.char.capacity(s_m - self.touch_offset)
+
+    def position_for(self, capacity_nm: float) -> float:
+        return self.char.position(capacity_nm / self.friction_factor) + self.touch_offset
+
     # requests from the shift logic
     def request_prefill(self, t: float) -> None:
         if self.phase in (Phase.OPEN, Phase.EMPTYING):
             self.inner.reset()
+            self._resting = 0.0
             self._enter(Phase.PREFILL, t)
 
     def request_open(self, t: float) -> None:
@@ -113,14 +149,23 @@ class ClutchController:
     def update(self, t: float, h: float, target_nm: float, p_bar: float, s_m: float) -> float:
         """One control step; returns S_CCV in -1..1."""
         self.target_nm = max(0.0, target_nm)
+        if self._s_prev is not None:
+            self._v += ((s_m - self._s_prev) / h - self._v) * h / (0.004 + h)  # the frame comes every 2 ms
+        self._s_prev = s_m
         if self.phase is Phase.PREFILL:
-            # fast fill, then a fill-hold just above the touch pressure for a slow final approach
-            self.p_set = self.p_fill if s_m < self.s_touch - self.fast_margin else self.p_hold
-            if s_m >= self.s_touch - self.fill_margin or t - self.t_phase > self.fill_timeout:
+            # fast fill, then a fill-hold just above the touch pressure: the plate comes to rest on the lining's
+            # cushion (the disc spring alone cannot hold it against the hold pressure), at the kiss point
+            holding = s_m >= self.s_touch - self.fast_margin
+            self.p_set = self.p_hold if holding else self.p_fill
+            at_rest = holding and abs(self._v) < self.rest_speed and p_bar >= self.p_hold - self.rest_pressure_tol
+            self._resting = self._resting + h if at_rest else 0.0
+            if self._resting >= self.rest_time or t - self.t_phase > self.fill_timeout:
+                if self._resting >= self.rest_time:
+                    self.fill_rest = s_m
                 self.outer.reset(max(p_bar, self.p_touch))  # bumpless: start at the last pre-fill pressure
                 self._enter(Phase.ACTIVE, t)
         if self.phase is Phase.ACTIVE:
-            self.s_set = self.char.position(self.target_nm)
+            self.s_set = self.position_for(self.target_nm)
             self.p_set = self.outer.update(self.s_set - s_m, h)
         elif self.phase is Phase.EMPTYING:
             self.p_set = 0.0

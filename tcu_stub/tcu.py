@@ -15,6 +15,7 @@ from pathlib import Path
 from dbc.values import Gear, ShiftPhase
 from dbc.values import TcuFault as Fault
 
+from .adaptation import ClutchTemperature, FrictionLearner, KissPointLearner, load_learnt, save_learnt
 from .clutch_control import ClutchController, Phase
 from .shift_strategy import GEARS, ShiftMap
 
@@ -33,6 +34,7 @@ INPUTS = (
     "EngineRunning",
     "T_Engine",
     "T_EngineDemand",
+    "T_Oil",
     "n_Engine",
     "n_Output",
     "n_Shaft1",
@@ -89,11 +91,26 @@ class Reading:
 
 
 class Tcu:
-    def __init__(self, params: dict | None = None, h: float = 0.001) -> None:
+    def __init__(self, params: dict | None = None, h: float = 0.001, adapt_path: Path | None = None) -> None:
         prm = params or load_tcu_params()
         self.prm = prm
         self.h = h
         self.clutches = (ClutchController(prm), ClutchController(prm))
+        self.adapt_path = adapt_path
+        self.learnt = load_learnt(adapt_path)
+        for c, learnt in zip(self.clutches, self.learnt):
+            c.set_learnt(learnt.touch_offset_m, learnt.friction_factor)
+        ad = prm["adaptation"]
+        self.adapt_on = bool(ad["enabled"])
+        self.kiss = KissPointLearner(ad)
+        self.friction = FrictionLearner(ad, float(prm["engine"]["inertia_kg_m2"]))
+        prot = prm["thermal_protection"]
+        self.temps = (ClutchTemperature(prot), ClutchTemperature(prot))
+        self.protect_on = bool(prot["enabled"])
+        self.hot_degc, self.overheat_degc = float(prot["hot_degc"]), float(prot["overheat_degc"])
+        self.cool_degc = float(prot["cooled_degc"])
+        self.thermal = Fault.NONE
+        self.hold = False  # HoldReq: the ESC holds the car (an overheated launch clutch stays open)
         self.map = ShiftMap(prm)
         self.shift_cal = prm["shift"]
         self.launch_cal = prm["launch"]
@@ -204,12 +221,21 @@ class Tcu:
             self.fault = Fault.NONE  # plant is back: restart from its actual state
             self._restart(t, inp)
         r = Reading.of(inp)
+        self._observe(inp, r)
+        self.hold = False
         targets = [0.0, 0.0]
         self.intervention = (False, NO_TORQUE_LIMIT_NM)
         if not r.engine_running:
             self._open_both(t, force=False)
         elif self.phase in (ShiftPhase.NONE, ShiftPhase.LAUNCH):
             targets = self._drive(t, inp, r)
+        elif r.n_engine_rpm < self.launch_cal["relaunch_below_rpm"]:
+            # the engine is being pulled down mid-shift (the car stops on the brake): abort the shift, both
+            # clutches open, and drive off again as a launch rather than stall the engine
+            self._open_both(t, force=False)
+            self.gear = self.target = "1"
+            self.preselect = ["1", "2"]
+            self.stopped = True
         else:
             targets = self._shift(t, inp, r)
 
@@ -218,6 +244,47 @@ class Tcu:
             cmds.append(c.update(t, self.h, targets[i], inp.get(f"p_Cyl{i + 1}", 0.0), inp.get(f"s_C{i + 1}", 0.0)))
         self.targets = targets
         return self._outputs(inp, cmds, self._rail_commands(inp))
+
+    # -- what the TCU learns and estimates from the bus (tcu_stub/adaptation.py) --------------
+    def _observe(self, inp: Mapping[str, float], r: Reading) -> None:
+        h = self.h
+        oil = inp.get("T_Oil", 80.0)
+        alpha = self.friction.engine_acceleration(h, r.n_engine_rpm)
+        for i, c in enumerate(self.clutches):
+            c.set_oil_temperature(oil)
+            s = inp.get(f"s_C{i + 1}", 0.0)
+            slip = (r.n_engine_rpm - r.n_shaft_rpm[i]) * RAD_S_PER_RPM
+            engaging = c.phase in (Phase.PREFILL, Phase.ACTIVE)
+            power = c.capacity_at(s) * abs(slip) if engaging else 0.0
+            self.temps[i].step(h, power, oil)
+            if not self.adapt_on or not engaging:
+                continue
+            learnt = self.learnt[i]
+            if c.fill_rest is not None:
+                self.kiss.update(c.fill_rest, c.s_touch_cal, learnt)
+                c.fill_rest = None
+            # friction only once the kiss point has been seen (a wrong touch point would be taken for friction)
+            if c.phase is Phase.ACTIVE and self.clutches[1 - i].phase is Phase.OPEN and learnt.kiss_updates >= 2:
+                self.friction.sample(h, r.t_engine_nm, alpha, slip, c.characteristic_at(s), learnt)
+            c.set_learnt(learnt.touch_offset_m, learnt.friction_factor)
+        self._protect()
+
+    def _protect(self) -> None:
+        """Clutch thermal protection from the TCU's own temperature estimate, with hysteresis."""
+        if not self.protect_on:
+            return
+        hottest = max(self.temps[0].temp, self.temps[1].temp)
+        if hottest >= self.overheat_degc:
+            self.thermal = Fault.CLUTCH_OVERHEAT
+        elif hottest >= self.hot_degc and self.thermal is Fault.NONE:
+            self.thermal = Fault.CLUTCH_HOT
+        elif hottest < self.cool_degc:
+            self.thermal = Fault.NONE
+
+    def save_adaptation(self) -> None:
+        """Store what was learnt (called once at the end of a run)."""
+        if self.adapt_path is not None:
+            save_learnt(self.adapt_path, self.learnt)
 
     def _restart(self, t: float, inp: Mapping[str, float]) -> None:
         """After a fault, both clutches open: at standstill or crawling launch again in 1st; rolling, re-engage
@@ -303,7 +370,15 @@ class Tcu:
         c = self.clutches[0]
         if c.phase in (Phase.OPEN, Phase.EMPTYING):
             c.request_prefill(t)
+        if self.thermal is Fault.CLUTCH_OVERHEAT:
+            # protection: the clutch opens and stays open until the estimate has cooled, as production DCTs do
+            # with an overheated clutch; the ESC holds the car meanwhile (HoldReq), so it does not roll back
+            c.request_open(t)
+            self.hold = True
+            return targets
         n_target = cal["target_rpm_base"] + cal["target_rpm_slope"] * r.pedal
+        if self.thermal is Fault.CLUTCH_HOT:  # warning: pull away at the base engine speed (less slip power)
+            n_target = cal["target_rpm_base"]
         if r.pedal < self.driver_cal["pedal_on"]:
             targets[0] = cal["creep_torque_nm"]
         else:
@@ -383,7 +458,7 @@ class Tcu:
             targets[b] = alpha * t_ref * cal["handover_lead"]
             targets[a] = (1.0 - alpha) * t_hold
             # hand over when the on-coming clutch carries the torque (capacity from its position), not by time
-            carried = on.char.capacity(inp.get(f"s_C{b + 1}", 0.0))
+            carried = on.capacity_at(inp.get(f"s_C{b + 1}", 0.0))
             late = t - self.t_phase > cal["torque_phase_s"] + cal["handover_wait_s"]
             if alpha >= 1.0 and (carried >= cal["handover_fraction"] * t_ref or late):
                 self.clutches[a].request_open(t)
@@ -442,6 +517,7 @@ class Tcu:
             "S_CCV2": cmds[1],
             **rails,
             "TrqIntervReq": float(iv),
+            "HoldReq": float(self.hold),
             "TrqLimitReq": min(max(limit, 0.0), NO_TORQUE_LIMIT_NM),
             "DitherAmp": self.dither["amplitude"] if self.fault is Fault.NONE else 0.0,
             "DitherFreq": self.dither["frequency_hz"],
@@ -450,7 +526,7 @@ class Tcu:
             "PhaseK1": int(k1.phase),
             "PhaseK2": int(k2.phase),
             "ShiftPhase": int(self.phase),
-            "TcuFault": int(self.fault),
+            "TcuFault": int(self.fault) if self.fault is not Fault.NONE else int(self.thermal),
             "T_C1_Target": min(k1.target_nm, 1000.0),
             "T_C2_Target": min(k2.target_nm, 1000.0),
             "ShiftCount": self.shift_count,

@@ -121,7 +121,10 @@ def test_lockstep_bus_changes_only_the_interleaving_not_what_each_node_sends(tmp
         return out
 
     arb, sync = per_id(tmp_path / "arb"), per_id(tmp_path / "sync")
-    assert arb == sync and len(arb) == 15
+    from hil.can.contract import Contract
+
+    cyclic = [m for m in Contract.load().messages.values() if not m.event]  # every cyclic frame, both nodes
+    assert arb == sync and len(arb) == len(cyclic)
 
 
 def test_master_loses_a_silent_participant_runs_free_and_takes_a_new_one(contract):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from plant.friction import LiningFriction
@@ -93,3 +94,50 @@ def test_a_launch_heats_clutch_1_and_the_plant_publishes_it(tmp_path):
     assert th["T_Plate1"].max() > start + 5.0  # the launch slips K1
     assert abs(th["T_Plate2"].max() - start) < th["T_Plate1"].max() - start
     assert th["s_Touch1"].min() < PRM["clutch"]["touch_point_m"]  # hot: earlier
+
+
+def test_walther_passes_through_the_data_sheet_points_and_thickens_when_cold():
+    from plant.oil import viscosity, walther_constants
+
+    nu40, nu100 = PRM["oil"]["viscosity_40c_mm2_s"], PRM["oil"]["viscosity_100c_mm2_s"]
+    a, b = walther_constants(nu40, nu100)
+    assert viscosity(40.0, a, b) == pytest.approx(nu40, rel=1e-9)
+    assert viscosity(100.0, a, b) == pytest.approx(nu100, rel=1e-9)
+    temps = [-30.0, -10.0, 20.0, 80.0, 120.0]
+    nus = [viscosity(t, a, b) for t in temps]
+    assert all(x > y for x, y in zip(nus, nus[1:]))  # monotone
+    assert nus[0] > 20 * nus[3]  # an order of magnitude and more from warm to -30 degC
+
+
+def test_the_oil_warms_towards_its_steady_state_and_sets_the_hydraulics():
+    from plant.model import Plant
+    from plant.oil import Oil
+
+    oil = Oil({**PRM["oil"], "temperature_degc": 20.0}, ambient_c=20.0)
+    g, eta = PRM["oil"]["to_ambient_w_per_k"], PRM["oil"]["pump_efficiency"]
+    for _ in range(20_000):
+        oil.step(1.0, 50.0)  # 50 W of hydraulic power for long enough
+    assert oil.temp - 20.0 == pytest.approx(50.0 / eta / g, rel=1e-4)
+    cold = Plant(load_params("detailed", ("oil.temperature_degc=-10.0",)), "idle")
+    warm = Plant("detailed", "idle")
+    r = cold.oil.viscosity_ratio()
+    assert r > 5 and warm.oil.viscosity_ratio() == pytest.approx(1.0)
+    assert math.sqrt(cold.orifice.p_cr2) == pytest.approx(math.sqrt(warm.orifice.p_cr2) * r * r)  # p_cr ~ nu^2
+    assert cold.clutches[0].c_leak == pytest.approx(warm.clutches[0].c_leak / r)  # laminar leakage ~ 1/nu
+    assert cold.reducers[0].tau > warm.reducers[0].tau and cold.clutches[0].beta > warm.clutches[0].beta
+
+
+@pytest.mark.slow
+def test_cold_oil_fills_slower_than_hot(tmp_path):
+    """Pre-fill times at -20, 80 and 110 degC: cold visibly slower, all within what fill sources give (parameters.md:
+    120-260 ms for a warm wet unit; a cold fill may take longer, and the TCU's timeout factor allows 2.5x)."""
+    from hil.runtime.session import run_in_virtual_time
+
+    prefill = {}
+    for temp in (-20.0, 80.0, 110.0):
+        amb = min(temp, 40.0)
+        sets = (f"oil.temperature_degc={temp}", f"environment.ambient_degc={amb}", f"clutch_thermal.start_degc={temp}")
+        rep = run_in_virtual_time("upshift", tmp_path / str(temp), plots=False, duration=10.0, sets=sets)
+        prefill[temp] = np.mean([s["prefill_s"] for s in rep["shifts"] if s["completed"]])
+    assert prefill[-20.0] > 1.4 * prefill[80.0] and prefill[110.0] <= prefill[80.0] * 1.05
+    assert 0.08 < prefill[110.0] and prefill[-20.0] < 0.3

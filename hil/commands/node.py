@@ -76,6 +76,7 @@ def register(sub) -> None:
 
     t = sub.add_parser("tcu", help="run the TCU stub on a bus in real time")
     t.add_argument("--sync-id", type=int, default=1, help="--sync: this participant's number on the bus")
+    t.add_argument("--adapt", default=None, metavar="FILE", help="read and store what the stub learns (JSON)")
     _realtime_arguments(t)
     t.set_defaults(func=lambda a: main(a, "tcu"))
 
@@ -113,4 +114,6 @@ def main(args: argparse.Namespace, role: str) -> int:
     )
     if role == "plant":
         cfg.scenario, cfg.params, cfg.sets = args.scenario, args.params, tuple(args.set)
+    elif args.adapt:
+        cfg.adapt_path = Path(args.adapt)
     return run_node_process(cfg)

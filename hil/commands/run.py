@@ -21,6 +21,12 @@ def register(sub) -> None:
     r.add_argument("--out", default="out", help="output directory (default ./out)")
     r.add_argument("--params", default="detailed", help="plant parameter file: detailed, ideal or a path")
     add_set_argument(r)
+    r.add_argument(
+        "--tcu-adapt",
+        default=None,
+        metavar="FILE",
+        help="the TCU stub reads what it learnt (kiss point, friction) from FILE and stores it there at the end",
+    )
     r.add_argument("--speed", type=float, default=1.0, help="real bus only: simulated seconds per wall second")
     r.add_argument(
         "--rt-args",
@@ -63,6 +69,7 @@ def main(args: argparse.Namespace) -> int:
             duration=args.duration,
             sync=args.sync,
             sets=tuple(args.set),
+            tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
         )
     else:
         mode = "synchronised time" if args.sync else f"speed {args.speed}"
@@ -80,6 +87,7 @@ def main(args: argparse.Namespace) -> int:
             rt_args=shlex.split(args.rt_args),
             sync=args.sync,
             sets=tuple(args.set),
+            tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
         )
     _summary(rep, out)
     if rep.get("interrupted"):

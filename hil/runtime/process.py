@@ -12,7 +12,7 @@ from hil.runtime.node import Node
 from hil.runtime.runners import RealtimeOptions, Terminated, apply_realtime_options, install_sigterm, run_realtime
 from hil.runtime.stats import ProcessStats
 from hil.runtime.sync import SyncMaster, SyncOptions, SyncParticipant
-from hil.runtime.wiring import build_plant, plant_node, tcu_node
+from hil.runtime.wiring import build_plant, plant_node, save_adaptation, tcu_node
 
 
 @dataclass
@@ -31,6 +31,8 @@ class ProcessConfig:
     scenario: str = "idle"
     params: str = "detailed"
     sets: tuple[str, ...] = ()
+    # the TCU's
+    adapt_path: Path | None = None
 
 
 def _log(role: str, text: str) -> None:
@@ -46,7 +48,7 @@ def _make_node(cfg: ProcessConfig, contract: Contract, bus) -> tuple[Node, objec
         node = plant_node(contract, bus, plant, cfg.dt_us, sc.scenario_id)
         end = RunEnd(sc, cfg.dt_us)
         return node, (lambda k: end.done(k, node.outputs))
-    return tcu_node(contract, bus, cfg.dt_us), None
+    return tcu_node(contract, bus, cfg.dt_us, adapt_path=cfg.adapt_path), None
 
 
 def _run(cfg: ProcessConfig, node: Node, bus, stop) -> None:
@@ -82,6 +84,7 @@ def run_node_process(cfg: ProcessConfig) -> int:
             drops = kernel_rx_drops(bus)
             if drops:
                 _log(cfg.role, f"the kernel dropped {drops} received frames (receive buffer full)")
+            save_adaptation(node)
             if cfg.stats_json:
                 ProcessStats.of(cfg.role, node, cfg.dt_us, drops).write(cfg.stats_json)
     return 0

@@ -17,7 +17,7 @@ from hil.can.contract import Contract
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime.runners import Terminated, run_virtual
 from hil.runtime.stats import E2E_KINDS, ProcessStats
-from hil.runtime.wiring import build_plant, plant_node, tcu_node
+from hil.runtime.wiring import build_plant, plant_node, save_adaptation, tcu_node
 from hil.traces.reader import decode_trace, read_candump
 from hil.traces.writer import CandumpWriter
 from plant.params import load_params
@@ -111,6 +111,7 @@ def run_in_virtual_time(
     sync: bool = False,
     tcu_factory: Callable[[], object] | None = None,
     sets: tuple[str, ...] = (),
+    tcu_adapt: Path | None = None,
 ) -> dict:
     """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
     two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus."""
@@ -128,7 +129,7 @@ def run_in_virtual_time(
     interrupted = None
     with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
         pn = plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id)
-        tn = tcu_node(contract, tcu_bus, dt_us, tcu)
+        tn = tcu_node(contract, tcu_bus, dt_us, tcu, tcu_adapt)
         end = RunEnd(sc, dt_us)
         n_max = int(round(sc.duration_s * 1e6 / dt_us))
         tty = progress and sys.stderr.isatty()
@@ -149,6 +150,7 @@ def run_in_virtual_time(
         finally:
             hub.advance(hub.now_ns + 1_000_000_000)  # the frames still on the wire reach the trace
             writer.close()
+            save_adaptation(tn)
             if tty:
                 sys.stderr.write("\n")
         wall = time.perf_counter() - wall0
@@ -251,6 +253,7 @@ def run_on_bus(
     rt_args: list[str] | None = None,
     sync: bool = False,
     sets: tuple[str, ...] = (),
+    tcu_adapt: Path | None = None,
 ) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
     contract = Contract.load(dbc)
@@ -269,7 +272,8 @@ def run_on_bus(
     interrupted = None
     wall0 = time.perf_counter()
     try:
-        procs.append(_spawn(["tcu", *common, "--stats-json", str(out_dir / "tcu_stats.json")]))
+        adapt = ["--adapt", str(tcu_adapt)] if tcu_adapt else []
+        procs.append(_spawn(["tcu", *common, *adapt, "--stats-json", str(out_dir / "tcu_stats.json")]))
         procs.append(_spawn(["plant", *common, *plant_args, "--stats-json", str(out_dir / "plant_stats.json")]))
         while procs[1].poll() is None and procs[0].poll() is None:
             time.sleep(0.1)

@@ -7,6 +7,8 @@ nor the plant (seconds of start-up in the emulated VM).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import can
 
 from hil.can.contract import PLANT_ECUS, TCU_ECUS, Contract
@@ -18,13 +20,26 @@ def plant_node(contract: Contract, bus: can.BusABC, plant: Model, dt_us: int = 1
     return Node("plant", contract, PLANT_ECUS, plant, bus, dt_us, scenario_id=scenario_id)
 
 
-def tcu_node(contract: Contract, bus: can.BusABC, dt_us: int = 1000, firmware: Model | None = None) -> Node:
-    """The TCU on `bus`: the stub, or other firmware that a test brings."""
+def tcu_node(
+    contract: Contract,
+    bus: can.BusABC,
+    dt_us: int = 1000,
+    firmware: Model | None = None,
+    adapt_path: Path | None = None,
+) -> Node:
+    """The TCU on `bus`: the stub (learning into `adapt_path`, if given), or other firmware that a test brings."""
     if firmware is None:
         from tcu_stub.tcu import Tcu
 
-        firmware = Tcu(h=dt_us / 1e6)
+        firmware = Tcu(h=dt_us / 1e6, adapt_path=adapt_path)
     return Node("tcu", contract, TCU_ECUS, firmware, bus, dt_us)
+
+
+def save_adaptation(node: Node) -> None:
+    """The TCU stub stores what it learnt at the end of a run (other firmware: nothing to do)."""
+    save = getattr(node.model, "save_adaptation", None)
+    if save is not None:
+        save()
 
 
 def build_plant(scenario: str, params: str = "detailed", sets: tuple[str, ...] = ()):

@@ -1,0 +1,121 @@
+"""What the TCU stub learns from the bus (kiss point, friction, clutch temperature) and how it protects the
+clutch, against analytic cases; and the closed loop at shifted plants (the TCU's calibration stays nominal)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tcu_stub.adaptation import ClutchTemperature, FrictionLearner, KissPointLearner, Learnt, load_learnt, save_learnt
+from tcu_stub.clutch_control import ClutchController, Phase
+from tcu_stub.tcu import load_tcu_params
+
+H = 0.001
+PRM = load_tcu_params()
+
+
+def test_the_kiss_point_moves_part_of_the_way_per_fill_and_converges():
+    ad = PRM["adaptation"]
+    learner, learnt = KissPointLearner(ad), Learnt()
+    s_cal, true_offset = 1.4e-3, 0.5e-3
+    rest = s_cal + true_offset + ad["kiss_rest_offset_m"]  # where a fill of the shifted clutch comes to rest
+    learner.update(rest, s_cal, learnt)
+    assert learnt.touch_offset_m == pytest.approx(ad["kiss_gain"] * true_offset)
+    for _ in range(3):
+        learner.update(rest, s_cal, learnt)
+    assert learnt.touch_offset_m == pytest.approx(true_offset, rel=(1 - ad["kiss_gain"]) ** 4 + 1e-9)
+    assert learnt.kiss_updates == 4
+    learner.update(s_cal + 5e-3, s_cal, learnt)  # an absurd sample is clipped to the limit
+    assert learnt.touch_offset_m <= ad["kiss_limit_m"]
+
+
+def test_a_fill_ends_where_the_plate_rests_at_the_hold_pressure_and_reports_it():
+    c = ClutchController(PRM)
+    c.request_prefill(0.0)
+    s, t = 0.0, 0.0
+    rest_at = c.s_touch_cal + 0.3e-3  # a clutch whose kiss point is 0.3 mm later than calibrated
+    while c.phase is Phase.PREFILL and t < 1.0:
+        s = min(s + 0.1 * H, rest_at)  # the plate travels at 0.1 m/s until the lining stops it
+        p = c.p_hold if s >= c.s_touch - c.fast_margin else 1.0
+        c.update(t, H, 0.0, p, s)
+        t += H
+    assert c.phase is Phase.ACTIVE and c.fill_rest == pytest.approx(rest_at)
+    assert t < c.fill_timeout  # it did not wait for the timeout
+
+
+def test_friction_factor_from_the_engine_torque_balance():
+    ad = PRM["adaptation"]
+    fl, learnt = FrictionLearner(ad, j_engine=0.18), Learnt()
+    for _ in range(3000):  # 3 s of steady slip: the clutch carries 20 % more than the characteristic says
+        fl.sample(H, t_engine_nm=120.0, alpha=0.0, slip_rad_s=50.0, char_capacity_nm=100.0, learnt=learnt)
+    assert learnt.friction_factor == pytest.approx(1.2, rel=1e-3)
+    before = learnt.friction_factor
+    fl.sample(H, 300.0, alpha=500.0, slip_rad_s=50.0, char_capacity_nm=100.0, learnt=learnt)  # a flare: skipped
+    fl.sample(H, 300.0, alpha=0.0, slip_rad_s=0.5, char_capacity_nm=100.0, learnt=learnt)  # locked: skipped
+    assert learnt.friction_factor == before
+
+
+def test_the_temperature_estimate_integrates_slip_power():
+    cal = {**PRM["thermal_protection"], "cooling_w_per_k": 1e-9, "start_degc": 80.0}
+    est = ClutchTemperature(cal)
+    for _ in range(1000):
+        est.step(H, 15_000.0, 80.0)  # 15 kJ in one second
+    assert est.temp - 80.0 == pytest.approx(15_000.0 / cal["heat_capacity_j_per_k"], rel=1e-6)
+
+
+def test_learnt_values_round_trip(tmp_path):
+    path = tmp_path / "adapt.json"
+    assert load_learnt(path) == (Learnt(), Learnt())  # nothing learnt yet
+    save_learnt(path, (Learnt(0.0003, 0.9, 3, 100), Learnt(-0.0001, 1.1, 2, 50)))
+    assert load_learnt(path)[0].touch_offset_m == 0.0003 and json.loads(path.read_text())["K2"]["kiss_updates"] == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shift_mm", [-0.3, 0.5])
+def test_a_shifted_touch_point_is_learnt_and_the_second_run_passes(tmp_path, shift_mm):
+    """The plant's touch point is moved; the TCU keeps its nominal calibration and learns from its fills."""
+    from hil.runtime.session import run_in_virtual_time
+
+    adapt = tmp_path / "adapt.json"
+    sets = (f"clutch.touch_point_m={1.4e-3 + shift_mm * 1e-3:.6f}",)
+    run_in_virtual_time("upshift", tmp_path / "a", plots=False, sets=sets, tcu_adapt=adapt)
+    learnt = load_learnt(adapt)
+    for k in learnt:
+        assert k.touch_offset_m == pytest.approx(shift_mm * 1e-3, abs=0.05e-3) and k.kiss_updates >= 3
+    second = run_in_virtual_time("upshift", tmp_path / "b", plots=False, sets=sets, tcu_adapt=adapt)
+    assert second["acceptance"] == {"passed": True, "failures": []}
+
+
+@pytest.mark.slow
+def test_ten_hill_starts_fade_the_clutch_unless_the_protection_acts(tmp_path):
+    """Without protection the lining passes its limit and fades; with it, the TCU (from its own estimate)
+    warns, then opens the clutch with the ESC holding the car, before the lining reaches its limit."""
+    from hil.can.contract import Contract
+    from hil.runtime.session import run_in_virtual_time
+    from hil.traces.reader import decode_trace, read_candump
+    from plant.params import load_params
+    from tcu_stub.tcu import Tcu
+
+    plant = load_params("detailed")
+    limit, fade_start = plant["clutch_thermal"]["lining_limit_degc"], plant["friction"]["fade_start_degc"]
+    runs = {}
+    for on in (False, True):
+        cal = load_tcu_params()
+        cal["thermal_protection"]["enabled"] = on
+        out = tmp_path / ("on" if on else "off")
+        rep = run_in_virtual_time("hillstarts", out, plots=on, tcu_factory=lambda cal=cal: Tcu(cal))
+        runs[on] = (rep, decode_trace(Contract.load(), read_candump(out / "trace.log")))
+    rep_off, dec_off = runs[False]
+    assert rep_off["clutch_thermal"]["K1"]["plate_degc"]["max"] > limit  # ten starts: past the limit ...
+    assert dec_off["HIL_Friction"]["Mu_K1"].min() < 0.9 * 0.29  # ... and into fade
+    rep_on, dec_on = runs[True]
+    th, st = dec_on["HIL_Thermal"], dec_on["TCU_Status"]
+    assert th["T_Plate1"].max() > fade_start - 20.0 and th["T_Plate1"].max() < limit
+    for code in (4, 5):  # CLUTCH_HOT, CLUTCH_OVERHEAT: each acts while the plant is below the limit
+        first = np.flatnonzero(st["TcuFault"] == code)
+        assert len(first), code
+        assert np.interp(st["t"][first[0]], th["t"], th["T_Plate1"]) < limit
+    assert dec_on["ESC_Vehicle"]["v_Vehicle"].min() > -5.0  # held by the ESC, not rolled back
+    assert rep_on["engine_stalls"] == 0 and (tmp_path / "on" / "clutch_thermal.png").stat().st_size > 10_000
