@@ -345,6 +345,8 @@ class Plant:
             "Mu_K2": c2.mu,
             "Wear1": self.thermal.wear[0],
             "Wear2": self.thermal.wear[1],
+            "Slip_K1": (w[E] - w[S1]) * RPM_PER_RAD_S,
+            "Slip_K2": (w[E] - w[S2]) * RPM_PER_RAD_S,
         }
         for name, rail in zip(_RAIL_SIGNALS, self.actuators.rails):
             out[name] = rail.x * 1000.0

@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from hil.can.busload import bus_load, frame_bits
+from hil.can.busload import frame_bits, worst_case_load
 from hil.can.codec import Codec, Reject
 
 CONTROL_FRAMES = ("TCU_ClutchCmd", "MECH_Clutch")
@@ -109,7 +109,7 @@ def test_frame_bits_match_linux_worst_case():
 
 def test_worst_case_bus_load_below_half_at_500k(contract):
     cyclic = [m for m in contract.messages.values() if not m.event]  # sync frames: only on virtual buses (README)
-    load = bus_load(((m.length, 1000.0 / m.cycle_ms, m.is_extended) for m in cyclic), 500_000)
+    load = worst_case_load(((m.length, 1000.0 / m.cycle_ms, m.is_extended) for m in cyclic), 500_000)
     assert load <= 0.50, f"{load:.1%}"
 
 

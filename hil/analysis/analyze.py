@@ -99,13 +99,12 @@ def analyze(
     res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
     res["verdict"] = verdict(contract, dec, res, scenario)
     if plots_dir:
-        from hil.analysis.plots import bus_load as plot_bus_load
+        from hil.analysis.plots import bus_load_figure, standard_plots
         from hil.analysis.plots import signals as plot_signals
-        from hil.analysis.plots import standard_plots
 
         out = Path(plots_dir)
         paths = standard_plots(dec, res["shifts"], out)
-        paths.append(plot_bus_load(res["bus_load"], out / "bus_load.png"))
+        paths.append(bus_load_figure(res["bus_load"], out / "bus_load.png"))
         if signals:
             paths.append(plot_signals(dec, signals, out / "signals.png"))
         res["plots"] = [str(p) for p in paths]

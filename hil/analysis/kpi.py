@@ -81,10 +81,14 @@ class PlantView:
         self.truth = truth
         self.gear = {k: truth[f"GearEngaged{k}"].astype(int) for k in (1, 2)}
         self.cap = {k: truth[f"T_C{k}_Cap"] for k in (1, 2)}
-        n_e = _interp(self.t, eng["t"], eng["n_Engine"]) if eng is not None else np.zeros_like(self.t)
-        self.slip = {
-            k: n_e - (_interp(self.t, spd["t"], spd[f"n_Shaft{k}"]) if spd is not None else 0.0) for k in (1, 2)
-        }
+        slip3 = dec.get("HIL_Truth3")
+        if slip3 is not None and len(slip3["t"]):  # the clutches' own slip (the crank rings on its flywheel)
+            self.slip = {k: _interp(self.t, slip3["t"], slip3[f"Slip_K{k}"]) for k in (1, 2)}
+        else:  # a trace of a plant without it: crank speed against the shafts
+            n_e = _interp(self.t, eng["t"], eng["n_Engine"]) if eng is not None else np.zeros_like(self.t)
+            self.slip = {
+                k: n_e - (_interp(self.t, spd["t"], spd[f"n_Shaft{k}"]) if spd is not None else 0.0) for k in (1, 2)
+            }
 
     def driving_gear(self) -> np.ndarray:
         """Per sample, the gear through which the engine drives (engaged, clutch closed and synchronised), else 0."""
@@ -102,7 +106,11 @@ def driving_gear_now(out, judge: ShiftJudge = JUDGE) -> int:
     best, best_cap = 0, -1.0
     for k in (1, 2):
         gear, cap = int(out.get(f"GearEngaged{k}", 0)), float(out.get(f"T_C{k}_Cap", 0.0))
-        slip = float(out.get("n_Engine", 0.0)) - float(out.get(f"n_Shaft{k}", 0.0))
+        slip = (
+            float(out[f"Slip_K{k}"])
+            if f"Slip_K{k}" in out
+            else float(out.get("n_Engine", 0.0)) - float(out.get(f"n_Shaft{k}", 0.0))
+        )
         if gear and cap > judge.open_nm and abs(slip) <= judge.sync_band_rpm and cap >= best_cap:
             best, best_cap = gear, cap
     return best

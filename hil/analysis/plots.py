@@ -136,7 +136,7 @@ def standard_plots(dec: dict, shifts: list[dict], out_dir: Path) -> list[Path]:
     return paths
 
 
-def bus_load(load: dict, path: Path) -> Path:
+def bus_load_figure(load: dict, path: Path) -> Path:
     series = np.asarray(load.get("series", []))
     fig, ax = plt.subplots(figsize=(10, 3))
     ax.plot(np.arange(len(series)) * load.get("window_s", 0.1), series * 100.0)

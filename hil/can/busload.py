@@ -17,6 +17,6 @@ def frame_bits(dlc: int, extended: bool = False) -> int:
     return stuffed + (stuffed - 1) // 4 + 1 + 2 + 7 + 3
 
 
-def bus_load(frames: Iterable[tuple[int, float, bool]], bitrate: int) -> float:
+def worst_case_load(frames: Iterable[tuple[int, float, bool]], bitrate: int) -> float:
     """Fraction of the bit rate used by (dlc, frames_per_second, extended) triples."""
     return sum(frame_bits(dlc, ext) * rate for dlc, rate, ext in frames) / bitrate
