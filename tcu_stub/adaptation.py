@@ -75,6 +75,7 @@ class FrictionLearner:
         self.tau = float(cal["friction_time_constant_s"])
         # quasi-steady engine only: the filtered acceleration lags by ~20 ms, which in a flare is tens of Nm
         self.max_accel = float(cal["friction_max_engine_accel_rad_s2"])
+        self.other_open_nm = float(cal["friction_other_open_nm"])
         self.lo, self.hi = float(cal["friction_factor_min"]), float(cal["friction_factor_max"])
         self.w_prev: float | None = None
         self.alpha = 0.0  # engine acceleration, filtered (rad/s^2)

@@ -110,6 +110,9 @@ class Tcu:
         self.hot_degc, self.overheat_degc = float(prot["hot_degc"]), float(prot["overheat_degc"])
         self.cool_degc = float(prot["cooled_degc"])
         self.thermal = Fault.NONE
+        self.slip_filtered = [0.0, 0.0]  # crank against each shaft, rpm, low-passed
+        self.sync_time = [0.0, 0.0]  # how long each has been within sync_rpm
+        self.sync_filter_s = float(prm["shift"]["sync_filter_s"])
         self.hold = False  # HoldReq: the ESC holds the car (an overheated launch clutch stays open)
         self.map = ShiftMap(prm)
         self.shift_cal = prm["shift"]
@@ -141,6 +144,7 @@ class Tcu:
         self.stopped = True
         self.off_shaft = 0
         self.slip0: float | None = None
+        self.slip_integral = 0.0  # rpm s over the inertia phase
         self.shift_up = True
 
     # -- helpers ------------------------------------------------------------
@@ -252,6 +256,10 @@ class Tcu:
         alpha = self.friction.engine_acceleration(h, r.n_engine_rpm)
         for i, c in enumerate(self.clutches):
             c.set_oil_temperature(oil)
+            raw = r.n_engine_rpm - r.n_shaft_rpm[i]
+            self.slip_filtered[i] += (raw - self.slip_filtered[i]) * h / (self.sync_filter_s + h)
+            near = abs(self.slip_filtered[i]) < self.shift_cal["sync_rpm"]
+            self.sync_time[i] = self.sync_time[i] + h if near else 0.0
             s = inp.get(f"s_C{i + 1}", 0.0)
             slip = (r.n_engine_rpm - r.n_shaft_rpm[i]) * RAD_S_PER_RPM
             engaging = c.phase in (Phase.PREFILL, Phase.ACTIVE)
@@ -263,8 +271,11 @@ class Tcu:
             if c.fill_rest is not None:
                 self.kiss.update(c.fill_rest, c.s_touch_cal, learnt)
                 c.fill_rest = None
-            # friction only once the kiss point has been seen (a wrong touch point would be taken for friction)
-            if c.phase is Phase.ACTIVE and self.clutches[1 - i].phase is Phase.OPEN and learnt.kiss_updates >= 2:
+            # friction only once the kiss point has been seen (a wrong touch point would be taken for friction),
+            # and with the other clutch carrying nothing (open, or emptied past its kiss point)
+            other = self.clutches[1 - i]
+            other_free = other.capacity_at(inp.get(f"s_C{2 - i}", 0.0)) < self.friction.other_open_nm
+            if c.phase is Phase.ACTIVE and other_free and learnt.kiss_updates >= 2:
                 self.friction.sample(h, r.t_engine_nm, alpha, slip, c.characteristic_at(s), learnt)
             c.set_learnt(learnt.touch_offset_m, learnt.friction_factor)
         self._protect()
@@ -431,6 +442,11 @@ class Tcu:
                 self.phase = ShiftPhase.NONE
         return targets
 
+    def _synchronised(self, shaft: int) -> bool:
+        """The on-coming clutch has caught its shaft: the crank's speed (it rings on the dual-mass flywheel
+        after a lock-up) low-passed, within sync_rpm of the shaft for sync_hold_s."""
+        return self.sync_time[shaft] >= self.shift_cal["sync_hold_s"]
+
     def _power_on(self) -> bool:
         return self.t_before > self.shift_cal["power_on_above_nm"]
 
@@ -469,7 +485,7 @@ class Tcu:
         if alpha >= 1.0:
             self.clutches[a].request_open(t)
             slip = r.n_engine_rpm - r.n_shaft_rpm[b]
-            if abs(slip) < cal["sync_rpm"]:
+            if self._synchronised(b):
                 self._finish(t)
             else:  # handed over but not synchronised (a coast down-shift): pull the engine to the shaft
                 targets[b] = max(targets[b], abs(r.t_engine_nm) + self._sync_boost(slip))
@@ -482,13 +498,17 @@ class Tcu:
         if self.shift_up:
             if self.slip0 is None:
                 self.slip0 = max(slip, 1.0)
-            targets[b] = t_ref + boost
+                self.slip_integral = 0.0
+            # closed loop on what the slip does: a clutch that carries less than believed (friction not yet
+            # learnt, a glazed lining) is asked for more the longer the slip stays
+            self.slip_integral += abs(slip) * self.h
+            targets[b] = t_ref + boost + cal["inertia_integral_nm_per_rpm_s"] * self.slip_integral
             # soft landing: give the engine its torque back as the slip closes, so that locking up
             # does not cut the engine's inertia torque from the output at once
             land = min(max(1.0 - slip / (cal["landing_fraction"] * self.slip0), 0.0), 1.0)
             frac = cal["intervention_fraction"]
             self.intervention = (True, (frac + (1.0 - frac) * land) * t_ref)
-            if abs(slip) < cal["sync_rpm"]:  # both signs: an engine dragged below the shaft is not synchronised
+            if self._synchronised(b):  # both signs: an engine dragged below the shaft is not synchronised
                 self._finish(t)
         elif self._power_on():
             targets[a] = cal["flare_hold_fraction"] * t_ref  # let the engine flare up to the lower gear's speed
@@ -497,7 +517,7 @@ class Tcu:
                 self._enter(ShiftPhase.TORQUE, t)
         else:
             targets[b] = abs(r.t_engine_nm) + boost
-            if abs(slip) < cal["sync_rpm"]:
+            if self._synchronised(b):
                 self._finish(t)
 
     def _finish(self, t: float) -> None:

@@ -35,7 +35,8 @@ def test_upshift_run_reaches_seventh_with_good_shifts(upshift):
     for s in shifts:
         assert s["duration_s"] < 1.0 and s["prefill_s"] < 0.3 and s["findings"] == []
         assert 0.6 < s["min_output_torque_ratio"] <= 1.0  # the torque hole alone, the gear step removed
-        assert s["peak_jerk_mps3"] < 25.0  # 5 Hz low-pass; 1->2 is the roughest (20 m/s^3)
+        # 5 Hz low-pass; 1->2 is the roughest: 36 m/s^3 with the half-shafts and the dual-mass flywheel (was 20 rigid)
+        assert s["peak_jerk_mps3"] < 45.0
     assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0 and rep["held_nan"] == 0 and rep["plant_nonfinite"] == 0
     assert rep["engine_stalls"] == 0
     assert max(rep["cylinder_pressure_bar"].values()) <= 16.0 + 1.0

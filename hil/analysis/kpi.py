@@ -50,6 +50,9 @@ class ShiftJudge:
     steady_s: float = 0.2  # output torque averaged over this before the request and after completion
     jerk_lowpass_hz: float = 5.0  # comfort jerk: a_Vehicle through a 2nd-order Butterworth, zero phase
     min_drive_nm: float = MIN_DRIVE_TORQUE_NM  # below this output torque the torque ratio is not defined
+    # the controller's status may lag the plant's completion by this much (its 10 ms frame, and a crank speed that
+    # rings on the dual-mass flywheel for a few periods after a lock-up) before a stale gear is a finding
+    claim_grace_s: float = 0.1
 
 
 JUDGE = ShiftJudge()
@@ -260,8 +263,7 @@ def _claims(st: dict, i0: int, t_next: float, view: PlantView, on: int, to: int,
         elif t_fin < float(view.t[kc]) - j.sync_hold_s:
             res["findings"].append(f"claimed FINISH {float(view.t[kc]) - t_fin:.3f} s before the plant completed")
     if kc is not None:
-        k_check = min(kc + hold_n, len(view.t) - 1)
-        t_check = float(view.t[k_check])
+        t_check = float(view.t[kc]) + j.sync_hold_s + j.claim_grace_s
         i = int(np.searchsorted(t, t_check))
         if i < len(t) and t[i] < t_next:
             claimed = int(st["GearCurrent"][i])
