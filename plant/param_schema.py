@@ -154,7 +154,9 @@ SCHEMA: dict[str, Param] = {
     "compliance.dmf_damping_nm_s_per_rad": Param("Nm s/rad", 0, 50, "E", "about 15 % of critical"),
     "compliance.output_inertia_kg_m2": Param("kg m^2", 0.05, 5, "E", "final drive, differential, at the wheels"),
     "compliance.halfshaft_stiffness_nm_per_rad": Param("Nm/rad", 1000, 100000, "E", "half-shafts and tyres"),
-    "compliance.halfshaft_damping_nm_s_per_rad": Param("Nm s/rad", 0, 2000, "E", "about 10 % of critical in 1st"),
+    "compliance.halfshaft_damping_nm_s_per_rad": Param(
+        "Nm s/rad", 0, 2000, "E", "about 25 % of critical in 1st (tyres)"
+    ),
     "environment.ambient_degc": Param("degC", -40, 60, "S", "air around the transmission"),
     "gear_actuator.area_m2": Param("m^2", 1e-5, 1e-2, "E", "20 mm double-acting piston"),
     "gear_actuator.max_speed_m_per_s": Param(

@@ -352,7 +352,8 @@ class Tcu:
             self.clutches[a].request_prefill(t)
         self.t_gear += self.h
         want = self.map.desired(g, r.n_output_rpm, r.pedal, self.t_gear)
-        if r.n_engine_rpm < self.shift_cal["lug_down_below_rpm"] and GEARS.index(g) > 0:
+        # lugging judged from the output speed in this gear: the crank's own speed rings on the dual-mass flywheel
+        if self.map.engine_rpm(g, r.n_output_rpm) < self.shift_cal["lug_down_below_rpm"] and GEARS.index(g) > 0:
             want = GEARS[GEARS.index(g) - 1]
         if want != g:
             self._begin_shift(t, want, a, r.t_engine_nm)

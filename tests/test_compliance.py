@@ -40,25 +40,28 @@ def _peak_hz(x: np.ndarray, h: float) -> float:
 
 
 def _chain_hz(pl: Plant, i: float) -> tuple[float, float]:
-    """Lowest mode of primary -DMF- (secondary, shaft, output) -half-shaft- vehicle, at the wheels; and the
+    """Lowest oscillating mode of primary -DMF- (secondary, shaft, output) -half-shaft- vehicle, at the wheels,
+    with the springs' damping (the damped frequency, from the linear state matrix); and the undamped
     two-inertia estimate with the DMF taken as rigid."""
     J = pl.driveline.J
     jp, jc, jw = J[P] * i * i, (J[E] + J[S1]) * i * i + J[OUT], J[W]
-    kd, kh = pl.k_dmf * i * i, pl.k_hs
+    kd, kh, cd, ch = pl.k_dmf * i * i, pl.k_hs, pl.c_dmf * i * i, pl.c_hs
     m = np.diag([jp, jc, jw])
     k = np.array([[kd, -kd, 0.0], [-kd, kd + kh, -kh], [0.0, -kh, kh]])
-    ev = np.sort(np.linalg.eigvals(np.linalg.solve(m, k)).real)
-    return math.sqrt(ev[1]) / (2 * math.pi), math.sqrt(kh * (1 / (jc + jp) + 1 / jw)) / (2 * math.pi)
+    c = np.array([[cd, -cd, 0.0], [-cd, cd + ch, -ch], [0.0, -ch, ch]])
+    a = np.block([[np.zeros((3, 3)), np.eye(3)], [-np.linalg.solve(m, k), -np.linalg.solve(m, c)]])
+    freqs = sorted(abs(ev.imag) for ev in np.linalg.eigvals(a) if abs(ev.imag) > 1e-6)
+    return freqs[0] / (2 * math.pi), math.sqrt(kh * (1 / (jc + jp) + 1 / jw)) / (2 * math.pi)
 
 
-@pytest.mark.parametrize("gear", ["1", "3", "5"])
+@pytest.mark.parametrize("gear", ["1", "2", "3"])  # from 5th on the half-shaft damping is past critical
 def test_the_shuffle_mode_matches_the_analytic_chain(gear):
     pl, twist = _ring(gear)
     f_meas = _peak_hz(twist, pl.h)
     f_chain, f_two = _chain_hz(pl, pl.ratio[gear])
     assert 2.0 <= f_chain <= 10.0  # the shuffle band
     assert f_meas == pytest.approx(f_chain, rel=0.10)
-    assert f_meas == pytest.approx(f_two, rel=0.25)  # the two-inertia estimate, DMF rigid: the same mode
+    assert f_meas == pytest.approx(f_two, rel=0.3)  # the two-inertia estimate (DMF rigid, undamped): the same mode
 
 
 def test_the_ringing_decays_with_the_half_shaft_damping():

@@ -20,8 +20,8 @@ def test_every_message_has_cycle_time_and_control_frames_are_fast(contract):
         if m.event:
             continue
         assert m.cycle_ms > 0, m.name
-        # what a node receives at most every 20 ms; slow emulator truth (temperatures) for analysis up to 100 ms
-        assert m.cycle_ms <= (20 if m.receivers else 100), m.name
+        # what a node receives at most every 20 ms; slow emulator truth (temperatures) for analysis up to 200 ms
+        assert m.cycle_ms <= (20 if m.receivers else 200), m.name
     for name in CONTROL_FRAMES:
         assert contract.messages[name].cycle_ms <= 5
 

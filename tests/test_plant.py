@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from plant.clutch import ClutchSpring, HydromechanicalClutch, LeverMiddleFix, LeverTopFix, capacity, lever_chain
-from plant.driveline import GROUND, S1, Driveline, E, Link, W
+from plant.driveline import GROUND, OUT, S1, Driveline, E, Link, W
 from plant.hydraulics import Orifice, ReducingValve, Spool, Supply, effective_bulk_modulus
 from plant.model import Plant
 from plant.params import load_params
@@ -260,16 +260,19 @@ def test_synchroniser_blocks_until_speeds_match():
     xs, ws = [], []
     ratio = plant.ratio["1"]
     for k in range(k0, k0 + 600):
-        slip = plant.driveline.w[S1] - ratio * plant.driveline.w[W]  # what the blocker ring sees this step
+        slip = plant.driveline.w[S1] - ratio * plant.driveline.w[OUT]  # what the blocker ring sees this step
         plant.step(k * 1e-3, cmd)
         xs.append(rail.x)
         ws.append(slip)
     xs, ws = np.array(xs), np.array(ws)
     x_sync = P["gear_actuator"]["sync_position_m"]
     blocked = np.abs(ws) > P["gearbox"]["sync_slip_rad_s"]
-    assert np.all(np.abs(xs[blocked]) <= x_sync + 1e-9)  # never past the blocker ring while slipping
+    first_match = int(np.flatnonzero(~blocked)[0])
+    # never past the blocker ring before the speeds first matched (after that the light output, on its
+    # half-shaft spring, can swing the slip open again while the sleeve already indexes: a real clash risk)
+    assert np.all(np.abs(xs[:first_match]) <= x_sync + 1e-9)
     assert rail.engaged == "1"
-    assert plant.driveline.w[S1] == pytest.approx(ratio * plant.driveline.w[W], abs=1e-9)  # in mesh: rigid
+    assert plant.driveline.w[S1] == pytest.approx(ratio * plant.driveline.w[OUT], abs=1e-9)  # in mesh: rigid
     # sync time against the analytic J dw / T_sync (T_sync from the actuator force at 16 bar)
     ga = P["gear_actuator"]
     t_sync = (
@@ -280,9 +283,14 @@ def test_synchroniser_blocks_until_speeds_match():
         * 16e5
         * ga["area_m2"]
     )
-    expected = P["gearbox"]["shaft_inertia_kg_m2"] * 100.0 / t_sync
+    # sync time against J dw / T_sync: the shaft is braked against the gearbox output, which sits on the
+    # half-shafts' spring. Held by the car, J is the shaft's; free, J is the shaft and the output reflected in
+    # series. The spring's quarter period (~8 ms) lies between: the measured time is bracketed by the two.
+    j_shaft = P["gearbox"]["shaft_inertia_kg_m2"]
+    j_out = P["compliance"]["output_inertia_kg_m2"] / ratio**2
+    held, free = j_shaft * 100.0 / t_sync, j_shaft * j_out / (j_shaft + j_out) * 100.0 / t_sync
     first_sync = np.flatnonzero(~blocked)[0] - np.flatnonzero(np.abs(xs) >= x_sync - 1e-9)[0]
-    assert first_sync * 1e-3 == pytest.approx(expected, rel=0.25)  # 25 %: reduced pressure sags while shifting
+    assert 0.75 * free <= first_sync * 1e-3 <= 1.25 * held  # 25 %: reduced pressure sags while shifting
 
 
 def test_interlock_one_rail_per_shaft():

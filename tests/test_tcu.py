@@ -42,12 +42,17 @@ def test_prefill_fills_fast_then_holds_and_hands_over_bumplessly(prm):
     assert cc.phase is Phase.PREFILL
     far = cc.s_touch - 2 * cc.fast_margin
     assert cc.update(0.001, H, 100.0, 0.0, far) > 0.0 and cc.p_set == cc.p_fill  # fast fill far from touch
-    near = cc.s_touch - (cc.fast_margin + cc.fill_margin) / 2
+    near = cc.s_touch - cc.fast_margin / 2
     cc.update(0.002, H, 100.0, 1.0, near)
     assert cc.p_set == cc.p_hold  # slow final approach just above the touch pressure
-    p_last = 2.3
-    cc.update(0.003, H, 100.0, p_last, cc.s_touch)  # at the touch point: active, outer loop from p_last
-    assert cc.phase is Phase.ACTIVE and cc.ready
+    p_last, t = cc.p_hold, 0.002
+    # the plate comes to rest on the lining at the hold pressure: the fill ends there (the kiss point)
+    while cc.phase is Phase.PREFILL and t < 0.1:
+        t += H
+        cc.update(t, H, 100.0, p_last, cc.s_touch)
+    assert cc.phase is Phase.ACTIVE and cc.ready and cc.fill_rest == cc.s_touch
+    # rest detected after rest_time_s once the filtered plate speed (4 ms) has decayed from the jump
+    assert t - 0.002 <= prm["prefill"]["rest_time_s"] + 0.03
     # bumpless: the outer integrator started at the last pre-fill pressure, then integrated this one step
     start = max(p_last, cc.p_touch)
     assert cc.outer.i == pytest.approx(start + cc.outer.ki * (cc.s_set - cc.s_touch) * H)
