@@ -100,6 +100,47 @@ class FrictionLearner:
         learnt.friction_updates += 1
 
 
+class InertiaPhaseFriction:
+    """Friction from a whole up-shift inertia phase, without a derivative: over the phase the on-coming clutch
+    carried the engine's torque less what slowed the engine, T_clutch = mean(T_Engine) - J_e (w_end - w_start)
+    / duration, against the mean of the characteristic's capacity at the measured positions. The engine
+    decelerates too fast there for the sample-wise torque balance (FrictionLearner); the impulse over the
+    phase has no such lag."""
+
+    def __init__(self, cal: dict, j_engine: float) -> None:
+        self.j_engine = j_engine
+        self.gain = float(cal["inertia_friction_gain"])
+        self.min_s = float(cal["inertia_friction_min_s"])
+        self.min_torque = float(cal["friction_min_torque_nm"])
+        self.lo, self.hi = float(cal["friction_factor_min"]), float(cal["friction_factor_max"])
+        self.reset()
+
+    def reset(self) -> None:
+        self.duration = self.torque_int = self.capacity_int = 0.0
+        self.w_start: float | None = None
+        self.w_last = 0.0
+
+    def sample(self, h: float, t_engine_nm: float, w_engine: float, char_capacity_nm: float) -> None:
+        if self.w_start is None:
+            self.w_start = w_engine
+        self.w_last = w_engine
+        self.duration += h
+        self.torque_int += t_engine_nm * h
+        self.capacity_int += char_capacity_nm * h
+
+    def finish(self, learnt: Learnt) -> None:
+        """The phase ended synchronised: one update of the friction factor, then ready for the next."""
+        if self.w_start is not None and self.duration >= self.min_s:
+            carried = (self.torque_int - self.j_engine * (self.w_last - self.w_start)) / self.duration
+            capacity = self.capacity_int / self.duration
+            if capacity >= self.min_torque and carried > 0.0:
+                ratio = carried / capacity
+                f = learnt.friction_factor + self.gain * (ratio - learnt.friction_factor)
+                learnt.friction_factor = max(self.lo, min(self.hi, f))
+                learnt.friction_updates += 1
+        self.reset()
+
+
 class ClutchTemperature:
     """The TCU's own estimate of a clutch's temperature from the slip power it estimates."""
 

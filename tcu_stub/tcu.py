@@ -15,7 +15,14 @@ from pathlib import Path
 from dbc.values import Gear, ShiftPhase
 from dbc.values import TcuFault as Fault
 
-from .adaptation import ClutchTemperature, FrictionLearner, KissPointLearner, load_learnt, save_learnt
+from .adaptation import (
+    ClutchTemperature,
+    FrictionLearner,
+    InertiaPhaseFriction,
+    KissPointLearner,
+    load_learnt,
+    save_learnt,
+)
 from .clutch_control import ClutchController, Phase
 from .shift_strategy import GEARS, ShiftMap
 
@@ -104,6 +111,7 @@ class Tcu:
         self.adapt_on = bool(ad["enabled"])
         self.kiss = KissPointLearner(ad)
         self.friction = FrictionLearner(ad, float(prm["engine"]["inertia_kg_m2"]))
+        self.inertia_friction = InertiaPhaseFriction(ad, float(prm["engine"]["inertia_kg_m2"]))
         prot = prm["thermal_protection"]
         self.temps = (ClutchTemperature(prot), ClutchTemperature(prot))
         self.protect_on = bool(prot["enabled"])
@@ -145,6 +153,7 @@ class Tcu:
         self.off_shaft = 0
         self.slip0: float | None = None
         self.slip_integral = 0.0  # rpm s over the inertia phase
+        self.s_on = (0.0, 0.0)  # plate positions received this step
         self.shift_up = True
 
     # -- helpers ------------------------------------------------------------
@@ -254,6 +263,7 @@ class Tcu:
         h = self.h
         oil = inp.get("T_Oil", 80.0)
         alpha = self.friction.engine_acceleration(h, r.n_engine_rpm)
+        self.s_on = (inp.get("s_C1", 0.0), inp.get("s_C2", 0.0))
         for i, c in enumerate(self.clutches):
             c.set_oil_temperature(oil)
             raw = r.n_engine_rpm - r.n_shaft_rpm[i]
@@ -500,6 +510,12 @@ class Tcu:
             if self.slip0 is None:
                 self.slip0 = max(slip, 1.0)
                 self.slip_integral = 0.0
+                self.inertia_friction.reset()
+            if self.adapt_on and self.learnt[b].kiss_updates >= 2:
+                s_on = self.s_on[b]
+                self.inertia_friction.sample(
+                    self.h, r.t_engine_nm, r.n_engine_rpm * RAD_S_PER_RPM, self.clutches[b].characteristic_at(s_on)
+                )
             # closed loop on what the slip does: a clutch that carries less than believed (friction not yet
             # learnt, a glazed lining) is asked for more the longer the slip stays
             self.slip_integral += abs(slip) * self.h
@@ -523,6 +539,10 @@ class Tcu:
 
     def _finish(self, t: float) -> None:
         b = shaft_of(self.target)
+        if self.phase is ShiftPhase.INERTIA and self.shift_up and self.adapt_on:
+            learnt = self.learnt[b]
+            self.inertia_friction.finish(learnt)
+            self.clutches[b].set_learnt(learnt.touch_offset_m, learnt.friction_factor)
         self.closed = [False, False]
         self.closed[b] = True
         self.gear = self.target
