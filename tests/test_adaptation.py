@@ -119,3 +119,21 @@ def test_ten_hill_starts_fade_the_clutch_unless_the_protection_acts(tmp_path):
         assert np.interp(st["t"][first[0]], th["t"], th["T_Plate1"]) < limit
     assert dec_on["ESC_Vehicle"]["v_Vehicle"].min() > -5.0  # held by the ESC, not rolled back
     assert rep_on["engine_stalls"] == 0 and (tmp_path / "on" / "clutch_thermal.png").stat().st_size > 10_000
+
+
+def test_friction_from_an_inertia_phase_by_its_impulse_balance():
+    """An up-shift inertia phase: the engine gives 150 Nm and is pulled from 3000 to 2000 rpm in 0.2 s, so the
+    clutch carried 150 + J_e * 523.6 / 0.2 Nm; against a characteristic that says 200 Nm throughout."""
+    from tcu_stub.adaptation import InertiaPhaseFriction
+
+    ad, j_e = PRM["adaptation"], 0.18
+    est, learnt = InertiaPhaseFriction(ad, j_e), Learnt()
+    w0, w1, n = 3000 * np.pi / 30, 2000 * np.pi / 30, 200
+    for k in range(n + 1):
+        est.sample(H, 150.0, w0 + (w1 - w0) * k / n, 200.0)
+    carried = 150.0 + j_e * (w0 - w1) / ((n + 1) * H)
+    est.finish(learnt)
+    assert learnt.friction_factor == pytest.approx(1.0 + ad["inertia_friction_gain"] * (carried / 200.0 - 1.0))
+    est.sample(H, 150.0, w0, 200.0)  # a phase too short to judge: no update
+    est.finish(learnt)
+    assert learnt.friction_updates == 1
