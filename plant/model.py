@@ -76,6 +76,10 @@ class Plant:
         inertias = [j_engine - j_primary, j_shaft, j_shaft, self.vehicle.inertia, float(co["output_inertia_kg_m2"])]
         self.driveline = Driveline([*inertias, j_primary])
         self.k_dmf, self.c_dmf = float(co["dmf_stiffness_nm_per_rad"]), float(co["dmf_damping_nm_s_per_rad"])
+        lo = prm["losses"]
+        self.open_drag = float(lo["open_clutch_drag_nm"])
+        self.loss_c0, self.loss_c1 = float(lo["shaft_drag_nm"]), float(lo["shaft_viscous_nm_s_per_rad"])
+        self.loss_w0 = float(lo["shaft_drag_smoothing_rad_s"])
         self.k_hs, self.c_hs = float(co["halfshaft_stiffness_nm_per_rad"]), float(co["halfshaft_damping_nm_s_per_rad"])
         self.twist_dmf = 0.0  # rad, primary ahead of secondary
         self.twist_hs = 0.0  # rad, output ahead of wheels
@@ -229,7 +233,8 @@ class Plant:
         """The driveline links of this step: clutch capacities, engaged gears (rigid), synchronisers."""
         dl = self.driveline
         for i, k in enumerate((1, 2)):
-            self.k_links[i].capacity = self.clutches[i].capacity
+            # an open dry clutch still drags (lining contact, air): it spins a free shaft up towards the engine
+            self.k_links[i].capacity = max(self.clutches[i].capacity, self.open_drag)
             gear = self.actuators.engaged(k)
             gl = self.gear_links[i]
             was = gl.rigid
@@ -269,7 +274,15 @@ class Plant:
             t_wheel -= math.copysign((1.0 - self.eff) * carried, w[W])
         links = [*self.k_links, *self.sync_links, *self.gear_links, self.ground]
         w_old_wheel = w[W]
-        tau = [self.t_dmf, 0.0, 0.0, t_wheel + self.t_halfshaft, -self.t_halfshaft, t_eng - self.t_dmf]
+        shaft_loss = (self._shaft_loss(w[S1]), self._shaft_loss(w[S2]))
+        tau = [
+            self.t_dmf,
+            shaft_loss[0],
+            shaft_loss[1],
+            t_wheel + self.t_halfshaft,
+            -self.t_halfshaft,
+            t_eng - self.t_dmf,
+        ]
         dl.step(h, tau, links)
         w = dl.w
         self.twist_dmf += h * (w[P] - w[E])
@@ -282,6 +295,10 @@ class Plant:
                 power[i] = abs(self.k_links[i].torque * (w[E] - w[k]))
             self.e_slip[i] += power[i] * h
         self.thermal.step(h, (power[0], power[1]), w[E])
+
+    def _shaft_loss(self, w_shaft: float) -> float:
+        """Bearing and churning losses of an input shaft with its idler gears (Nm, against its rotation)."""
+        return -(self.loss_c0 * math.tanh(w_shaft / self.loss_w0) + self.loss_c1 * w_shaft)
 
     def _synchronised(self, shaft: int) -> bool:
         sl = self.sync_links[shaft - 1]

@@ -157,6 +157,10 @@ SCHEMA: dict[str, Param] = {
     "compliance.halfshaft_damping_nm_s_per_rad": Param(
         "Nm s/rad", 0, 2000, "E", "about 25 % of critical in 1st (tyres)"
     ),
+    "losses.open_clutch_drag_nm": Param("N m", 0, 5, "E", "residual drag of an open dry clutch, 0.2-1 Nm"),
+    "losses.shaft_drag_nm": Param("N m", 0, 5, "E", "bearings, seals, synchroniser rings of a shaft"),
+    "losses.shaft_viscous_nm_s_per_rad": Param("N m s/rad", 0, 0.05, "E", "churning and windage"),
+    "losses.shaft_drag_smoothing_rad_s": Param("rad/s", 0.01, 10, "S", "tanh smoothing around standstill"),
     "environment.ambient_degc": Param("degC", -40, 60, "S", "air around the transmission"),
     "gear_actuator.area_m2": Param("m^2", 1e-5, 1e-2, "E", "20 mm double-acting piston"),
     "gear_actuator.max_speed_m_per_s": Param(

@@ -319,3 +319,27 @@ def test_sensor_noise_offset_quantisation_are_configurable():
         n.append(o["n_Engine"] - o_ref["n_Engine"])
     assert 3.0 < np.std(n[1000:]) < 7.0  # the configured 5 rpm standard deviation
     assert (o["p_Cyl1"] * 1e5 / 5e4) == pytest.approx(round(o["p_Cyl1"] * 1e5 / 5e4), abs=1e-9)
+
+
+@pytest.mark.parametrize("drag", [0.0, 0.5])
+def test_an_open_clutch_drags_a_free_shaft_towards_the_engine(drag):
+    """Both clutches open, no gear engaged, engine idling: the open clutch's drag against the shaft's own losses.
+    The steady speed solves drag = c0 tanh(w/w0) + c1 w, capped at the engine's speed (then the drag sticks)."""
+    from plant.driveline import S2
+    from plant.driveline import P as CRANK
+
+    prm = load_params("detailed", (f"losses.open_clutch_drag_nm={drag}",))
+    plant = Plant(prm, "idle")
+    for k in range(25000):  # the net torque near the engine's speed is a few hundredths of a Nm: slow
+        plant.step(k * 1e-3, NO_CMD)
+    w_shaft, w_engine = plant.driveline.w[S2], plant.driveline.w[CRANK]
+    lo = prm["losses"]
+    if drag == 0.0:
+        assert w_shaft == pytest.approx(0.0, abs=1e-6)  # nothing turns it
+        return
+    loss = (
+        lo["shaft_drag_nm"] * math.tanh(w_engine / lo["shaft_drag_smoothing_rad_s"])
+        + lo["shaft_viscous_nm_s_per_rad"] * w_engine
+    )
+    assert loss < drag * prm["friction"]["static_over_kinetic"]  # so the drag holds it at the engine's speed
+    assert w_shaft == pytest.approx(w_engine, rel=0.02) and w_engine > 700 * math.pi / 30
