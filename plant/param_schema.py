@@ -216,7 +216,7 @@ SCHEMA: dict[str, Param] = {
     "vehicle.wheel_inertia_kg_m2": Param("kg m^2", 0.5, 20, "E", "four wheels and half-shafts"),
     "vehicle.max_brake_torque_nm": Param("N m", 0, 20000, "E", "~1 g at full pedal"),
     "vehicle.hold_brake": Param("-", 0, 1, "E", "ESC hold on HoldReq, fraction of the full brake"),
-    "vehicle.hold_max_speed_kmh": Param("km/h", 0, 20, "E", "the ESC holds only a car that (nearly) stands"),
+    "vehicle.hold_max_speed_kmh": Param("km/h", 0, 20, "E", "the ESC's hold brakes a car up to crawling speed"),
     "vehicle.gravity_m_s2": Param("m/s^2", 9.7, 9.9, "S", ""),
     "sensors.noise_pressure_pa": Param("Pa", 0, 5e5, "S", "sensor model: 0 = ideal"),
     "sensors.noise_position_m": Param("m", 0, 1e-3, "S", "sensor model: 0 = ideal"),

@@ -401,6 +401,8 @@ class Tcu:
         n_target = cal["target_rpm_base"] + cal["target_rpm_slope"] * r.pedal
         if self.thermal is Fault.CLUTCH_HOT:  # warning: pull away at the base engine speed (less slip power)
             n_target = cal["target_rpm_base"]
+            # a hot, fading clutch that lets the car roll back on a hill: the ESC holds it (HoldReq)
+            self.hold = r.v_kmh < -self.launch_cal["rollback_kmh"]
         if r.pedal < self.driver_cal["pedal_on"]:
             targets[0] = cal["creep_torque_nm"]
         else:

@@ -90,8 +90,9 @@ def test_a_shifted_touch_point_is_learnt_and_the_second_run_passes(tmp_path, shi
 
 @pytest.mark.slow
 def test_ten_hill_starts_fade_the_clutch_unless_the_protection_acts(tmp_path):
-    """Without protection the lining passes its limit and fades; with it, the TCU (from its own estimate)
-    warns, then opens the clutch with the ESC holding the car, before the lining reaches its limit."""
+    """Without protection the lining passes its limit and fades; with it, the TCU (from its own estimate) warns
+    and pulls away at the base engine speed, with the ESC holding a car that rolls back (and would open the
+    clutch past its overheat threshold), and the lining stays below its limit."""
     from hil.can.contract import Contract
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import decode_trace, read_candump
@@ -112,11 +113,11 @@ def test_ten_hill_starts_fade_the_clutch_unless_the_protection_acts(tmp_path):
     assert dec_off["HIL_Friction"]["Mu_K1"].min() < 0.9 * 0.29  # ... and into fade
     rep_on, dec_on = runs[True]
     th, st = dec_on["HIL_Thermal"], dec_on["TCU_Status"]
-    assert th["T_Plate1"].max() > fade_start - 20.0 and th["T_Plate1"].max() < limit
-    for code in (4, 5):  # CLUTCH_HOT, CLUTCH_OVERHEAT: each acts while the plant is below the limit
-        first = np.flatnonzero(st["TcuFault"] == code)
-        assert len(first), code
-        assert np.interp(st["t"][first[0]], th["t"], th["T_Plate1"]) < limit
+    assert th["T_Plate1"].max() < limit
+    hot = np.flatnonzero(st["TcuFault"] == 4)  # CLUTCH_HOT, from the TCU's own estimate ...
+    assert len(hot) and np.interp(st["t"][hot[0]], th["t"], th["T_Plate1"]) < fade_start  # ... before any fade
+    over = np.flatnonzero(st["TcuFault"] == 5)  # CLUTCH_OVERHEAT, if it comes, also below the limit
+    assert not len(over) or np.interp(st["t"][over[0]], th["t"], th["T_Plate1"]) < limit
     assert dec_on["ESC_Vehicle"]["v_Vehicle"].min() > -5.0  # held by the ESC, not rolled back
     assert rep_on["engine_stalls"] == 0 and (tmp_path / "on" / "clutch_thermal.png").stat().st_size > 10_000
 

@@ -24,6 +24,7 @@ from plant.params import load_params
 from plant.scenario import Scenario, load_scenario
 
 HOLD_AFTER_TARGET_GEAR_S = 3.0
+PLANT_GRACE_S = 5.0  # wall s a plant may take to end by itself after its TCU ended
 
 
 @dataclass
@@ -277,6 +278,12 @@ def run_on_bus(
         procs.append(_spawn(["plant", *common, *plant_args, "--stats-json", str(out_dir / "plant_stats.json")]))
         while procs[1].poll() is None and procs[0].poll() is None:
             time.sleep(0.1)
+        # the TCU ended first (after the sync master's END, or it died): the plant ends by itself soon after; a
+        # SIGTERM while it is already exiting would only turn its exit code into -15
+        try:
+            procs[1].wait(timeout=PLANT_GRACE_S)
+        except subprocess.TimeoutExpired:
+            pass
     except (KeyboardInterrupt, Terminated) as exc:
         interrupted = type(exc).__name__
     finally:
