@@ -11,6 +11,7 @@ inner integrator is reset (anti-windup) so S_CCV returns to about zero at once.
 from __future__ import annotations
 
 import bisect
+import math
 
 from dbc.values import ClutchPhase as Phase  # PhaseK1/PhaseK2 of the DBC
 
@@ -84,6 +85,7 @@ class ClutchController:
         self.p_hold = self.p_touch + float(pf["hold_pressure_margin_bar"])
         self.fill_timeout_cal = float(pf["timeout_s"])
         self.fill_timeout = self.fill_timeout_cal
+        self._oil_degc = math.nan
         self.rest_speed = float(pf["rest_speed_m_per_s"])
         self.rest_time = float(pf["rest_time_s"])
         self.rest_pressure_tol = float(pf["rest_pressure_tolerance_bar"])
@@ -110,6 +112,9 @@ class ClutchController:
 
     def set_oil_temperature(self, oil_degc: float) -> None:
         """Cold oil fills slower (laminar orifices, stiffer spools): a higher fill pressure, a longer timeout."""
+        if oil_degc == self._oil_degc:
+            return  # T_Oil arrives in whole degrees: the tables are interpolated only when it changes
+        self._oil_degc = oil_degc
         self.p_fill = self.p_fill_cal * _interp(oil_degc, self.fill_temps, self.fill_pressure_factors)
         self.fill_timeout = self.fill_timeout_cal * _interp(oil_degc, self.fill_temps, self.fill_timeout_factors)
 

@@ -16,6 +16,7 @@ from dbc.values import Gear, ShiftPhase
 from dbc.values import TcuFault as Fault
 
 from .adaptation import (
+    RAD_S_PER_RPM,
     ClutchTemperature,
     FrictionLearner,
     InertiaPhaseFriction,
@@ -53,7 +54,6 @@ INPUTS = (
     "v_Vehicle",
 )
 S_GA = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")  # rail valve commands, as sent
-RAD_S_PER_RPM = math.pi / 30.0  # was 0.10472 (rounded): the traces differ from here on
 NO_TORQUE_LIMIT_NM = 1000.0  # TrqLimitReq at the top of its DBC range: no limit
 
 
@@ -129,7 +129,6 @@ class Tcu:
         self.driver_cal = prm["driver"]
         self.rail_hold_band_mm = float(self.rail_cal["hold_band_mm"])
         self.rail_gain_per_mm = float(self.rail_cal["gain_per_mm"])
-        self.ratios = prm["gearbox"]["ratios"]
         self.j_engine = float(prm["engine"]["inertia_kg_m2"])
         self.dither = prm["dither"]
         self.recover_s = float(prm["faults"]["rx_timeout_recover_s"])
