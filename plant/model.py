@@ -80,6 +80,14 @@ class Plant:
         self.open_drag = float(lo["open_clutch_drag_nm"])
         self.loss_c0, self.loss_c1 = float(lo["shaft_drag_nm"]), float(lo["shaft_viscous_nm_s_per_rad"])
         self.loss_w0 = float(lo["shaft_drag_smoothing_rad_s"])
+        # synchroniser rings of the idlers not engaged: an oil film in each cone drags the idler towards its hub
+        self.ring_drag_ref = float(lo["sync_ring_drag_nm_s_per_rad"])
+        self.ring_drag_exponent = float(lo["sync_ring_drag_viscosity_exponent"])
+        self.ring_gears = (
+            [(self.ratio[g], float(gb["ratios"][g])) for g in ("1", "3", "5", "7")],
+            [(self.ratio[g], float(gb["ratios"][g])) for g in ("2", "4", "6", "R")],
+        )
+        self.ring_drag = 0.0  # Nm s/rad at the cone, at the oil's present temperature
         self.k_hs, self.c_hs = float(co["halfshaft_stiffness_nm_per_rad"]), float(co["halfshaft_damping_nm_s_per_rad"])
         self.twist_dmf = 0.0  # rad, primary ahead of secondary
         self.twist_hs = 0.0  # rad, output ahead of wheels
@@ -140,6 +148,7 @@ class Plant:
         damping = r**self.oil.damping_exponent
         beta = self.oil.bulk_modulus_factor()
         p_cr = ref["p_cr"] * r * r
+        self.ring_drag = self.ring_drag_ref * r**self.ring_drag_exponent
         self.orifice.p_cr2 = p_cr * p_cr
         self.supply.c_leak = ref["supply_leak"] / r
         self.supply.beta = ref["supply_beta"] * beta
@@ -274,13 +283,14 @@ class Plant:
             t_wheel -= math.copysign((1.0 - self.eff) * carried, w[W])
         links = [*self.k_links, *self.sync_links, *self.gear_links, self.ground]
         w_old_wheel = w[W]
-        shaft_loss = (self._shaft_loss(w[S1]), self._shaft_loss(w[S2]))
+        ring1, out1 = self.ring_drag_torques(0, w[S1], w[OUT])
+        ring2, out2 = self.ring_drag_torques(1, w[S2], w[OUT])
         tau = [
             self.t_dmf,
-            shaft_loss[0],
-            shaft_loss[1],
+            self._shaft_loss(w[S1]) + ring1,
+            self._shaft_loss(w[S2]) + ring2,
             t_wheel + self.t_halfshaft,
-            -self.t_halfshaft,
+            out1 + out2 - self.t_halfshaft,
             t_eng - self.t_dmf,
         ]
         dl.step(h, tau, links)
@@ -299,6 +309,23 @@ class Plant:
     def _shaft_loss(self, w_shaft: float) -> float:
         """Bearing and churning losses of an input shaft with its idler gears (Nm, against its rotation)."""
         return -(self.loss_c0 * math.tanh(w_shaft / self.loss_w0) + self.loss_c1 * w_shaft)
+
+    def ring_drag_torques(self, i: int, w_shaft: float, w_out: float) -> tuple[float, float]:
+        """Drag of input shaft i's synchroniser rings: (torque on the shaft, torque on the output) in Nm.
+
+        Gear g (overall ratio R = i_g * i_final) has its idler meshed with the shaft and its hub on the output
+        shaft: the cone slips at (w_shaft - R w_out) / i_g, and its film drags with c * slip. Referred to the
+        input shaft that is -c / i_g^2 * (w_shaft - R w_out), and the output gets R times the opposite; the sum
+        of both powers is the loss c * slip^2. An engaged gear's ring has no slip, so it drops out by itself.
+        """
+        t_shaft = 0.0
+        t_out = 0.0
+        c = self.ring_drag
+        for r_total, r_gear in self.ring_gears[i]:
+            t = c / (r_gear * r_gear) * (w_shaft - r_total * w_out)
+            t_shaft -= t
+            t_out += r_total * t
+        return t_shaft, t_out
 
     def _synchronised(self, shaft: int) -> bool:
         sl = self.sync_links[shaft - 1]

@@ -158,9 +158,13 @@ SCHEMA: dict[str, Param] = {
         "Nm s/rad", 0, 2000, "E", "about 25 % of critical in 1st (tyres)"
     ),
     "losses.open_clutch_drag_nm": Param("N m", 0, 5, "E", "residual drag of an open dry clutch, 0.2-1 Nm"),
-    "losses.shaft_drag_nm": Param("N m", 0, 5, "E", "bearings, seals, synchroniser rings of a shaft"),
+    "losses.shaft_drag_nm": Param("N m", 0, 5, "E", "bearings and seals of a shaft"),
     "losses.shaft_viscous_nm_s_per_rad": Param("N m s/rad", 0, 0.05, "E", "churning and windage"),
     "losses.shaft_drag_smoothing_rad_s": Param("rad/s", 0.01, 10, "S", "tanh smoothing around standstill"),
+    "losses.sync_ring_drag_nm_s_per_rad": Param(
+        "N m s/rad", 0, 0.02, "E", "open synchroniser cone's oil film, ~0.1 Nm at 1000 rpm (at the cone)"
+    ),
+    "losses.sync_ring_drag_viscosity_exponent": Param("-", 0, 1, "E", "film drag ~ (nu/nu_ref)^n"),
     "environment.ambient_degc": Param("degC", -40, 60, "S", "air around the transmission"),
     "gear_actuator.area_m2": Param("m^2", 1e-5, 1e-2, "E", "20 mm double-acting piston"),
     "gear_actuator.max_speed_m_per_s": Param(

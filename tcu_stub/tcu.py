@@ -520,10 +520,12 @@ class Tcu:
             # closed loop on what the slip does: a clutch that carries less than believed (friction not yet
             # learnt, a glazed lining) is asked for more the longer the slip stays
             self.slip_integral += abs(slip) * self.h
-            targets[b] = t_ref + boost + cal["inertia_integral_nm_per_rpm_s"] * self.slip_integral
             # soft landing: give the engine its torque back as the slip closes, so that locking up
-            # does not cut the engine's inertia torque from the output at once
+            # does not cut the engine's inertia torque from the output at once; the clutch takes a reserve
+            # for its own capacity error meanwhile, or the returning torque makes it slip again after sync
             land = min(max(1.0 - slip / (cal["landing_fraction"] * self.slip0), 0.0), 1.0)
+            reserve = land * cal["landing_reserve"] * t_ref
+            targets[b] = t_ref + boost + reserve + cal["inertia_integral_nm_per_rpm_s"] * self.slip_integral
             frac = cal["intervention_fraction"]
             self.intervention = (True, (frac + (1.0 - frac) * land) * t_ref)
             if self._synchronised(b):  # both signs: an engine dragged below the shaft is not synchronised

@@ -69,8 +69,10 @@ def test_the_same_kpis_from_the_lockstep_bus_trace(upshift, tmp_path):
         assert a.keys() == b.keys()
         for key, va in a.items():
             # tolerances: times one 10 ms truth sample (a 1 ms shift of a frame's stamp can move an edge across
-            # one), speeds 1 ms of a slip closing at ~2000 rpm/s, other figures 2 %
+            # one), speeds 1 ms of a slip closing at ~2000 rpm/s, slip energies that 10 ms of an open clutch's drag
+            # (0.5 Nm at ~600 rpm of slip: 0.3 J), other figures 2 %
             tol = 0.011 if key.endswith("_s") else 2.0 if key.endswith("_rpm") else 0.0
+            tol = 1.0 if key.startswith("slip_energy_j") else tol
             if isinstance(va, float):
                 assert va == pytest.approx(b[key], rel=0.02, abs=tol), key
             else:
@@ -93,8 +95,10 @@ def test_trace_is_complete_and_deterministic(tmp_path):
 
 @pytest.mark.slow
 def test_nedc_first_ece_segment_follows_the_cycle(tmp_path):
-    """First 60 s of the NEDC: launch, up-shifts, down-shifts, stop; the report's cycle block."""
-    rep = run_in_virtual_time("nedc", tmp_path, plots=False, duration=60.0)
+    """First 100 s of the NEDC (two hills of the ECE, to 15 and 32 km/h): launches, up-shifts, the coast
+    down-shifts of the second hill, stops; the report's cycle block. (Whether the 15 km/h hill shifts to 2nd
+    at all is on the map's edge: the synchroniser rings' drag tipped it.)"""
+    rep = run_in_virtual_time("nedc", tmp_path, plots=False, duration=100.0)
     cyc = rep["cycle"]
     assert cyc["name"] == "nedc"
     assert cyc["within_2kmh_fraction"] == 1.0  # the regulation band, everywhere

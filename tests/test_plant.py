@@ -321,25 +321,69 @@ def test_sensor_noise_offset_quantisation_are_configurable():
     assert (o["p_Cyl1"] * 1e5 / 5e4) == pytest.approx(round(o["p_Cyl1"] * 1e5 / 5e4), abs=1e-9)
 
 
-@pytest.mark.parametrize("drag", [0.0, 0.5])
+def _free_shaft_loss(plant: Plant, prm: dict, w: float) -> float:
+    """Torque (Nm) that holds back input shaft 2 turning at w with the car standing: bearings, seals, churning
+    and its four synchroniser rings (cone slip w / i_g, referred to the shaft: c / i_g^2 * w)."""
+    lo = prm["losses"]
+    rings = sum(lo["sync_ring_drag_nm_s_per_rad"] / prm["gearbox"]["ratios"][g] ** 2 for g in ("2", "4", "6", "R"))
+    bearings = lo["shaft_drag_nm"] * math.tanh(w / lo["shaft_drag_smoothing_rad_s"])
+    return bearings + lo["shaft_viscous_nm_s_per_rad"] * w + rings * w
+
+
+@pytest.mark.parametrize("drag", [0.0, 0.2, 1.0])
 def test_an_open_clutch_drags_a_free_shaft_towards_the_engine(drag):
-    """Both clutches open, no gear engaged, engine idling: the open clutch's drag against the shaft's own losses.
-    The steady speed solves drag = c0 tanh(w/w0) + c1 w, capped at the engine's speed (then the drag sticks)."""
+    """Both clutches open, no gear engaged, engine idling: the open clutch's drag against the shaft's own losses
+    (oil at its reference temperature). If the losses at the engine's speed are below the drag's static value the
+    drag sticks and the shaft turns with the engine; otherwise it slips where drag = losses(w)."""
+    from scipy.optimize import brentq
+
     from plant.driveline import S2
     from plant.driveline import P as CRANK
 
-    prm = load_params("detailed", (f"losses.open_clutch_drag_nm={drag}",))
+    prm = load_params("detailed", (f"losses.open_clutch_drag_nm={drag}", "oil.temperature_degc=80.0"))
     plant = Plant(prm, "idle")
     for k in range(25000):  # the net torque near the engine's speed is a few hundredths of a Nm: slow
         plant.step(k * 1e-3, NO_CMD)
     w_shaft, w_engine = plant.driveline.w[S2], plant.driveline.w[CRANK]
-    lo = prm["losses"]
+    assert w_engine > 700 * math.pi / 30
     if drag == 0.0:
         assert w_shaft == pytest.approx(0.0, abs=1e-6)  # nothing turns it
         return
-    loss = (
-        lo["shaft_drag_nm"] * math.tanh(w_engine / lo["shaft_drag_smoothing_rad_s"])
-        + lo["shaft_viscous_nm_s_per_rad"] * w_engine
-    )
-    assert loss < drag * prm["friction"]["static_over_kinetic"]  # so the drag holds it at the engine's speed
-    assert w_shaft == pytest.approx(w_engine, rel=0.02) and w_engine > 700 * math.pi / 30
+    kinetic = drag  # the clutch's drag is its capacity floor; mu plays no part in it
+    if _free_shaft_loss(plant, prm, w_engine) < kinetic:
+        assert w_shaft == pytest.approx(w_engine, rel=0.02)
+    else:
+        expected = brentq(lambda w: _free_shaft_loss(plant, prm, w) - kinetic, 1e-3, w_engine)
+        assert w_shaft == pytest.approx(expected, rel=0.02) and w_shaft < 0.9 * w_engine
+
+
+def test_synchroniser_rings_drag_each_idler_to_its_hub_without_creating_energy():
+    """The rings' torques on a free shaft and on the output: zero when the shaft turns at a gear's synchronous
+    speed and only that gear's ring is left, and the power they take is the sum of c * cone slip^2 >= 0."""
+    plant = Plant("detailed", None)
+    c = plant.ring_drag
+    rng = np.random.default_rng(1)
+    for i, gears in enumerate((("1", "3", "5", "7"), ("2", "4", "6", "R"))):
+        for w_s, w_o in rng.uniform(-300, 300, size=(20, 2)):
+            t_s, t_o = plant.ring_drag_torques(i, w_s, w_o)
+            cone_slips = [(w_s - plant.ratio[g] * w_o) / plant.prm["gearbox"]["ratios"][g] for g in gears]
+            loss = c * sum(x * x for x in cone_slips)
+            assert -(t_s * w_s + t_o * w_o) == pytest.approx(loss, rel=1e-9)
+    # shaft 1 at 3rd's synchronous speed (a car at 20 m/s): 3rd's ring is idle, 1st's pulls it up, 5th's and 7th's
+    # down; all three act on the shaft as c / i_g^2 times the gear's own speed difference
+    w_o = 20.0 / plant.vehicle.r
+    t_s, _ = plant.ring_drag_torques(0, plant.ratio["3"] * w_o, w_o)
+    ratios = plant.prm["gearbox"]["ratios"]
+    expected = -sum(c / ratios[g] ** 2 * (plant.ratio["3"] - plant.ratio[g]) * w_o for g in ("1", "5", "7"))
+    assert t_s == pytest.approx(expected, rel=1e-9)
+    assert plant.ring_drag_torques(0, plant.ratio["1"] * w_o, w_o)[0] < 0.0 < plant.ring_drag_torques(0, 0.0, w_o)[0]
+
+
+def test_cold_oil_drags_the_synchroniser_rings_harder():
+    """c(T) = c_ref (nu/nu_ref)^n: at -10 degC the viscosity is ~11x that at 80 degC (Walther through 18/6 mm^2/s)."""
+    warm = Plant(load_params("detailed", ("oil.temperature_degc=80.0",)), None)
+    cold = Plant(load_params("detailed", ("oil.temperature_degc=-10.0",)), None)
+    n = warm.prm["losses"]["sync_ring_drag_viscosity_exponent"]
+    ratio = cold.oil.viscosity_ratio() / warm.oil.viscosity_ratio()
+    assert 8.0 < ratio < 15.0
+    assert cold.ring_drag / warm.ring_drag == pytest.approx(ratio**n, rel=1e-9)

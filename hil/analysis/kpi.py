@@ -228,7 +228,10 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
         if kc is not None and before.any() and after.any():
             t_b, t_a = float(np.mean(tout[before])), float(np.mean(tout[after]))
             if min(t_b, t_a) > j.min_drive_nm:
-                sel = (tt >= t_req) & (tt <= t_done_or_end)
+                # the shift's own samples, up to (not including) its completion: the lock-up's transient after
+                # it (the engine's inertia torque ends, the half-shafts ring) is the jerk KPI's, and whether a
+                # 10 ms truth sample lands just before or after the lock must not move the hole
+                sel = (tt >= t_req) & (tt < t_done_or_end)
                 ref = t_b + (t_a - t_b) * (tt[sel] - t_req) / max(t_done_or_end - t_req, dt)
                 ratio = round(float(np.min(tout[sel] / ref)), 4)
         entry["min_output_torque_ratio"] = ratio
