@@ -42,8 +42,22 @@ COMPILED = [
 ]
 
 
+# one C extension per package, compiled in parallel (build_ext --parallel = cores): 23 s instead of 1 min 54 s as
+# one unit on this 2-core machine, and as fast per step (`hil run upshift` 20 s: 1.60 s against 1.62 s); a call
+# between the groups goes through mypyc's exported function table, within a group it is direct
+GROUPS = [
+    ([p for p in COMPILED if p.startswith(pkg)], pkg.rstrip("/").replace("/", "_"))
+    for pkg in ("plant/", "tcu_stub/", "hil/")
+]
+
+
 class OptionalBuildExt(build_ext):
     """A failed compile (no gcc, no Python headers) leaves the pure-Python package, with a warning."""
+
+    def finalize_options(self) -> None:
+        super().finalize_options()
+        if self.parallel is None:  # the groups' C files compile side by side
+            self.parallel = os.cpu_count() or 1
 
     def run(self) -> None:
         try:
@@ -65,7 +79,7 @@ def ext_modules() -> list:
         print("WARNING: mypyc not available; installing pure Python", file=sys.stderr)
         return []
     try:  # numpy is not in the isolated build environment: its calls stay Python calls
-        return mypycify(["--ignore-missing-imports", *COMPILED], opt_level="3", debug_level="0")
+        return mypycify(["--ignore-missing-imports", *COMPILED], opt_level="3", debug_level="0", separate=GROUPS)
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - a type error must not break the install
         print(f"WARNING: mypyc failed ({exc}); installing pure Python", file=sys.stderr)
         return []

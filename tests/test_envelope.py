@@ -1,0 +1,43 @@
+"""Issue 13's acceptance: the up-shift holds at every corner of the plant's variation, the TCU stub learning
+from a deliberately nominal calibration (`hil envelope`; it sees only the bus, the judge only the plant)."""
+
+from __future__ import annotations
+
+import pytest
+
+from hil.tools.envelope import CORNERS, markdown, run_envelope
+
+MU_NOMINAL = 0.30  # the plant's friction table around its mid slip (plant/params/detailed.toml)
+
+
+@pytest.fixture(scope="module")
+def envelope(tmp_path_factory):
+    out = tmp_path_factory.mktemp("envelope")
+    return {r["corner"]: r for r in run_envelope(out, workers=1)}, out
+
+
+@pytest.mark.slow
+def test_every_corner_passes_after_at_most_three_adaptation_shifts(envelope):
+    rows, out = envelope
+    assert set(rows) == set(CORNERS)
+    for name, r in rows.items():
+        assert r["adapted_run"]["acceptance"]["passed"], (name, r["adapted_run"]["acceptance"])
+        assert r["learning_run"]["passed_after_adaptation_shifts"], (name, r["learning_run"]["acceptance"])
+    table = (out / "envelope.md").read_text()
+    assert table == markdown(list(rows.values())) and table.count("| passed |") == len(CORNERS)
+
+
+@pytest.mark.slow
+def test_the_stub_learns_the_touch_point_and_the_friction_it_was_not_told(envelope):
+    """Learnt from p_Cyl, s_C, speeds and engine torque on the bus: the touch-point offsets within 0.05 mm of the
+    plant's (which also moves with the plates' temperature), friction relative to the nominal corner within 7 %."""
+    rows, _ = envelope
+    for name, offset_mm in (("touch point -0.3 mm", -0.3), ("touch point +0.5 mm", 0.5), ("worn lining (0.4 mm)", 0.4)):
+        for k in ("K1", "K2"):
+            assert rows[name]["learnt"][k]["touch_offset_m"] * 1e3 == pytest.approx(offset_mm, abs=0.05), (name, k)
+    for k in ("K1", "K2"):
+        nominal = rows["nominal"]["learnt"][k]["friction_factor"]
+        assert rows["nominal"]["learnt"][k]["touch_offset_m"] == pytest.approx(0.0, abs=0.05e-3)
+        for name, mu in (("mu 0.25", 0.25), ("mu 0.40", 0.40)):
+            learnt = rows[name]["learnt"][k]["friction_factor"] / nominal
+            assert learnt == pytest.approx(mu / MU_NOMINAL, rel=0.07), (name, k)
