@@ -12,6 +12,14 @@ class ClutchPhase(enum.IntEnum):
     EMPTYING = 3
 
 
+class FaultAction(enum.IntEnum):
+    """FaultAction."""
+
+    CLEAR = 0
+    SET = 1
+    CLEAR_ALL = 2
+
+
 class FaultFlag(enum.IntFlag):
     """FaultFlags."""
 
@@ -20,6 +28,30 @@ class FaultFlag(enum.IntFlag):
     TCU_EngineReq_TIMEOUT = 4
     TCU_ValveCfg_TIMEOUT = 8
     SYNC_LOST = 16
+
+
+class FaultKind(enum.IntEnum):
+    """FaultKind."""
+
+    VALVE_STUCK = 1
+    VALVE_STICKY = 2
+    CYLINDER_LEAK = 3
+    PUMP_FAILURE = 4
+    PUMP_WEAK = 5
+    ACCUMULATOR_GAS_LOSS = 6
+    REDUCER_STUCK_HIGH = 7
+    REDUCER_DRIFT = 8
+    PRESSURE_OFFSET = 9
+    PRESSURE_DRIFT = 10
+    PRESSURE_STUCK = 11
+    PRESSURE_NOISE = 12
+    PRESSURE_OUT_OF_RANGE = 13
+    POSITION_STUCK = 14
+    POSITION_LOST = 15
+    SPEED_DROPOUT = 16
+    CLUTCH_JUDDER = 17
+    ACTUATOR_JAM = 18
+    SYNC_FAILURE = 19
 
 
 class Gear(enum.IntEnum):
@@ -44,6 +76,7 @@ class HealthPage(enum.IntEnum):
     TIMING = 1
     E2E = 2
     FRAMES = 3
+    FAULTS = 4
 
 
 class ScenarioId(enum.IntEnum):
@@ -96,21 +129,55 @@ class TcuFault(enum.IntEnum):
     PLANT_FAULT = 3
     CLUTCH_HOT = 4
     CLUTCH_OVERHEAT = 5
+    SUPPLY_LOW = 6
+    PRESSURE_K1 = 7
+    PRESSURE_K2 = 8
+    POSITION_K1 = 9
+    POSITION_K2 = 10
+    REDUCER_K1 = 11
+    REDUCER_K2 = 12
+    SPEED_SHAFT1 = 13
+    SPEED_SHAFT2 = 14
+    SPEED_OUTPUT = 15
+    RAIL1 = 16
+    RAIL2 = 17
+    RAIL3 = 18
+    RAIL4 = 19
+    JUDDER_K1 = 20
+    JUDDER_K2 = 21
+    VALVE_K1 = 22
+    VALVE_K2 = 23
+
+
+class TcuReaction(enum.IntEnum):
+    """TcuReaction."""
+
+    NONE = 0
+    LIMP_ODD = 1
+    LIMP_EVEN = 2
+    TORQUE_LIMIT = 3
+    GEAR_LOCKOUT = 4
+    SAFE_NEUTRAL = 5
+    THERMAL = 6
+    SUBSTITUTE = 7
 
 
 #: signal -> (its enum, the values its own table has): checked against a DBC at start-up
 SIGNAL_ENUMS: dict[str, tuple[type, tuple[int, ...]]] = {
     "PhaseK1": (ClutchPhase, (0, 1, 2, 3)),
     "PhaseK2": (ClutchPhase, (0, 1, 2, 3)),
+    "FaultAction": (FaultAction, (0, 1, 2)),
     "FaultFlags": (FaultFlag, (1, 2, 4, 8, 16)),
+    "FaultKind": (FaultKind, (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19)),
     "GearCurrent": (Gear, (0, 1, 2, 3, 4, 5, 6, 7, 8, 15)),
     "GearTarget": (Gear, (0, 1, 2, 3, 4, 5, 6, 7, 8, 15)),
     "GearEngaged1": (Gear, (0, 1, 3, 5, 7)),
     "GearEngaged2": (Gear, (0, 2, 4, 6, 8)),
-    "HealthPage": (HealthPage, (0, 1, 2, 3)),
+    "HealthPage": (HealthPage, (0, 1, 2, 3, 4)),
     "ScenarioId": (ScenarioId, (0, 1, 2, 3, 4, 5, 6, 7, 8)),
     "ShiftPhase": (ShiftPhase, (0, 1, 2, 3, 4, 5, 6)),
     "SyncAckState": (SyncAckState, (0, 1, 2)),
     "SyncState": (SyncState, (0, 1)),
-    "TcuFault": (TcuFault, (0, 1, 2, 3, 4, 5)),
+    "TcuFault": (TcuFault, (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23)),
+    "TcuReaction": (TcuReaction, (0, 1, 2, 3, 4, 5, 6, 7)),
 }

@@ -20,7 +20,7 @@ import can
 
 from hil.can.buses import BusError
 from hil.can.contract import ContractError
-from hil.commands import analyze, bench, dbc, envelope, node, params, run, tune, vcan
+from hil.commands import analyze, bench, dbc, envelope, faults, node, params, run, tune, vcan
 from hil.commands.common import list_scenarios
 from hil.runtime.runners import Terminated
 from hil.runtime.sync import SyncError
@@ -29,7 +29,9 @@ from plant.params import ParameterError
 
 def _user_errors() -> dict[type, str | None]:
     """Errors the user can cause, with a hint each; the heavier modules are imported only when one is raised."""
+    from hil.can.bus_faults import BusFaultError
     from hil.traces.reader import TraceError
+    from plant.faults import FaultError
     from plant.scenario import ScenarioError
 
     return {
@@ -37,6 +39,8 @@ def _user_errors() -> dict[type, str | None]:
         ContractError: "check the file with `cantools dump dbc/dct.dbc`",
         ScenarioError: f"scenarios: {', '.join(list_scenarios())} or a path to a TOML file",
         ParameterError: "parameter files live in plant/params/ (detailed, ideal)",
+        FaultError: "`hil faults --list` shows the kinds and their targets",
+        BusFaultError: "see `hil run --help` (--bus-fault)",
         TraceError: "give a candump -l log (.log, .gz) or an ASC/BLF/TRC file",
         SyncError: None,
         FileNotFoundError: None,
@@ -50,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hil", description="CAN-bus HIL emulator for a hydromechanical dual-clutch transmission."
     )
     sub = ap.add_subparsers(dest="command")
-    for command in (run, node, analyze, bench, tune, params, envelope, vcan, dbc):
+    for command in (run, node, analyze, bench, tune, params, envelope, faults, vcan, dbc):
         command.register(sub)
     return ap
 

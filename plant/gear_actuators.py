@@ -27,6 +27,8 @@ class ShiftRail:
         self.v = 0.0
         self.force = 0.0  # actuator force on the blocker ring, N
         self.indexed = False  # blocker ring let the sleeve through (speeds were matched)
+        self.jammed = False  # faults (plant/faults.py): the rail cannot move ...
+        self.sync_failed = False  # ... its synchronisers give no torque, so the blocker ring never indexes
 
     @property
     def engaged(self) -> str | None:
@@ -59,6 +61,9 @@ class ShiftRail:
         """Move the rail; returns the oil flow drawn from the reduced line (m^3/s)."""
         cmd = max(-1.0, min(1.0, command))
         self.force = 0.0
+        if self.jammed:
+            self.v = 0.0
+            return 0.0
         if abs(cmd) < self.deadband:
             self.v = 0.0  # the valve holds the rail in its detent
             return 0.0
@@ -105,7 +110,7 @@ class GearActuators:
             if s == shaft:
                 g = rail.syncing()
                 if g is not None:
-                    return g, self.sync_gain * rail.force
+                    return g, 0.0 if rail.sync_failed else self.sync_gain * rail.force
         return None, 0.0
 
     def step(

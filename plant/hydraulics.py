@@ -103,9 +103,10 @@ class ReducingValve:
         self.p = 0.0
         self.q_in = 0.0
         self.dq_in_dps = 0.0
+        self.vented = False  # the half's safety valve: inlet shut, the line (and what it feeds) to tank
 
     def step(self, h: float, p_supply: float, q_out: float, dq_out_dp: float) -> None:
-        target = max(-1.0, min(1.0, (self.p_set - self.p) / self.band))
+        target = -1.0 if self.vented else max(-1.0, min(1.0, (self.p_set - self.p) / self.band))
         self.opening += (target - self.opening) * h / (self.tau + h)
         q_in, dq_in = (0.0, 0.0)
         q_rel, dq_rel = (0.0, 0.0)
@@ -135,8 +136,11 @@ class Spool:
         self.v = 0.0
         self.u_mag = 0.0  # solenoid force after the hysteresis (backlash) element
         self.stuck = True
+        self.jammed = False  # a fault (plant/faults.py): held where it is whatever the solenoid does
 
     def step(self, h: float, u: float) -> float:
+        if self.jammed:
+            return self.x
         half = 0.5 * self.hyst
         if u > self.u_mag + half:
             self.u_mag = u - half

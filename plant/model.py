@@ -11,12 +11,13 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from dbc.values import Gear
+from dbc.values import FaultKind, Gear
 
 from .clutch import HydromechanicalClutch, IdealClutch
 from .driveline import GROUND, OUT, S1, S2, Driveline, E, Link, P, W
 from .driver import Driver
 from .engine import RPM_PER_RAD_S, Engine
+from .faults import Fault, FaultError
 from .friction import LiningFriction
 from .gear_actuators import GearActuators
 from .hydraulics import Orifice, ReducingValve, Supply
@@ -35,7 +36,21 @@ GEAR_CODE: dict[str | None, int] = {
 _RAIL_SIGNALS = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")
 _INPUTS = ("S_CCV1", "S_CCV2", "S_GA1", "S_GA2", "S_GA3", "S_GA4")
 #: Every signal the plant reads (checked at start-up against what the DBC says MECH/ECM/ESC/HIL receive)
-INPUTS = (*_INPUTS, "DitherAmp", "DitherFreq", "TrqIntervReq", "TrqLimitReq", "HoldReq")
+INPUTS = (*_INPUTS, "DitherAmp", "DitherFreq", "TrqIntervReq", "TrqLimitReq", "HoldReq", "SafetyValve1", "SafetyValve2")
+P_CYL_FULL_SCALE_BAR = 40.95  # what an open-circuit pressure sensor reads: the top of p_Cyl's range in the DBC
+_SENSOR_KINDS = frozenset(
+    {
+        FaultKind.PRESSURE_OFFSET,
+        FaultKind.PRESSURE_DRIFT,
+        FaultKind.PRESSURE_STUCK,
+        FaultKind.PRESSURE_NOISE,
+        FaultKind.PRESSURE_OUT_OF_RANGE,
+        FaultKind.POSITION_STUCK,
+        FaultKind.POSITION_LOST,
+        FaultKind.SPEED_DROPOUT,
+    }
+)
+_SPEED_SIGNALS = ("n_Shaft1", "n_Shaft2", "n_Output")
 
 
 def _finite(x: float, fallback: float = 0.0) -> float:
@@ -43,7 +58,12 @@ def _finite(x: float, fallback: float = 0.0) -> float:
 
 
 class Plant:
-    def __init__(self, params: dict | str = "detailed", scenario: Scenario | str | None = "idle") -> None:
+    def __init__(
+        self,
+        params: dict | str = "detailed",
+        scenario: Scenario | str | None = "idle",
+        faults: tuple[Fault, ...] = (),
+    ) -> None:
         prm = load_params(params) if isinstance(params, str) else params
         self.prm = prm
         self.h = float(prm["solver"]["step_s"])
@@ -122,8 +142,124 @@ class Plant:
         self.p_offset = float(sen["offset_pressure_pa"])
         self.oil = Oil(prm["oil"], float(prm["environment"]["ambient_degc"]))
         self._oil_refs = self._hydraulic_references()
+        self._init_faults([*(self.scenario.faults if self.scenario is not None else []), *faults])
         self._apply_oil_temperature()
         self._oil_steps = 0
+
+    # -- faults (plant/faults.py) -------------------------------------------
+    def _init_faults(self, faults: list[Fault]) -> None:
+        if faults and not isinstance(self.clutches[0], HydromechanicalClutch):
+            raise FaultError("faults need the detailed clutch model (clutch_model = 'detailed')")
+        self.t = 0.0
+        self.pending: list[Fault] = sorted(faults, key=lambda f: f.at_s)
+        self.active: list[Fault] = []
+        self.fault_mask = 0  # HIL_Health.FaultsActive: bit (FaultKind - 1) per kind active
+        self.fault_log: list[tuple[float, str, str]] = []  # (t, "on"/"off", fault) for the report
+        self._next_fault_s = self.pending[0].at_s if self.pending else math.inf
+        self.leak_factor = [1.0, 1.0]
+        self.judder = [0.0, 0.0]
+        self._held: dict[tuple[int, int], float] = {}  # a stuck sensor's reading at the onset
+        self._q_pump0 = self.supply.q_pump
+        self._v_gas0 = self.supply.v_gas
+        self._p_set0 = self.reducers[0].p_set
+
+    def inject(self, fault: Fault) -> None:
+        """Add a fault (it starts at its at_s, or at once if that has passed)."""
+        self.pending.append(fault)
+        self.pending.sort(key=lambda f: f.at_s)
+        self._next_fault_s = min(self._next_fault_s, fault.at_s)
+
+    def clear_faults(self, kind: int = 0, target: int = -1) -> int:
+        """End the active faults of `kind` (0: all) on `target` (-1: any) now; returns how many ended."""
+        ended = [f for f in self.active if kind in (0, int(f.kind)) and target in (-1, f.target)]
+        for f in ended:
+            self._switch_fault(f, False)
+        return len(ended)
+
+    def _update_faults(self, t: float) -> None:
+        for f in [f for f in self.active if f.until_s <= t]:
+            self._switch_fault(f, False)
+        while self.pending and self.pending[0].at_s <= t:
+            self._switch_fault(self.pending.pop(0), True)
+        ends = [f.until_s for f in self.active]
+        self._next_fault_s = min([*ends, self.pending[0].at_s if self.pending else math.inf])
+
+    def _switch_fault(self, f: Fault, on: bool) -> None:
+        if on:
+            self.active.append(f)
+        else:
+            self.active.remove(f)
+        self.fault_log.append((self.t, "on" if on else "off", str(f)))
+        self.fault_mask = 0
+        for a in self.active:
+            self.fault_mask |= 1 << (int(a.kind) - 1)
+        k, i = f.kind, f.target - 1
+        if k in _SENSOR_KINDS:
+            if on:
+                name = {
+                    FaultKind.PRESSURE_STUCK: f"p_Cyl{f.target}",
+                    FaultKind.POSITION_STUCK: f"s_C{f.target}",
+                }.get(k)
+                if name is not None:
+                    self._held[(int(k), f.target)] = self.outputs.get(name, 0.0)
+            return
+        c = self.clutches[i] if f.target in (1, 2) else None
+        if k is FaultKind.VALVE_STUCK and isinstance(c, HydromechanicalClutch):
+            spool = c.valve.spool
+            spool.jammed = on
+            if on:
+                spool.x, spool.v = max(-1.0, min(1.0, f.value)), 0.0
+        elif k is FaultKind.VALVE_STICKY and isinstance(c, HydromechanicalClutch):
+            factor = f.value if on else 1.0 / f.value
+            c.valve.spool.f_static *= factor
+            c.valve.spool.f_coulomb *= factor
+        elif k is FaultKind.CYLINDER_LEAK:
+            self.leak_factor[i] = f.value if on else 1.0
+            self._apply_oil_temperature()
+        elif k in (FaultKind.PUMP_FAILURE, FaultKind.PUMP_WEAK):
+            self.supply.q_pump = self._q_pump0 * ((0.0 if k is FaultKind.PUMP_FAILURE else f.value) if on else 1.0)
+        elif k is FaultKind.ACCUMULATOR_GAS_LOSS:
+            self.supply.v_gas = self._v_gas0 * (f.value if on else 1.0)
+        elif k is FaultKind.REDUCER_STUCK_HIGH:
+            self.reducers[i].p_set = 1e9 if on else self._p_set0  # fully open: the line follows the supply
+        elif k is FaultKind.REDUCER_DRIFT and not on:
+            self.reducers[i].p_set = self._p_set0
+        elif k is FaultKind.CLUTCH_JUDDER:
+            self.judder[i] = f.value if on else 0.0
+        elif k is FaultKind.ACTUATOR_JAM:
+            self.actuators.rails[i].jammed = on
+        elif k is FaultKind.SYNC_FAILURE:
+            self.actuators.rails[i].sync_failed = on
+
+    def _drift_faults(self, t: float) -> None:
+        """The faults whose effect grows with time since their onset (reducing valve drift)."""
+        for f in self.active:
+            if f.kind is FaultKind.REDUCER_DRIFT:
+                red = self.reducers[f.target - 1]
+                red.p_set = max(0.0, self._p_set0 + f.value * 1e5 * (t - f.at_s))
+
+    def _sensor_faults(self, out: dict[str, float]) -> None:
+        t = self.t
+        for f in self.active:
+            k = f.kind
+            if k is FaultKind.SPEED_DROPOUT:
+                out[_SPEED_SIGNALS[f.target - 1]] = 0.0
+            elif k is FaultKind.POSITION_LOST:
+                out[f"s_C{f.target}"] = 0.0
+            elif k is FaultKind.POSITION_STUCK:
+                out[f"s_C{f.target}"] = self._held.get((int(k), f.target), 0.0)
+            elif k in _SENSOR_KINDS:
+                name = f"p_Cyl{f.target}"
+                if k is FaultKind.PRESSURE_OFFSET:
+                    out[name] += f.value
+                elif k is FaultKind.PRESSURE_DRIFT:
+                    out[name] += f.value * (t - f.at_s)
+                elif k is FaultKind.PRESSURE_STUCK:
+                    out[name] = self._held.get((int(k), f.target), 0.0)
+                elif k is FaultKind.PRESSURE_NOISE:
+                    out[name] += float(self.rng.normal(0.0, f.value))
+                else:
+                    out[name] = P_CYL_FULL_SCALE_BAR
 
     # -- oil temperature ----------------------------------------------------
     def _hydraulic_references(self) -> dict[str, float]:
@@ -154,9 +290,10 @@ class Plant:
         self.supply.beta = ref["supply_beta"] * beta
         for red in self.reducers:
             red.c_leak, red.tau, red.beta = ref["red_leak"] / r, ref["red_tau"] * damping, ref["red_beta"] * beta
-        for c in self.clutches:
+        for n, c in enumerate(self.clutches):
             if isinstance(c, HydromechanicalClutch):
-                c.c_leak, c.beta, c.c_v = ref["cyl_leak"] / r, ref["cyl_beta"] * beta, ref["seal_c_v"] * damping
+                c.c_leak = ref["cyl_leak"] / r * self.leak_factor[n]
+                c.beta, c.c_v = ref["cyl_beta"] * beta, ref["seal_c_v"] * damping
                 c.valve.spool.zeta = ref["spool_zeta"] * damping
 
     # -- helpers ------------------------------------------------------------
@@ -176,6 +313,13 @@ class Plant:
     # -- one tick -----------------------------------------------------------
     def step(self, t: float, inputs: Mapping[str, float], stale: frozenset[str] = frozenset()) -> dict[str, float]:
         h = self.h
+        self.t = t
+        if t >= self._next_fault_s:
+            self._update_faults(t)
+        if self.active:
+            self._drift_faults(t)
+        self.reducers[0].vented = inputs.get("SafetyValve1", 0.0) >= 0.5
+        self.reducers[1].vented = inputs.get("SafetyValve2", 0.0) >= 0.5
         s_ccv = (self._command(inputs, "S_CCV1", -1.0), self._command(inputs, "S_CCV2", -1.0))
         s_ga = [self._command(inputs, name, 0.0) for name in _INPUTS[2:]]
         amp = min(max(_finite(inputs.get("DitherAmp", 0.0)), 0.0), 0.2)
@@ -203,7 +347,11 @@ class Plant:
         w = self.driveline.w
         for i, shaft in enumerate((S1, S2)):
             c = self.clutches[i]
-            c.mu = self.friction.kinetic(w[E] - w[shaft], self.thermal.plate[i])
+            slip = w[E] - w[shaft]
+            c.mu = self.friction.kinetic(slip, self.thermal.plate[i])
+            if self.judder[i] != 0.0:  # a judder fault: this clutch's friction falls with slip below the band
+                band = self.friction.judder_band
+                c.mu = max(c.mu + self.judder[i] * (min(abs(slip), band) - band), 0.01)
             c.spring.s_tp = self.touch_point + self.thermal.touch_point_shift(i)
 
     def _hydraulics(
@@ -394,6 +542,8 @@ class Plant:
         }
         for name, rail in zip(_RAIL_SIGNALS, self.actuators.rails):
             out[name] = rail.x * 1000.0
+        if self.active:
+            self._sensor_faults(out)
         for key, val in out.items():
             if not math.isfinite(val):
                 self.nonfinite += 1

@@ -5,12 +5,14 @@ from __future__ import annotations
 import bisect
 import csv
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from dbc.values import ScenarioId
+
+from .faults import Fault, FaultError, from_table
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DATA_DIR = Path(__file__).resolve().parent / "data"
@@ -57,6 +59,8 @@ class Scenario:
     stop_in_gear: int | None  # end the run early once the plant drives in this gear and holds it
     description: str
     acceptance: dict  # [acceptance]: pass/fail criteria on the plant-side KPIs (hil.analysis.kpi.acceptance)
+    faults: list[Fault] = field(default_factory=list)  # [[fault]]: the fault timeline (plant/faults.py)
+    bus_faults: list[dict] = field(default_factory=list)  # [[bus_fault]]: checked by hil/can/bus_faults.py
 
 
 ACCEPTANCE_KEYS = {
@@ -123,8 +127,17 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: duration_s must be positive")
     cycle = drv.get("cycle")
     speed = load_cycle(cycle) if cycle else None
+    if speed is None and "speed_kmh" in drv:  # a speed profile of its own: [[t_s, km/h], ...]
+        speed = _table("speed_kmh", drv["speed_kmh"], path)
     if speed is None and "accelerator" not in drv:
-        raise ScenarioError(f"{path}: [driver] needs 'accelerator' (and 'brake') tables or a 'cycle'")
+        raise ScenarioError(f"{path}: [driver] needs 'accelerator' (and 'brake') tables, a 'cycle' or 'speed_kmh'")
+    entries = d.get("fault", [])
+    if not isinstance(entries, list):
+        raise ScenarioError(f"{path}: 'fault' must be an array of tables ([[fault]])")
+    try:
+        faults = [from_table(e, str(path)) for e in entries]
+    except FaultError as exc:
+        raise ScenarioError(str(exc)) from None
     scale = lambda tab: Table(tab.t, np.clip(tab.v / 100.0, 0.0, 1.0))  # noqa: E731  percent -> 0..1
     return Scenario(
         name=d.get("name", path.stem),
@@ -138,4 +151,6 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         stop_in_gear=d.get("stop_in_gear"),
         description=d.get("description", ""),
         acceptance=_acceptance(d.get("acceptance", {}), path),
+        faults=faults,
+        bus_faults=[dict(e) for e in d.get("bus_fault", []) if isinstance(e, dict)],
     )

@@ -18,16 +18,19 @@ class ShiftMap:
         """Engine speed in `gear` for the output (wheel) speed; the ratios are overall (gear x final drive)."""
         return self.ratios[gear] * n_output_rpm
 
-    def desired(self, gear: str, n_output_rpm: float, pedal: float, time_in_gear: float) -> str:
-        """Next gear to shift to (one step at a time), or the current gear."""
-        if gear not in GEARS or time_in_gear < self.min_time:
+    def desired(
+        self, gear: str, n_output_rpm: float, pedal: float, time_in_gear: float, allowed: tuple[str, ...] = GEARS
+    ) -> str:
+        """Next gear to shift to (one step at a time through the `allowed` gears: limp home skips the gears
+        of a failed half), or the current gear."""
+        if gear not in allowed or time_in_gear < self.min_time:
             return gear
-        i = GEARS.index(gear)
+        i = allowed.index(gear)
         rpm = self.engine_rpm(gear, n_output_rpm)
-        if i + 1 < len(GEARS) and rpm > self.up_base + self.up_slope * pedal:
-            nxt = GEARS[i + 1]
+        if i + 1 < len(allowed) and rpm > self.up_base + self.up_slope * pedal:
+            nxt = allowed[i + 1]
             if self.engine_rpm(nxt, n_output_rpm) > self.dn_base + self.dn_slope * pedal + self.up_margin:
                 return nxt
         if i > 0 and rpm < self.dn_base + self.dn_slope * pedal:
-            return GEARS[i - 1]
+            return allowed[i - 1]
         return gear

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from dbc.values import Gear, ShiftPhase
+from dbc.values import Gear, ShiftPhase, TcuReaction
 from dbc.values import TcuFault as Fault
 
 from .adaptation import (
@@ -25,6 +25,7 @@ from .adaptation import (
     save_learnt,
 )
 from .clutch_control import ClutchController, Phase
+from .diagnosis import Diagnosis, HalfInputs
 from .shift_strategy import GEARS, ShiftMap
 
 PARAMS = Path(__file__).resolve().parent / "params.toml"
@@ -37,6 +38,9 @@ X_GA = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")  # rail positions (mm), as received
 #: Every signal the TCU reads (checked at start-up against what the DBC says the TCU receives)
 INPUTS = (
     *X_GA,
+    "p_Supply",
+    "p_Red1",
+    "p_Red2",
     "AccelPedal",
     "BrakePedal",
     "EngineRunning",
@@ -138,7 +142,6 @@ class Tcu:
         self.phase = ShiftPhase.NONE
         self.t_phase = 0.0
         self.t_gear = 0.0
-        self.shift_count = 0
         self.fault = Fault.NONE
         self.seen_plant = False
         self.t_fresh: float | None = None
@@ -154,6 +157,16 @@ class Tcu:
         self.slip_integral = 0.0  # rpm s over the inertia phase
         self.s_on = (0.0, 0.0)  # plate positions received this step
         self.shift_up = True
+        self.diag = Diagnosis(prm)
+        self.diag_cal = prm["diagnosis"]
+        self.rpm_per_kmh = 60.0 / (3.6 * 2.0 * math.pi * float(prm["vehicle"]["wheel_radius_m"]))
+        self.vent = [False, False]  # safety valves: a failed half is vented for the rest of the drive
+        self.t_vent = -math.inf  # when it was vented: the other clutch closes only once it has drained
+        self.t_preselect = -math.inf  # when the idle shaft's preselection last changed
+        self.allowed: tuple[str, ...] = GEARS  # gears the TCU may use (limp home, lockouts)
+        self.launch_gear = "1"
+        self.reaction = TcuReaction.NONE
+        self.rail_cmds = {name: 0.0 for name in S_GA}
 
     # -- helpers ------------------------------------------------------------
     def _enter(self, phase: ShiftPhase, t: float) -> None:
@@ -168,7 +181,7 @@ class Tcu:
         want = [0.0, 0.0, 0.0, 0.0]
         for shaft in (0, 1):
             g = self.preselect[shaft]
-            if g is None:
+            if g is None or self.vent[shaft]:
                 continue
             rail, sign = RAIL_OF[g]
             other = rail ^ 1
@@ -232,7 +245,9 @@ class Tcu:
                 return self._safe_outputs(t, inp)
             self.fault = Fault.NONE  # plant is back: restart from its actual state
             self._restart(t, inp)
+        inp = self._substitute(inp)
         r = Reading.of(inp)
+        self._diagnose(t, inp, r)
         self._observe(inp, r)
         self.hold = False
         targets = [0.0, 0.0]
@@ -245,17 +260,146 @@ class Tcu:
             # the engine is being pulled down mid-shift (the car stops on the brake): abort the shift, both
             # clutches open, and drive off again as a launch rather than stall the engine
             self._open_both(t, force=False)
-            self.gear = self.target = "1"
-            self.preselect = ["1", "2"]
-            self.stopped = True
+            self._to_standstill()
         else:
             targets = self._shift(t, inp, r)
 
+        if Fault.SUPPLY_LOW in self.diag.confirmed:  # too little oil for full torque: limit the engine
+            iv, limit = self.intervention
+            self.intervention = (
+                True,
+                min(limit, self.diag_cal["torque_limit_nm"]) if iv else self.diag_cal["torque_limit_nm"],
+            )
         cmds = []
         for i, c in enumerate(self.clutches):
+            if self.vent[i]:  # vented, and its valve told to drain as well: whichever of the two still works
+                c.force_open(t)
+                targets[i] = 0.0
+                c.update(t, self.h, 0.0, inp.get(f"p_Cyl{i + 1}", 0.0), inp.get(f"s_C{i + 1}", 0.0))
+                cmds.append(-1.0)
+                continue
             cmds.append(c.update(t, self.h, targets[i], inp.get(f"p_Cyl{i + 1}", 0.0), inp.get(f"s_C{i + 1}", 0.0)))
         self.targets = targets
-        return self._outputs(inp, cmds, self._rail_commands(inp))
+        self.rail_cmds = self._rail_commands(inp)
+        return self._outputs(inp, cmds, self.rail_cmds)
+
+    # -- diagnosis and reactions (tcu_stub/diagnosis.py) --------------------------------------------
+    def _substitute(self, inp: Mapping[str, float]) -> Mapping[str, float]:
+        """Speed sensors diagnosed as lost are replaced from the others: the output from the ESC's vehicle speed,
+        a shaft in gear from the output speed times the gear's ratio."""
+        confirmed = self.diag.confirmed
+        if not any(f in confirmed for f in (Fault.SPEED_SHAFT1, Fault.SPEED_SHAFT2, Fault.SPEED_OUTPUT)):
+            return inp
+        out = dict(inp)
+        if Fault.SPEED_OUTPUT in confirmed:
+            out["n_Output"] = inp.get("v_Vehicle", 0.0) * self.rpm_per_kmh
+        for i, f in enumerate((Fault.SPEED_SHAFT1, Fault.SPEED_SHAFT2)):
+            g = self._engaged_gear(inp, i)
+            if f in confirmed and g is not None:
+                out[f"n_Shaft{i + 1}"] = self.map.engine_rpm(g, out.get("n_Output", 0.0))
+        return out
+
+    def _engaged_gear(self, inp: Mapping[str, float], shaft: int) -> str | None:
+        for g in RAIL_OF:
+            if shaft_of(g) == shaft and self._engaged(inp, g):
+                return g
+        return None
+
+    def _diagnose(self, t: float, inp: Mapping[str, float], r: Reading) -> None:
+        halves = []
+        for i in (0, 1):
+            g = self._engaged_gear(inp, i)
+            halves.append(
+                HalfInputs(
+                    p_cyl=inp.get(f"p_Cyl{i + 1}", 0.0),
+                    s_c=inp.get(f"s_C{i + 1}", 0.0),
+                    p_red=inp.get(f"p_Red{i + 1}", 0.0),
+                    n_shaft=r.n_shaft_rpm[i],
+                    gear_engaged=g is not None,
+                    n_shaft_expected=self.map.engine_rpm(g, r.n_output_rpm) if g is not None else 0.0,
+                )
+            )
+        moving = self.diag_cal["rail_moving_command"]
+        rails = tuple(abs(self.rail_cmds[name]) > moving for name in S_GA)
+        x = [inp.get(name, 0.0) for name in X_GA]
+        self.diag.update(
+            self.h,
+            self.clutches,
+            (halves[0], halves[1]),
+            inp.get("p_Supply", 0.0),
+            r.v_kmh,
+            r.n_output_rpm,
+            (rails[0], rails[1], rails[2], rails[3]),
+            (x[0], x[1], x[2], x[3]),
+        )
+        if not self.diag.confirmed:
+            return
+        failed = self.diag.failed_half()
+        allowed = [g for g in GEARS if failed is None or shaft_of(g) != failed]
+        for f in self.diag.confirmed:
+            if Fault.RAIL1 <= f <= Fault.RAIL4:  # refuse the gears of a rail that does not get there
+                rail = int(f) - int(Fault.RAIL1)
+                allowed = [g for g in allowed if RAIL_OF[g][0] != rail or g == self.gear]
+        if failed is not None and not self.vent[failed]:
+            # limp home: vent the failed half (its clutch opens whatever its valve does), drive on the other
+            self.vent[failed] = True
+            self.t_vent = t
+            self.preselect[failed] = None
+            self.launch_gear = "2" if failed == 0 else "1"
+            self.allowed = tuple(allowed)
+            if shaft_of(self.gear) != failed:
+                # driving (or launching) on the healthy half: go on; a shift into the failed half is called off
+                if ShiftPhase.PRESELECT <= self.phase <= ShiftPhase.FINISH:
+                    self.target = self.gear
+                    self.phase = ShiftPhase.NONE
+                self.t_vent = -math.inf  # nothing to wait for: this clutch already carries
+            elif ShiftPhase.TORQUE <= self.phase <= ShiftPhase.FINISH and shaft_of(self.target) != failed:
+                # mid-shift out of the failed half: the healthy on-coming clutch already takes the torque, so
+                # finish onto it with slip control rather than open it too
+                self.gear = self.target
+                self.phase = ShiftPhase.NONE
+                self.closed = [False, False]
+                self.resuming = True
+                self.t_vent = -math.inf
+            else:
+                self._restart(t, inp)
+        self.allowed = tuple(allowed)
+        self.reaction = self._reaction(failed)
+
+    def _reaction(self, failed: int | None) -> TcuReaction:
+        if failed is not None:
+            return TcuReaction.LIMP_EVEN if failed == 0 else TcuReaction.LIMP_ODD
+        confirmed = self.diag.confirmed
+        if Fault.SUPPLY_LOW in confirmed:
+            return TcuReaction.TORQUE_LIMIT
+        if any(Fault.RAIL1 <= f <= Fault.RAIL4 for f in confirmed):
+            return TcuReaction.GEAR_LOCKOUT
+        if any(f in confirmed for f in (Fault.SPEED_SHAFT1, Fault.SPEED_SHAFT2, Fault.SPEED_OUTPUT)):
+            return TcuReaction.SUBSTITUTE
+        return TcuReaction.NONE
+
+    def _fault_code(self) -> Fault:
+        """What TcuFault says: a lost bus first, then the diagnosis (the fault reacted to), then the thermal state."""
+        if self.fault is not Fault.NONE:
+            return self.fault
+        failed = self.diag.failed_half()
+        for f in self.diag.confirmed:
+            if failed is None or f in (
+                Fault.VALVE_K1 + failed,
+                Fault.PRESSURE_K1 + failed,
+                Fault.POSITION_K1 + failed,
+                Fault.REDUCER_K1 + failed,
+            ):
+                return Fault(f)
+        return self.thermal
+
+    def _to_standstill(self) -> None:
+        """Stopped: the launch gear (1st, or 2nd on the even half in limp home) and the other half's lowest."""
+        g = self.launch_gear
+        self.gear = self.target = g
+        low = {s: next((x for x in self.allowed if shaft_of(x) == s and x != "R"), None) for s in (0, 1)}
+        self.preselect = [None if self.vent[0] else low[0], None if self.vent[1] else low[1]]
+        self.stopped = True
 
     # -- what the TCU learns and estimates from the bus (tcu_stub/adaptation.py) --------------
     def _observe(self, inp: Mapping[str, float], r: Reading) -> None:
@@ -312,7 +456,7 @@ class Tcu:
         self._open_both(t, force=True)
         self.t_gear = 0.0
         g = self._resume_gear(self.gear, inp.get("n_Output", 0.0), inp.get("AccelPedal", 0.0) / 100.0)
-        self.gear = self.target = g or "1"
+        self.gear = self.target = g or self.launch_gear
         self.stopped = g is None
         self.resuming = g is not None
         if g is not None:
@@ -321,8 +465,10 @@ class Tcu:
     def _resume_gear(self, gear: str, n_out: float, pedal: float) -> str | None:
         """The gear the shift map holds at this speed and pedal, walked one step at a time from `gear`; None
         when even 1st would put the engine below `resume_min_rpm` (then it is a launch)."""
+        if gear not in self.allowed:
+            gear = self.launch_gear
         for _ in GEARS:
-            nxt = self.map.desired(gear, n_out, pedal, math.inf)
+            nxt = self.map.desired(gear, n_out, pedal, math.inf, self.allowed)
             if nxt == gear:
                 break
             gear = nxt
@@ -335,24 +481,28 @@ class Tcu:
         a = shaft_of(g)
         b = 1 - a
         pedal_on = r.pedal > self.driver_cal["pedal_on"]
-        if self.phase is ShiftPhase.NONE and self.closed[a]:  # preselect the likely next gear on the idle shaft
-            i = GEARS.index(g)
-            nxt = GEARS[min(i + 1, len(GEARS) - 1)] if pedal_on else GEARS[max(i - 1, 0)]
-            if shaft_of(nxt) == b:
+        if self.phase is ShiftPhase.NONE and self.closed[a] and g in self.allowed:
+            # preselect the likely next gear on the idle shaft
+            seq = self.allowed
+            i = seq.index(g)
+            nxt = seq[min(i + 1, len(seq) - 1)] if pedal_on else seq[max(i - 1, 0)]
+            # hold a preselection a while: a pedal that flickers around its threshold must not swing the rail
+            # between two gears (every swing synchronises and wears the rings)
+            held = t - self.t_preselect < self.shift_cal["preselect_hold_s"]
+            if shaft_of(nxt) == b and not self.vent[b] and nxt != self.preselect[b] and not held:
                 self.preselect[b] = nxt
+                self.t_preselect = t
         if r.v_kmh < self.launch_cal["open_below_kmh"] and r.brake > self.driver_cal["brake_on"] and not pedal_on:
-            # stop: clutch open, first gear on shaft 1, second on shaft 2
+            # stop: clutch open, first gear on shaft 1, second on shaft 2 (or the limp-home half's lowest)
             self._open_both(t, force=False)
-            self.gear = self.target = "1"
-            self.preselect = ["1", "2"]
-            self.stopped = True
+            self._to_standstill()
             return targets
         if self.resuming:
             return self._resume(t, inp, r)
         if self.stopped or self.launching:
             return self._launch(t, inp, r)
         # in gear, clutch a closed
-        if r.n_engine_rpm < self.launch_cal["relaunch_below_rpm"] and g == "1":
+        if r.n_engine_rpm < self.launch_cal["relaunch_below_rpm"] and g == self.launch_gear:
             self.launching = True
             self.closed[a] = False
             return self._launch(t, inp, r)
@@ -360,10 +510,21 @@ class Tcu:
         if self.clutches[a].phase is not Phase.ACTIVE:
             self.clutches[a].request_prefill(t)
         self.t_gear += self.h
-        want = self.map.desired(g, r.n_output_rpm, r.pedal, self.t_gear)
+        want = self.map.desired(g, r.n_output_rpm, r.pedal, self.t_gear, self.allowed)
         # lugging judged from the output speed in this gear: the crank's own speed rings on the dual-mass flywheel
-        if self.map.engine_rpm(g, r.n_output_rpm) < self.shift_cal["lug_down_below_rpm"] and GEARS.index(g) > 0:
-            want = GEARS[GEARS.index(g) - 1]
+        lugging = self.map.engine_rpm(g, r.n_output_rpm) < self.shift_cal["lug_down_below_rpm"]
+        if lugging and g in self.allowed and self.allowed.index(g) > 0:
+            want = self.allowed[self.allowed.index(g) - 1]
+        if want != g and shaft_of(want) == a:
+            # limp home on one half: no preselection possible, so shift as a manual gearbox does: open the
+            # clutch, change the gear on the same shaft, close it again with slip control (_resume)
+            self.clutches[a].request_open(t)
+            self.closed[a] = False
+            self.gear = self.target = want
+            self.preselect[a] = want
+            self.resuming = True
+            self.t_gear = 0.0
+            return [0.0, 0.0]
         if want != g:
             self._begin_shift(t, want, a, r.t_engine_nm)
         return targets
@@ -378,17 +539,20 @@ class Tcu:
         self._enter(ShiftPhase.PRESELECT, t)
 
     def _launch(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
-        """Slip K1 in 1st, holding the engine at a pedal-dependent speed, until the shaft catches it."""
+        """Slip K1 in 1st (K2 in 2nd in limp home on the even half), holding the engine at a pedal-dependent
+        speed, until the shaft catches it."""
         targets = [0.0, 0.0]
         cal = self.launch_cal
-        self.gear = self.target = "1"
-        if not self._engaged(inp, "1"):
-            self.preselect[0] = "1"
+        g = self.launch_gear
+        a = shaft_of(g)
+        self.gear = self.target = g
+        if not self._engaged(inp, g) or t - self.t_vent < self.diag_cal["vent_settle_s"]:
+            self.preselect[a] = g
             return targets
         self.stopped = False
         self.launching = True
         self.phase = ShiftPhase.LAUNCH
-        c = self.clutches[0]
+        c = self.clutches[a]
         if c.phase in (Phase.OPEN, Phase.EMPTYING):
             c.request_prefill(t)
         if self.thermal is Fault.CLUTCH_OVERHEAT:
@@ -403,12 +567,12 @@ class Tcu:
             # a hot, fading clutch that lets the car roll back on a hill: the ESC holds it (HoldReq)
             self.hold = r.v_kmh < -self.launch_cal["rollback_kmh"]
         if r.pedal < self.driver_cal["pedal_on"]:
-            targets[0] = cal["creep_torque_nm"]
+            targets[a] = cal["creep_torque_nm"]
         else:
-            targets[0] = max(0.0, r.t_demand_nm + cal["speed_gain_nm_per_rpm"] * (r.n_engine_rpm - n_target))
-        slip = r.n_engine_rpm - r.n_shaft_rpm[0]
+            targets[a] = max(0.0, r.t_demand_nm + cal["speed_gain_nm_per_rpm"] * (r.n_engine_rpm - n_target))
+        slip = r.n_engine_rpm - r.n_shaft_rpm[a]
         if abs(slip) < cal["lock_rpm"] and r.n_engine_rpm > cal["lock_min_rpm"] and c.ready:
-            self._lock(0, targets, r.t_engine_nm)
+            self._lock(a, targets, r.t_engine_nm)
         return targets
 
     def _resume(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
@@ -418,7 +582,10 @@ class Tcu:
         g = self.gear
         a = shaft_of(g)
         self.phase = ShiftPhase.LAUNCH
-        if not self._engaged(inp, g):
+        if not self._engaged(inp, g) or t - self.t_vent < self.diag_cal["vent_settle_s"]:
+            # the clutch is open (the gear not in yet, or the failed half still draining: closing this one now
+            # would tie the gearbox up): the engine must not flare to the rev limit meanwhile
+            self.intervention = (True, 0.0)
             return targets
         c = self.clutches[a]
         if c.phase in (Phase.OPEN, Phase.EMPTYING):
@@ -549,7 +716,6 @@ class Tcu:
         self.closed = [False, False]
         self.closed[b] = True
         self.gear = self.target
-        self.shift_count = (self.shift_count + 1) % 256
         self.t_gear = 0.0
         self._enter(ShiftPhase.FINISH, t)
 
@@ -570,9 +736,11 @@ class Tcu:
             "PhaseK1": int(k1.phase),
             "PhaseK2": int(k2.phase),
             "ShiftPhase": int(self.phase),
-            "TcuFault": int(self.fault) if self.fault is not Fault.NONE else int(self.thermal),
+            "TcuFault": int(self._fault_code()),
+            "TcuReaction": int(self.reaction),
             "T_C1_Target": min(k1.target_nm, 1000.0),
             "T_C2_Target": min(k2.target_nm, 1000.0),
-            "ShiftCount": self.shift_count,
+            "SafetyValve1": float(self.vent[0]),
+            "SafetyValve2": float(self.vent[1]),
         }
         return out

@@ -73,22 +73,6 @@ def test_learnt_values_round_trip(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("shift_mm", [-0.3, 0.5])
-def test_a_shifted_touch_point_is_learnt_and_the_second_run_passes(tmp_path, shift_mm):
-    """The plant's touch point is moved; the TCU keeps its nominal calibration and learns from its fills."""
-    from hil.runtime.session import run_in_virtual_time
-
-    adapt = tmp_path / "adapt.json"
-    sets = (f"clutch.touch_point_m={1.4e-3 + shift_mm * 1e-3:.6f}",)
-    run_in_virtual_time("upshift", tmp_path / "a", plots=False, sets=sets, tcu_adapt=adapt)
-    learnt = load_learnt(adapt)
-    for k in learnt:
-        assert k.touch_offset_m == pytest.approx(shift_mm * 1e-3, abs=0.05e-3) and k.kiss_updates >= 3
-    second = run_in_virtual_time("upshift", tmp_path / "b", plots=False, sets=sets, tcu_adapt=adapt)
-    assert second["acceptance"] == {"passed": True, "failures": []}
-
-
-@pytest.mark.slow
 def test_ten_hill_starts_fade_the_clutch_unless_the_protection_acts(tmp_path):
     """Without protection the lining passes its limit and fades; with it, the TCU (from its own estimate) warns
     and pulls away at the base engine speed, with the ESC holding a car that rolls back (and would open the

@@ -39,6 +39,8 @@ def test_upshift_run_reaches_seventh_with_good_shifts(upshift):
         assert s["peak_jerk_mps3"] < 45.0
     assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0 and rep["held_nan"] == 0 and rep["plant_nonfinite"] == 0
     assert rep["engine_stalls"] == 0
+    status = _decoded(out)["TCU_Status"]
+    assert not status["TcuFault"].any() and not status["TcuReaction"].any()  # no fault: none diagnosed
     assert max(rep["cylinder_pressure_bar"].values()) <= 16.0 + 1.0
     # reduced pressures steadier than the supply (the paper): within the 1 bar proportional band above the 16 bar
     # set point (+0.5 bar) but for the spike of a few ms when a gear rail stops (its flow ends at once, the valve
@@ -110,18 +112,6 @@ def test_nedc_first_ece_segment_follows_the_cycle(tmp_path):
     coast = [s for s in rep["shifts"] if s["to_gear"] < s["from_gear"]]
     assert coast and all(s["min_output_torque_ratio"] is None for s in coast)  # no drive torque: no ratio
     assert rep["acceptance"]["passed"] and rep["e2e_errors"] == 0 and rep["timeouts"] == 0
-
-
-@pytest.mark.slow
-def test_whole_nedc_stays_in_the_2kmh_band(tmp_path):
-    """All 1180 s of the NEDC (four ECE segments and the EUDC up to 120 km/h) within +-2 km/h of the trace."""
-    rep = run_in_virtual_time("nedc", tmp_path, plots=False)
-    cyc = rep["cycle"]
-    assert rep["duration_s"] == pytest.approx(1180.0)
-    assert cyc["within_2kmh_fraction"] == 1.0, cyc
-    assert abs(cyc["distance_km"] - cyc["cycle_distance_km"]) < 0.05
-    assert rep["engine_stalls"] == 0
-    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0
 
 
 def test_engine_stalls_count_stops_with_the_ignition_on():

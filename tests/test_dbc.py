@@ -15,7 +15,7 @@ CONTROL_FRAMES = ("TCU_ClutchCmd", "MECH_Clutch")
 
 def test_every_message_has_cycle_time_and_control_frames_are_fast(contract):
     events = {m.name for m in contract.messages.values() if m.event}
-    assert events == {"HIL_SyncStep", "HIL_SyncAck"}  # only the sync pair is event-driven
+    assert events == {"HIL_SyncStep", "HIL_SyncAck", "HIL_FaultCmd"}  # the sync pair and fault commands
     for m in contract.messages.values():
         if m.event:
             continue

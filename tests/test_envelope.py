@@ -23,6 +23,8 @@ def test_every_corner_passes_after_at_most_three_adaptation_shifts(envelope):
     for name, r in rows.items():
         assert r["adapted_run"]["acceptance"]["passed"], (name, r["adapted_run"]["acceptance"])
         assert r["learning_run"]["passed_after_adaptation_shifts"], (name, r["learning_run"]["acceptance"])
+        # a corner of the variation is no fault: the stub's diagnosis must not call one (tcu_stub/diagnosis.py)
+        assert r["learning_run"]["diagnosis"] is None and r["adapted_run"]["diagnosis"] is None, name
     table = (out / "envelope.md").read_text()
     assert table == markdown(list(rows.values())) and table.count("| passed |") == len(CORNERS)
 
@@ -35,6 +37,7 @@ def test_the_stub_learns_the_touch_point_and_the_friction_it_was_not_told(envelo
     for name, offset_mm in (("touch point -0.3 mm", -0.3), ("touch point +0.5 mm", 0.5), ("worn lining (0.4 mm)", 0.4)):
         for k in ("K1", "K2"):
             assert rows[name]["learnt"][k]["touch_offset_m"] * 1e3 == pytest.approx(offset_mm, abs=0.05), (name, k)
+            assert rows[name]["learnt"][k]["kiss_updates"] >= 3, (name, k)  # learnt from fills, not set
     for k in ("K1", "K2"):
         nominal = rows["nominal"]["learnt"][k]["friction_factor"]
         assert rows["nominal"]["learnt"][k]["touch_offset_m"] == pytest.approx(0.0, abs=0.05e-3)

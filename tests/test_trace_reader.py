@@ -215,7 +215,7 @@ def test_period_and_jitter_statistics_analytic(tmp_path, contract):
                     "TcuFault": 0,
                     "T_C1_Target": 10,
                     "T_C2_Target": 0,
-                    "ShiftCount": 0,
+                    "TcuReaction": 0,
                 },
             )
             w.write(ts, can.Message(arbitration_id=0x3A0, data=data, is_extended_id=False))

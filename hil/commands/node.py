@@ -7,7 +7,7 @@ from pathlib import Path
 
 import can.cli
 
-from hil.commands.common import add_set_argument, list_scenarios
+from hil.commands.common import add_fault_argument, add_set_argument, list_scenarios
 
 
 def _cpu_list(text: str) -> tuple[int, ...]:
@@ -70,6 +70,14 @@ def register(sub) -> None:
     p.add_argument("--scenario", default="idle", help="driver inputs (default idle: no pedals)")
     p.add_argument("--params", default="detailed", help="parameter file: detailed, ideal or a TOML path")
     add_set_argument(p)
+    add_fault_argument(p)
+    p.add_argument("--bus-fault-log", default=None, metavar="CSV", help="where the changed frames are listed")
+    p.add_argument(
+        "--allow-fault-commands",
+        action="store_true",
+        help="obey HIL_FaultCmd frames from the bus (fault injection by test automation); without it they are "
+        "refused and counted, since anyone on the bus could break the plant",
+    )
     p.add_argument("--sync-peers", type=int, default=1, help="--sync: participants to wait for before step 0")
     _realtime_arguments(p)
     p.set_defaults(func=lambda a: main(a, "plant"))
@@ -114,6 +122,9 @@ def main(args: argparse.Namespace, role: str) -> int:
     )
     if role == "plant":
         cfg.scenario, cfg.params, cfg.sets = args.scenario, args.params, tuple(args.set)
+        cfg.faults, cfg.allow_fault_commands = tuple(args.fault), args.allow_fault_commands
+        cfg.bus_faults = tuple(args.bus_fault)
+        cfg.bus_fault_log = Path(args.bus_fault_log) if args.bus_fault_log else None
     elif args.adapt:
         cfg.adapt_path = Path(args.adapt)
     return run_node_process(cfg)

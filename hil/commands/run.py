@@ -7,7 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from hil.commands.common import add_set_argument, list_scenarios
+from hil.commands.common import add_fault_argument, add_set_argument, list_scenarios
 
 
 def register(sub) -> None:
@@ -21,6 +21,7 @@ def register(sub) -> None:
     r.add_argument("--out", default="out", help="output directory (default ./out)")
     r.add_argument("--params", default="detailed", help="plant parameter file: detailed, ideal or a path")
     add_set_argument(r)
+    add_fault_argument(r)
     r.add_argument(
         "--tcu-adapt",
         default=None,
@@ -70,6 +71,8 @@ def main(args: argparse.Namespace) -> int:
             sync=args.sync,
             sets=tuple(args.set),
             tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
+            faults=tuple(args.fault),
+            bus_faults=tuple(args.bus_fault),
         )
     else:
         mode = "synchronised time" if args.sync else f"speed {args.speed}"
@@ -88,6 +91,8 @@ def main(args: argparse.Namespace) -> int:
             sync=args.sync,
             sets=tuple(args.set),
             tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
+            faults=tuple(args.fault),
+            bus_faults=tuple(args.bus_fault),
         )
     _summary(rep, out)
     if rep.get("interrupted"):

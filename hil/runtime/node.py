@@ -16,6 +16,7 @@ from typing import Protocol
 import can
 
 from dbc.values import FaultFlag
+from hil.can.bus_faults import BusFaultInjector
 from hil.can.codec import Codec, Reject
 from hil.can.contract import Contract, ContractError, MessageSpec
 
@@ -55,7 +56,7 @@ _HEALTH = "HIL_Health"
 _TIMEOUT_FLAGS = tuple(
     (int(f), str(f.name).removesuffix("_TIMEOUT")) for f in FaultFlag if str(f.name).endswith("_TIMEOUT")
 )
-_HEALTH_PAGES = 4
+_HEALTH_PAGES = 5
 _SATURATE = 0xFFFF
 
 
@@ -64,6 +65,14 @@ def _declared_inputs(model: object) -> tuple[str, ...] | None:
     module = sys.modules.get(type(model).__module__)
     declared = getattr(module, "INPUTS", None) if module is not None else None
     return tuple(declared) if declared is not None else None
+
+
+class FaultCommandSink(Protocol):
+    frame_id: int | None
+
+    def handle(self, data: bytes) -> None: ...
+
+    def health(self) -> dict[str, float]: ...
 
 
 class Node:
@@ -102,6 +111,10 @@ class Node:
         self._outputs_checked = False
         self._health_page = 0
         self.extra_fault_flags = 0  # HIL_Health.FaultFlags bits set from outside the node (hil.runtime.sync)
+        self.fault_commands: FaultCommandSink | None = None  # HIL_FaultCmd (hil.runtime.fault_commands)
+        self.bus_faults: BusFaultInjector | None = None  # frames changed on their way in and out (the plant's)
+        self._delayed_rx: list[tuple[int, can.Message]] = []
+        self._delayed_tx: list[tuple[int, can.Message]] = []
         self.outputs: Mapping[str, float] = {}
 
     # -- the contract between the model and the DBC -------------------------
@@ -143,6 +156,10 @@ class Node:
         if msg.is_error_frame or msg.is_remote_frame:
             self.codec.rejects[Reject.REMOTE_OR_ERROR] += 1
             return
+        if self.fault_commands is not None and msg.arbitration_id == self.fault_commands.frame_id:
+            if not msg.is_extended_id:
+                self.fault_commands.handle(bytes(msg.data))
+                return
         spec = self.rx.get(msg.arbitration_id)
         if spec is None or msg.is_extended_id != spec.is_extended:
             if msg.arbitration_id in self.contract.by_id and not msg.is_extended_id:
@@ -153,6 +170,8 @@ class Node:
         _, result = self.codec.decode(msg.arbitration_id, msg.data)  # the same spec as self.rx's
         if isinstance(result, Reject):
             return  # counted by the codec; the last valid values are held
+        if self.bus_faults is not None and self.bus_faults.freezes:
+            result = self.bus_faults.freeze(spec.name, result, t_us / 1e6)
         self.inputs.update(result)
         self._last_rx_us[spec.name] = t_us
         if spec.name in self._stale:
@@ -202,6 +221,11 @@ class Node:
                 RejSequence=sat(rej[Reject.WRONGSEQUENCE]),
                 RejRepeated=sat(rej[Reject.REPEATED]),
             )
+        elif page == 4:
+            if self.fault_commands is not None:
+                values.update(self.fault_commands.health())
+            else:
+                values.update(FaultsActive=0, FaultCmdAccepted=0, FaultCmdRejected=0, BusFaultFrames=0)
         else:
             values.update(
                 RejDlc=sat(rej[Reject.WRONG_DLC]),
@@ -233,29 +257,73 @@ class Node:
                         self.stats.clamped += 1
                     tx_values[s.name] = v
                 values = tx_values
+            bf = self.bus_faults
+            if bf is not None and bf.freezes:
+                values = bf.freeze(spec.name, values, k * self.dt_us / 1e6)
             data = self.codec.encode(spec.name, values)
-            msg = can.Message(
-                timestamp=k * self.dt_us / 1e6,
-                arbitration_id=spec.frame_id,
-                is_extended_id=spec.is_extended,
-                data=data,
-                check=False,
-            )
-            try:
-                self.bus.send(msg)
-                self.stats.frames_tx += 1
-            except can.CanError:
-                self.stats.send_errors += 1  # a full TX queue drops this frame; the next cycle retries
+            if bf is not None and spec.frame_id in bf.by_id:
+                t_us = k * self.dt_us
+                for delay, changed in bf.frame(spec.frame_id, bytes(data), t_us / 1e6, "tx", spec.name):
+                    m = self._message(spec.frame_id, spec.is_extended, changed, t_us)
+                    if delay > 0.0:
+                        self._delayed_tx.append((t_us + int(delay * 1e6), m))
+                    else:
+                        self._transmit(m)
+                continue
+            self._transmit(self._message(spec.frame_id, spec.is_extended, data, k * self.dt_us))
+
+    def _message(self, frame_id: int, extended: bool, data: bytes | bytearray, t_us: int) -> can.Message:
+        return can.Message(
+            timestamp=t_us / 1e6, arbitration_id=frame_id, is_extended_id=extended, data=data, check=False
+        )
+
+    def _transmit(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+            self.stats.frames_tx += 1
+        except can.CanError:
+            self.stats.send_errors += 1  # a full TX queue drops this frame; the next cycle retries
+
+    def _receive_with_faults(self, msg: can.Message, t_us: int, bf: BusFaultInjector) -> None:
+        spec = self.rx.get(msg.arbitration_id)
+        if spec is None or msg.is_extended_id or msg.arbitration_id not in bf.by_id:
+            self._on_frame(msg, t_us)
+            return
+        for delay, data in bf.frame(msg.arbitration_id, bytes(msg.data), t_us / 1e6, "rx", spec.name):
+            m = self._message(msg.arbitration_id, False, data, t_us)
+            if delay > 0.0:
+                self._delayed_rx.append((t_us + int(delay * 1e6), m))
+            else:
+                self._on_frame(m, t_us)
+
+    def _release_delayed(self, t_us: int) -> None:
+        """Delayed frames whose time has come: received ones to the model, sent ones to the bus."""
+        if self._delayed_rx:
+            due = [m for d, m in self._delayed_rx if d <= t_us]
+            self._delayed_rx = [(d, m) for d, m in self._delayed_rx if d > t_us]
+            for m in due:
+                self._on_frame(m, t_us)
+        if self._delayed_tx:
+            due = [m for d, m in self._delayed_tx if d <= t_us]
+            self._delayed_tx = [(d, m) for d, m in self._delayed_tx if d > t_us]
+            for m in due:
+                self._transmit(m)
 
     # -- the tick -----------------------------------------------------------
     def tick(self, k: int) -> None:
         t_us = k * self.dt_us
         recv = self.bus.recv
+        bf = self.bus_faults
         while True:
             msg = recv(0.0)
             if msg is None:
                 break
-            self._on_frame(msg, t_us)
+            if bf is None:
+                self._on_frame(msg, t_us)
+            else:
+                self._receive_with_faults(msg, t_us, bf)
+        if bf is not None:
+            self._release_delayed(t_us)
         self._check_timeouts(t_us)
         self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale)
         if not self._outputs_checked:

@@ -12,7 +12,7 @@ from hil.runtime.node import Node
 from hil.runtime.runners import RealtimeOptions, Terminated, apply_realtime_options, install_sigterm, run_realtime
 from hil.runtime.stats import ProcessStats
 from hil.runtime.sync import SyncMaster, SyncOptions, SyncParticipant
-from hil.runtime.wiring import build_plant, plant_node, save_adaptation, tcu_node
+from hil.runtime.wiring import build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
 
 
 @dataclass
@@ -31,6 +31,10 @@ class ProcessConfig:
     scenario: str = "idle"
     params: str = "detailed"
     sets: tuple[str, ...] = ()
+    faults: tuple[str, ...] = ()
+    allow_fault_commands: bool = False
+    bus_faults: tuple[str, ...] = ()
+    bus_fault_log: Path | None = None
     # the TCU's
     adapt_path: Path | None = None
 
@@ -44,8 +48,9 @@ def _make_node(cfg: ProcessConfig, contract: Contract, bus) -> tuple[Node, objec
     if cfg.role == "plant":
         from hil.runtime.session import RunEnd
 
-        plant, sc = build_plant(cfg.scenario, cfg.params, cfg.sets)
-        node = plant_node(contract, bus, plant, cfg.dt_us, sc.scenario_id)
+        plant, sc = build_plant(cfg.scenario, cfg.params, cfg.sets, cfg.faults)
+        faults = bus_faults_of(sc, cfg.bus_faults)
+        node = plant_node(contract, bus, plant, cfg.dt_us, sc.scenario_id, cfg.allow_fault_commands, faults)
         end = RunEnd(sc, cfg.dt_us)
         return node, (lambda k: end.done(k, node.outputs))
     return tcu_node(contract, bus, cfg.dt_us, adapt_path=cfg.adapt_path), None
@@ -85,6 +90,11 @@ def run_node_process(cfg: ProcessConfig) -> int:
             if drops:
                 _log(cfg.role, f"the kernel dropped {drops} received frames (receive buffer full)")
             save_adaptation(node)
+            if node.bus_faults is not None and cfg.bus_fault_log is not None:
+                node.bus_faults.write_log(cfg.bus_fault_log)
+            if node.fault_commands is not None and node.fault_commands.log:
+                for t, what in node.fault_commands.log[-20:]:
+                    _log(cfg.role, f"HIL_FaultCmd at {t:.3f} s: {what}")
             if cfg.stats_json:
                 ProcessStats.of(cfg.role, node, cfg.dt_us, drops).write(cfg.stats_json)
     return 0

@@ -17,7 +17,7 @@ from hil.can.contract import Contract
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime.runners import Terminated, run_virtual
 from hil.runtime.stats import E2E_KINDS, ProcessStats
-from hil.runtime.wiring import build_plant, plant_node, save_adaptation, tcu_node
+from hil.runtime.wiring import build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
 from hil.traces.reader import decode_trace, read_candump
 from hil.traces.writer import CandumpWriter
 from plant.params import load_params
@@ -113,11 +113,13 @@ def run_in_virtual_time(
     tcu_factory: Callable[[], object] | None = None,
     sets: tuple[str, ...] = (),
     tcu_adapt: Path | None = None,
+    faults: tuple[str, ...] = (),
+    bus_faults: tuple[str, ...] = (),
 ) -> dict:
     """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
     two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus."""
     contract = Contract.load(dbc)
-    plant, sc = build_plant(scenario_name, params, sets)
+    plant, sc = build_plant(scenario_name, params, sets, faults)
     if duration:
         sc.duration_s = min(sc.duration_s, duration)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -129,7 +131,7 @@ def run_in_virtual_time(
     hub.taps.append(writer)
     interrupted = None
     with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
-        pn = plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id)
+        pn = plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id, bus_faults=bus_faults_of(sc, bus_faults))
         tn = tcu_node(contract, tcu_bus, dt_us, tcu, tcu_adapt)
         end = RunEnd(sc, dt_us)
         n_max = int(round(sc.duration_s * 1e6 / dt_us))
@@ -172,8 +174,12 @@ def run_in_virtual_time(
         "plant_clamped_commands": plant.clamped,
         "plant_nonfinite": plant.nonfinite,
         "held_nan": pn.stats.held_nan + tn.stats.held_nan,
+        "faults_injected": [{"t_s": round(t, 4), "event": ev, "fault": f} for t, ev, f in plant.fault_log],
+        "bus_fault_frames": pn.bus_faults.changed if pn.bus_faults is not None else 0,
         "interrupted": interrupted,
     }
+    if pn.bus_faults is not None:
+        pn.bus_faults.write_log(out_dir / "bus_faults.csv")
     return write_report(contract, trace_path, base, sc, out_dir, plots)
 
 
@@ -255,6 +261,8 @@ def run_on_bus(
     sync: bool = False,
     sets: tuple[str, ...] = (),
     tcu_adapt: Path | None = None,
+    faults: tuple[str, ...] = (),
+    bus_faults: tuple[str, ...] = (),
 ) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
     contract = Contract.load(dbc)
@@ -267,6 +275,9 @@ def run_on_bus(
     common += ["--dbc", dbc] if dbc else []
     plant_args = ["--scenario", scenario_name, "--params", params, *[a for item in sets for a in ("--set", item)]]
     plant_args += ["--duration", str(duration)] if duration else []
+    plant_args += [a for item in faults for a in ("--fault", item)]
+    plant_args += [a for item in bus_faults for a in ("--bus-fault", item)]
+    plant_args += ["--bus-fault-log", str(out_dir / "bus_faults.csv")] if bus_faults or sc.bus_faults else []
     t_start = time.time()
     recorder = _Recorder(interface, channel, trace_path)
     procs: list[subprocess.Popen] = []

@@ -11,13 +11,47 @@ from pathlib import Path
 
 import can
 
+from hil.can.bus_faults import BusFault, BusFaultError, BusFaultInjector, make_bus_fault, parse_bus_fault
 from hil.can.contract import PLANT_ECUS, TCU_ECUS, Contract
+from hil.runtime.fault_commands import FaultCommands
 from hil.runtime.node import Model, Node
 
 
-def plant_node(contract: Contract, bus: can.BusABC, plant: Model, dt_us: int = 1000, scenario_id: int = 0) -> Node:
-    """The plant on `bus` as the MECH, ECM, ESC and HIL nodes."""
-    return Node("plant", contract, PLANT_ECUS, plant, bus, dt_us, scenario_id=scenario_id)
+def plant_node(
+    contract: Contract,
+    bus: can.BusABC,
+    plant: Model,
+    dt_us: int = 1000,
+    scenario_id: int = 0,
+    allow_fault_commands: bool = False,
+    bus_faults: list[BusFault] | None = None,
+) -> Node:
+    """The plant on `bus` as the MECH, ECM, ESC and HIL nodes; HIL_FaultCmd frames are obeyed only with
+    `allow_fault_commands` (anyone on the bus could otherwise break the plant), else refused and counted;
+    `bus_faults` change the plant's frames on their way out and the TCU's on their way in."""
+    node = Node("plant", contract, PLANT_ECUS, plant, bus, dt_us, scenario_id=scenario_id)
+    node.fault_commands = FaultCommands(contract, node.codec, plant, allow_fault_commands)
+    if bus_faults:
+        sent = {m.name for m in contract.sent_by(PLANT_ECUS, cyclic_only=True)}
+        received = {m.name for m in contract.received_by(PLANT_ECUS, cyclic_only=True)}
+        node.bus_faults = BusFaultInjector(contract, list(bus_faults), sent, received)
+        node.fault_commands.bus_faults = node.bus_faults
+    return node
+
+
+def bus_faults_of(scenario, texts: tuple[str, ...] = ()) -> list[BusFault]:
+    """A scenario's [[bus_fault]] tables and --bus-fault texts, checked (BusFaultError: one line)."""
+    out = []
+    for e in getattr(scenario, "bus_faults", []):
+        try:
+            out.append(
+                make_bus_fault(
+                    str(e["message"]), str(e["action"]), float(e["at_s"]), float(e["until_s"]), str(e.get("value", ""))
+                )
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise BusFaultError(f"[[bus_fault]] {e}: needs message, action, at_s, until_s ({exc})") from None
+    return out + [parse_bus_fault(t) for t in texts]
 
 
 def tcu_node(
@@ -42,11 +76,13 @@ def save_adaptation(node: Node) -> None:
         save()
 
 
-def build_plant(scenario: str, params: str = "detailed", sets: tuple[str, ...] = ()):
-    """(Plant, Scenario) from names or paths, checked (ScenarioError, ParameterError: one line each)."""
+def build_plant(scenario: str, params: str = "detailed", sets: tuple[str, ...] = (), faults: tuple[str, ...] = ()):
+    """(Plant, Scenario) from names or paths, checked (ScenarioError, ParameterError, FaultError: one line each);
+    `faults` are --fault texts (plant/faults.py), added to the scenario's [[fault]] timeline."""
+    from plant.faults import parse_fault
     from plant.model import Plant
     from plant.params import load_params
     from plant.scenario import load_scenario
 
     sc = load_scenario(scenario)
-    return Plant(load_params(params, sets), sc), sc
+    return Plant(load_params(params, sets), sc, tuple(parse_fault(f) for f in faults)), sc

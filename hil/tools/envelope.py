@@ -35,6 +35,17 @@ def _shift_row(s: dict) -> dict:
     return {k: s.get(k) for k in keys}
 
 
+def _diagnosis(trace: Path) -> str | None:
+    """The TCU's first diagnosis in a run (None: none): a corner of the envelope is no fault."""
+    from hil.analysis.analyze import read_in_sim_time
+    from hil.analysis.safety import diagnosis
+    from hil.can.contract import Contract
+    from hil.traces.reader import decode_trace
+
+    contract = Contract.load()
+    return diagnosis(decode_trace(contract, read_in_sim_time(trace, contract)[0]), 0.0)["tcu_fault"]
+
+
 def run_corner(name: str, sets: tuple[str, ...], out: Path, scenario: str = "upshift") -> dict:
     from hil.analysis.kpi import acceptance
     from hil.runtime.session import run_in_virtual_time
@@ -56,11 +67,13 @@ def run_corner(name: str, sets: tuple[str, ...], out: Path, scenario: str = "ups
             "last_shift": _shift_row(first["shifts"][-1]) if first["shifts"] else None,
             "passed_after_adaptation_shifts": acceptance(after, crit_after)["passed"],
             "acceptance": first["acceptance"],
+            "diagnosis": _diagnosis(out / "learning" / "trace.log"),
         },
         "adapted_run": {
             "first_shift": _shift_row(second["shifts"][0]) if second["shifts"] else None,
             "last_shift": _shift_row(second["shifts"][-1]) if second["shifts"] else None,
             "acceptance": second["acceptance"],
+            "diagnosis": _diagnosis(out / "adapted" / "trace.log"),
         },
         "learnt": json.loads(adapt.read_text()),
     }

@@ -1,0 +1,159 @@
+"""On-board diagnosis of the TCU stub: plausibility monitors on what it receives, each with a debounce.
+
+The monitors know only the bus and the TCU's own calibration and commands (never the plant's parameters
+or its HIL_* truth). A fault, once confirmed, stays latched for the drive (as production firmware keeps
+it until the next ignition cycle); the TCU (tcu.py) chooses the reaction:
+- a half-transmission whose clutch does not do what it is told (VALVE), whose pressure or position sensor is
+  implausible (PRESSURE, POSITION) or whose reducing valve is off its set point (REDUCER): vent that half
+  through its safety valve and drive on the other half's gears (limp home);
+- the supply pressure too low (SUPPLY_LOW): limit the engine's torque;
+- a speed sensor reading nothing while the others say the car moves: substitute it from the others;
+- a rail that does not reach its gear: refuse that rail's gears (GEAR_LOCKOUT).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dbc.values import TcuFault as Fault
+
+from .clutch_control import ClutchController, Phase
+
+
+class Debounce:
+    """True once `condition` has held for `hold_s` without a break."""
+
+    def __init__(self, hold_s: float) -> None:
+        self.hold_s = hold_s
+        self.time = 0.0
+
+    def update(self, condition: bool, h: float) -> bool:
+        self.time = self.time + h if condition else 0.0
+        return self.time >= self.hold_s
+
+
+@dataclass
+class HalfInputs:
+    """One half-transmission's signals this step (bar, m, rpm)."""
+
+    p_cyl: float
+    s_c: float
+    p_red: float
+    n_shaft: float
+    gear_engaged: bool  # a gear of this half is engaged (from the rail positions)
+    n_shaft_expected: float  # ratio x output speed of that gear (0 if none)
+
+
+class Diagnosis:
+    def __init__(self, prm: dict) -> None:
+        d = prm["diagnosis"]
+        self.cal = d
+        h = (0, 1)
+        self.uncommanded = [Debounce(d["uncommanded_s"]) for _ in h]
+        self.no_pressure = [Debounce(d["no_pressure_s"]) for _ in h]
+        self.over_pressure = [Debounce(d["over_pressure_s"]) for _ in h]
+        self.p_above_red = [Debounce(d["sensor_s"]) for _ in h]
+        self.p_open = [Debounce(d["open_pressure_s"]) for _ in h]
+        self.s_lost = [Debounce(d["sensor_s"]) for _ in h]
+        self.reducer = [Debounce(d["reducer_s"]) for _ in h]
+        self.shaft = [Debounce(d["speed_s"]) for _ in h]
+        self.output = Debounce(d["speed_s"])
+        self.supply = Debounce(d["supply_s"])
+        self.rail = [Debounce(d["rail_s"]) for _ in range(4)]
+        self.rail_start = [0.0, 0.0, 0.0, 0.0]  # where each rail was when it began to be driven
+        self.supply_seen = False  # the supply has come up once (no SUPPLY_LOW while it charges after start)
+        self.s_last = [0.0, 0.0]
+        self.p_at_s_change = [0.0, 0.0]
+        self.p_last = [0.0, 0.0]
+        self.s_at_p_change = [0.0, 0.0]
+        self.enabled = bool(d.get("enabled", True))
+        self.confirmed: list[Fault] = []  # in the order seen; latched
+
+    def _confirm(self, fault: Fault) -> None:
+        if fault not in self.confirmed:
+            self.confirmed.append(fault)
+
+    def update(
+        self,
+        h: float,
+        clutches: tuple[ClutchController, ClutchController],
+        halves: tuple[HalfInputs, HalfInputs],
+        p_supply: float,
+        v_kmh: float,
+        n_output: float,
+        rails_moving: tuple[bool, bool, bool, bool],
+        rail_mm: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+    ) -> None:
+        d = self.cal
+        if not self.enabled:
+            return
+        for i, (c, x) in enumerate(zip(clutches, halves)):
+            if Fault.VALVE_K1 + i in self.confirmed:
+                continue
+            # the clutch engages although it is told to stay open: a stuck or leaking valve
+            engaged = x.s_c > c.s_touch + d["engaged_margin_m"] and x.p_cyl > c.p_touch
+            if self.uncommanded[i].update(c.phase is Phase.OPEN and engaged, h):
+                self._confirm(Fault(Fault.VALVE_K1 + i))
+            # it cannot build the pressure it is asked for, with the reduced line there to give it
+            short = c.phase is Phase.ACTIVE and c.p_set < x.p_red - 1.0 and x.p_cyl < c.p_set - d["pressure_error_bar"]
+            if self.no_pressure[i].update(short and c.target_nm > d["min_target_nm"], h):
+                self._confirm(Fault(Fault.VALVE_K1 + i))
+            # ... or it holds more pressure than asked for, well below what the reduced line could give: the valve
+            # does not meter (stuck open); a clutch that cannot be opened any more
+            over = c.phase is Phase.ACTIVE and x.p_cyl > c.p_set + d["pressure_error_bar"] and c.p_set < x.p_red - 2.0
+            if self.over_pressure[i].update(over, h):
+                self._confirm(Fault(Fault.VALVE_K1 + i))
+            # a cylinder cannot hold more than its supply; an open clutch (by its position) holds no pressure
+            above = x.p_cyl > max(x.p_red, d["reducer_max_bar"]) + d["sensor_margin_bar"]
+            open_by_position = x.s_c < c.s_touch - d["open_margin_m"]
+            # ... and a pressure reading that has not changed at all while the plate travelled into the cushion
+            # (before the touch point the piston may stroke at a steady fill pressure; beyond it, it cannot)
+            if x.p_cyl != self.p_last[i]:
+                self.p_last[i], self.s_at_p_change[i] = x.p_cyl, x.s_c
+            travel = max(x.s_c, c.s_touch) - max(self.s_at_p_change[i], c.s_touch)
+            p_stuck = abs(travel) > d["stuck_travel_m"]
+            if (
+                self.p_above_red[i].update(above, h)
+                or self.p_open[i].update(
+                    c.phase is Phase.OPEN and open_by_position and x.p_cyl > c.p_touch + d["open_pressure_margin_bar"],
+                    h,
+                )
+                or p_stuck
+            ):
+                self._confirm(Fault(Fault.PRESSURE_K1 + i))
+            # the position says open while the pressure clamps it well past the touch point (lost), or it has not
+            # moved while the pressure went through several bar (stuck)
+            if x.s_c != self.s_last[i]:
+                self.s_last[i], self.p_at_s_change[i] = x.s_c, x.p_cyl
+            lost = x.p_cyl > c.p_touch + d["clamp_margin_bar"] and x.s_c < c.s_touch - d["open_margin_m"]
+            stuck = abs(x.p_cyl - self.p_at_s_change[i]) > d["stuck_pressure_bar"]
+            if self.s_lost[i].update(lost, h) or stuck:
+                self._confirm(Fault(Fault.POSITION_K1 + i))
+            if self.supply_seen and self.reducer[i].update(
+                p_supply > d["supply_min_bar"] and not d["reducer_min_bar"] < x.p_red < d["reducer_max_bar"], h
+            ):
+                self._confirm(Fault(Fault.REDUCER_K1 + i))
+            dropout = x.gear_engaged and x.n_shaft_expected > d["speed_min_rpm"] and x.n_shaft < d["speed_zero_rpm"]
+            if self.shaft[i].update(dropout, h):
+                self._confirm(Fault(Fault.SPEED_SHAFT1 + i))
+        if self.output.update(v_kmh > d["output_min_kmh"] and abs(n_output) < d["speed_zero_rpm"], h):
+            self._confirm(Fault.SPEED_OUTPUT)
+        if p_supply > d["supply_ok_bar"]:
+            self.supply_seen = True
+        if self.supply_seen and self.supply.update(p_supply < d["supply_min_bar"], h):
+            self._confirm(Fault.SUPPLY_LOW)
+        for r, driven in enumerate(rails_moving):
+            # driven all the time without getting anywhere: jammed, or held at its blocker ring for good
+            if not driven or self.rail[r].time == 0.0:
+                self.rail_start[r] = rail_mm[r]
+            stuck = driven and abs(rail_mm[r] - self.rail_start[r]) < d["rail_travel_mm"]
+            if self.rail[r].update(stuck, h):
+                self._confirm(Fault(Fault.RAIL1 + r))
+
+    def failed_half(self) -> int | None:
+        """The half (0, 1) to vent: the first confirmed clutch, sensor or reducing-valve fault."""
+        for f in self.confirmed:
+            for i in (0, 1):
+                if f in (Fault.VALVE_K1 + i, Fault.PRESSURE_K1 + i, Fault.POSITION_K1 + i, Fault.REDUCER_K1 + i):
+                    return i
+        return None

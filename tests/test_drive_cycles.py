@@ -1,0 +1,26 @@
+"""The whole NEDC in virtual time (its own file: the longest test, so that the suite's workers share the rest)."""
+
+import pytest
+
+from hil.runtime.session import run_in_virtual_time
+
+
+def _decoded(out):
+    from hil.can.contract import Contract
+    from hil.traces.reader import decode_trace, read_candump
+
+    return decode_trace(Contract.load(), read_candump(out / "trace.log"))
+
+
+@pytest.mark.slow
+def test_whole_nedc_stays_in_the_2kmh_band(tmp_path):
+    """All 1180 s of the NEDC (four ECE segments and the EUDC up to 120 km/h) within +-2 km/h of the trace."""
+    rep = run_in_virtual_time("nedc", tmp_path, plots=False)
+    cyc = rep["cycle"]
+    assert rep["duration_s"] == pytest.approx(1180.0)
+    assert cyc["within_2kmh_fraction"] == 1.0, cyc
+    assert abs(cyc["distance_km"] - cyc["cycle_distance_km"]) < 0.05
+    assert rep["engine_stalls"] == 0
+    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0
+    status = _decoded(tmp_path)["TCU_Status"]
+    assert not status["TcuFault"].any() and not status["TcuReaction"].any()  # 20 min without a false diagnosis
