@@ -164,7 +164,11 @@ class Plant:
         self._p_set0 = self.reducers[0].p_set
 
     def inject(self, fault: Fault) -> None:
-        """Add a fault (it starts at its at_s, or at once if that has passed)."""
+        """Add a fault (it starts at its at_s, or at once if that has passed); it replaces one of its kind on its
+        target (a test bench that repeats its command must not stack faults)."""
+        for f in [f for f in self.active if f.kind is fault.kind and f.target == fault.target]:
+            self._switch_fault(f, False)
+        self.pending = [f for f in self.pending if not (f.kind is fault.kind and f.target == fault.target)]
         self.pending.append(fault)
         self.pending.sort(key=lambda f: f.at_s)
         self._next_fault_s = min(self._next_fault_s, fault.at_s)

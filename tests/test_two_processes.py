@@ -103,3 +103,58 @@ def test_killed_tcu_drives_clutches_open(tmp_path):
     last = st["last_outputs"]
     assert last["T_C1_Cap"] == 0.0 and last["T_C2_Cap"] == 0.0  # both clutches open
     assert last["p_Cyl1"] < 1.0 and last["p_Cyl2"] < 1.0
+
+
+SENDER = """
+import sys, time, can
+from hil.can.codec import Codec
+from hil.can.contract import Contract
+codec = Codec(Contract.load())
+bus = can.Bus(interface="udp_multicast", channel=sys.argv[1])
+t_end = time.time() + float(sys.argv[2])
+time.sleep(1.0)
+while time.time() < t_end:  # SET valve_stuck on clutch 2 at 0.5, again and again (a bench repeats its commands)
+    data = codec.encode("HIL_FaultCmd", {"FaultAction": 1, "FaultKind": 1, "FaultTarget": 2, "FaultValue": 0.5})
+    bus.send(can.Message(arbitration_id=0x3F8, data=data, is_extended_id=False))
+    time.sleep(0.2)
+bus.shutdown()
+"""
+
+
+def _faults_page(out):
+    from hil.can.contract import Contract
+    from hil.traces.reader import decode_trace, read_candump
+
+    h = decode_trace(Contract.load(), read_candump(out / "trace.log"))["HIL_Health"]
+    page = h["HealthPage"] == 4
+    return {k: h[k][page] for k in ("FaultsActive", "FaultCmdAccepted", "FaultCmdRejected", "BusFaultFrames")}
+
+
+@needs_netns
+@pytest.mark.parametrize("allowed", [False, True])
+def test_fault_commands_and_bus_faults_between_real_processes(tmp_path, allowed):
+    """A third process on the bus sends HIL_FaultCmd frames while `hil plant` and `hil tcu` run: obeyed only with
+    --allow-fault-commands, refused and counted without; a bus fault drops the plant's MECH_Speeds for 100 ms."""
+    out = tmp_path / "faults"
+    script = tmp_path / "sender.py"
+    script.write_text(SENDER)
+    allow = "--allow-fault-commands" if allowed else ""
+    r = in_netns(
+        f"({sys.executable} -P {script} {GROUP} 3.0 &) && {sys.executable} -P -m hil.cli run {QUICK} "
+        f"--bus udp_multicast:{GROUP} --speed {SPEED} --rt-args '{RT}' --out {out} --no-plots {allow} "
+        f"--bus-fault MECH_Speeds:drop@2.0-2.1"
+    )
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["exit_codes"]["plant"] == 0, (r.stderr, rep["stderr"])
+    page = _faults_page(out)
+    rows = (out / "bus_faults.csv").read_text().splitlines()
+    assert len(rows) == 1 + 10 and all(",tx,MECH_Speeds,drop," in row for row in rows[1:])  # 100 ms of a 10 ms frame
+    assert page["BusFaultFrames"].max() == 10
+    if allowed:
+        assert page["FaultCmdAccepted"].max() >= 3 and page["FaultCmdRejected"].max() == 0
+        assert (page["FaultsActive"].astype(int) & 1).any()  # VALVE_STUCK's bit
+        assert "set valve_stuck:2" in rep["stderr"].get("plant", "")
+    else:
+        assert page["FaultCmdRejected"].max() >= 3 and page["FaultCmdAccepted"].max() == 0
+        assert not page["FaultsActive"].any()
+        assert "--allow-fault-commands" in rep["stderr"].get("plant", "")

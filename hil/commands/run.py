@@ -23,6 +23,11 @@ def register(sub) -> None:
     add_set_argument(r)
     add_fault_argument(r)
     r.add_argument(
+        "--allow-fault-commands",
+        action="store_true",
+        help="real bus only: the plant process obeys HIL_FaultCmd frames (see `hil plant --help`)",
+    )
+    r.add_argument(
         "--tcu-adapt",
         default=None,
         metavar="FILE",
@@ -93,6 +98,7 @@ def main(args: argparse.Namespace) -> int:
             tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
             faults=tuple(args.fault),
             bus_faults=tuple(args.bus_fault),
+            allow_fault_commands=args.allow_fault_commands,
         )
     _summary(rep, out)
     if rep.get("interrupted"):

@@ -263,6 +263,7 @@ def run_on_bus(
     tcu_adapt: Path | None = None,
     faults: tuple[str, ...] = (),
     bus_faults: tuple[str, ...] = (),
+    allow_fault_commands: bool = False,
 ) -> dict:
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
     contract = Contract.load(dbc)
@@ -277,6 +278,7 @@ def run_on_bus(
     plant_args += ["--duration", str(duration)] if duration else []
     plant_args += [a for item in faults for a in ("--fault", item)]
     plant_args += [a for item in bus_faults for a in ("--bus-fault", item)]
+    plant_args += ["--allow-fault-commands"] if allow_fault_commands else []
     plant_args += ["--bus-fault-log", str(out_dir / "bus_faults.csv")] if bus_faults or sc.bus_faults else []
     t_start = time.time()
     recorder = _Recorder(interface, channel, trace_path)

@@ -236,6 +236,8 @@ def test_sync_upshift_two_processes_equals_virtual_time(art):
     assert received > 100 and discarded == 0 and errors == 0  # (under emulation it may not read them all)
     (art / "cantools_monitor_drawn.txt").write_text(drawn)
     for name, spec in Contract.load().messages.items():  # every message decoded, with its own signals named
+        if "TESTER" in spec.senders:
+            continue  # HIL_FaultCmd: only test automation sends it, not a node of this run
         own = [sig.name for sig in spec.signals if not sig.name.startswith(name)]  # (not its CRC and counter)
         assert any(f"{sig}: " in drawn for sig in own), name
     assert "undecoded" not in drawn
