@@ -20,7 +20,7 @@ import can
 
 from hil.can.buses import BusError
 from hil.can.contract import ContractError
-from hil.commands import analyze, bench, dbc, envelope, faults, node, params, run, tune, vcan
+from hil.commands import analyze, bench, campaign, dbc, envelope, faults, node, params, run, tune, vcan
 from hil.commands.common import list_scenarios
 from hil.runtime.runners import Terminated
 from hil.runtime.sync import SyncError
@@ -30,6 +30,7 @@ from plant.params import ParameterError
 def _user_errors() -> dict[type, str | None]:
     """Errors the user can cause, with a hint each; the heavier modules are imported only when one is raised."""
     from hil.can.bus_faults import BusFaultError
+    from hil.tools.campaign import CampaignError
     from hil.traces.reader import TraceError
     from plant.faults import FaultError
     from plant.scenario import ScenarioError
@@ -41,6 +42,7 @@ def _user_errors() -> dict[type, str | None]:
         ParameterError: "parameter files live in plant/params/ (detailed, ideal)",
         FaultError: "`hil faults --list` shows the kinds and their targets",
         BusFaultError: "see `hil run --help` (--bus-fault)",
+        CampaignError: "see campaigns/*.toml for examples",
         TraceError: "give a candump -l log (.log, .gz) or an ASC/BLF/TRC file",
         SyncError: None,
         FileNotFoundError: None,
@@ -54,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hil", description="CAN-bus HIL emulator for a hydromechanical dual-clutch transmission."
     )
     sub = ap.add_subparsers(dest="command")
-    for command in (run, node, analyze, bench, tune, params, envelope, faults, vcan, dbc):
+    for command in (run, node, analyze, bench, tune, params, envelope, faults, campaign, vcan, dbc):
         command.register(sub)
     return ap
 

@@ -12,9 +12,10 @@ def register(sub) -> None:
     b.add_argument(
         "what",
         nargs="?",
-        choices=["loop", "analyze", "realtime"],
+        choices=["loop", "analyze", "realtime", "campaign"],
         default="loop",
-        help="loop: closed-loop speed; analyze: 1M-frame trace vs python-can+cantools; realtime: lateness vs bare loop",
+        help="loop: closed-loop speed; analyze: 1M-frame trace vs python-can+cantools; realtime: lateness vs bare "
+        "loop; campaign: a small campaign on 1 and on 2 Dask workers (speed-up, overhead per case)",
     )
     b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds of the up-shift run")
     b.add_argument("--seconds", type=float, default=60.0, help="realtime: wall seconds per loop")
@@ -30,7 +31,11 @@ def register(sub) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.what == "analyze":
+    if args.what == "campaign":
+        from hil.tools.bench_campaign import run as run_campaign_bench
+
+        res = run_campaign_bench(Path(args.out) / "campaign")
+    elif args.what == "analyze":
         from hil.tools.bench_analyze import run
 
         res = run(args.frames, Path(args.out))
