@@ -113,7 +113,7 @@ codec = Codec(Contract.load())
 bus = can.Bus(interface="udp_multicast", channel=sys.argv[1])
 t_end = time.time() + float(sys.argv[2])
 time.sleep(1.0)
-while time.time() < t_end:  # SET valve_stuck on clutch 2 at 0.5, again and again (a bench repeats its commands)
+while time.time() < t_end:  # longer than the run however late it starts; SET valve_stuck:2=0.5 again and again
     data = codec.encode("HIL_FaultCmd", {"FaultAction": 1, "FaultKind": 1, "FaultTarget": 2, "FaultValue": 0.5})
     bus.send(can.Message(arbitration_id=0x3F8, data=data, is_extended_id=False))
     time.sleep(0.2)
@@ -140,7 +140,7 @@ def test_fault_commands_and_bus_faults_between_real_processes(tmp_path, allowed)
     script.write_text(SENDER)
     allow = "--allow-fault-commands" if allowed else ""
     r = in_netns(
-        f"({sys.executable} -P {script} {GROUP} 3.0 &) && {sys.executable} -P -m hil.cli run {QUICK} "
+        f"({sys.executable} -P {script} {GROUP} 8.0 &) && {sys.executable} -P -m hil.cli run {QUICK} "
         f"--bus udp_multicast:{GROUP} --speed {SPEED} --rt-args '{RT}' --out {out} --no-plots {allow} "
         f"--bus-fault MECH_Speeds:drop@2.0-2.1"
     )
