@@ -191,11 +191,16 @@ def run_case(case: dict, out: str) -> dict:
             faults=tuple(case["faults"]),
         )
         row.update(_kpis(rep))
+        # a campaign's [criteria] replace the scenario's own acceptance (a fault makes the up-shift fail its own);
+        # without a [criteria] table the scenario's acceptance is the verdict
         criteria = dict(case["criteria"])
         check_safety = bool(criteria.pop("safety", False))
-        verdict = acceptance(rep, criteria) if criteria else rep["acceptance"]
+        if criteria or check_safety:
+            verdict = acceptance(rep, criteria) if criteria else {"passed": True, "failures": []}
+        else:
+            verdict = rep["acceptance"]
         row["criteria_passed"] = verdict["passed"]
-        row["failures"] = "; ".join(verdict["failures"])
+        failures = list(verdict["failures"])
         if check_safety:
             contract = Contract.load()
             dec = decode_trace(contract, read_in_sim_time(work / "trace.log", contract)[0])
@@ -205,6 +210,8 @@ def run_case(case: dict, out: str) -> dict:
             row.update({f"safety_{k}": v["ok"] for k, v in crit.items()})
             row.update({k if k.startswith("tcu_") else f"tcu_{k}": v for k, v in safety.diagnosis(dec, onset).items()})
             row["criteria_passed"] = row["criteria_passed"] and all(v["ok"] for v in crit.values())
+            failures += [f"{k}: {v['detail']}" for k, v in crit.items() if not v["ok"]]
+        row["failures"] = "; ".join(failures)
         traces = Path(out) / "traces"
         traces.mkdir(parents=True, exist_ok=True)
         with open(work / "trace.log", "rb") as src, gzip.open(traces / f"{key}.log.gz", "wb", compresslevel=6) as dst:
