@@ -16,7 +16,8 @@ KPIS = ("max_shift_s", "max_prefill_s", "min_torque_ratio", "max_jerk_mps3", "ma
 
 
 def _params(rows: list[dict]) -> dict[str, np.ndarray]:
-    """Numeric --set values that differ between cases (sensors.seed aside): the campaign's inputs."""
+    """Numeric --set values that differ between cases (sensors.seed aside), the nominal value where a case does
+    not set one: the campaign's inputs."""
     vals: dict[str, list[float]] = {}
     for i, r in enumerate(rows):
         for item in (r.get("sets") or "").split():
@@ -26,7 +27,19 @@ def _params(rows: list[dict]) -> dict[str, np.ndarray]:
             except ValueError:
                 continue
             vals.setdefault(key, [np.nan] * len(rows))[i] = x
-    return {k: np.array(v) for k, v in vals.items() if k != "sensors.seed" and len(set(np.round(v, 12))) > 1}
+    from plant.params import load_params
+
+    nominal = load_params("detailed")
+    out = {}
+    for k, v in vals.items():
+        section, _, name = k.partition(".")
+        base = nominal.get(section, {}).get(name)
+        x = np.array(v)
+        if isinstance(base, (int, float)):  # a case that does not set it runs at the nominal value
+            x[np.isnan(x)] = float(base)
+        if k != "sensors.seed" and len(set(np.round(x[np.isfinite(x)], 12))) > 1:
+            out[k] = x
+    return out
 
 
 def _kpi(rows: list[dict], name: str) -> np.ndarray:
