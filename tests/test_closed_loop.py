@@ -8,6 +8,8 @@ import pytest
 from hil.analysis.analyze import analyze
 from hil.runtime.session import run_in_virtual_time
 
+pytestmark = pytest.mark.xdist_group("test_closed_loop")  # its module fixture runs once: keep its tests on one worker
+
 
 def _decoded(out):
     from hil.can.contract import Contract

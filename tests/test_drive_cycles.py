@@ -13,6 +13,7 @@ def _decoded(out):
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_whole_nedc_stays_in_the_2kmh_band(tmp_path):
     """All 1180 s of the NEDC (four ECE segments and the EUDC up to 120 km/h) within +-2 km/h of the trace."""
     rep = run_in_virtual_time("nedc", tmp_path, plots=False)

@@ -7,6 +7,8 @@ import pytest
 
 from hil.tools.envelope import CORNERS, markdown, run_envelope
 
+pytestmark = pytest.mark.xdist_group("test_envelope")  # its module fixture runs once: keep its tests on one worker
+
 MU_NOMINAL = 0.30  # the plant's friction table around its mid slip (plant/params/detailed.toml)
 
 

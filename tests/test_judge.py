@@ -16,6 +16,8 @@ from hil.analysis.kpi import FINISH, INERTIA, PREFILL, TORQUE, acceptance, drivi
 from hil.runtime.session import run_in_virtual_time
 from tcu_stub.tcu import Tcu
 
+pytestmark = pytest.mark.xdist_group("test_judge")  # its module fixture runs once: keep its tests on one worker
+
 TWO_SHIFTS_S = 7.0  # launch, 1->2 (requested at 4.2 s) and 2->3 (5.7 s), each done within 0.5 s
 
 

@@ -12,6 +12,8 @@ from tcu_stub.clutch_control import PI, ClutchController, Phase
 from tcu_stub.shift_strategy import ShiftMap
 from tcu_stub.tcu import load_tcu_params
 
+pytestmark = pytest.mark.xdist_group("test_tcu")  # its module fixture runs once: keep its tests on one worker
+
 H = 0.001
 
 

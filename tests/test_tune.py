@@ -6,6 +6,8 @@ from scipy.linalg import expm
 
 from hil.tools import tune as T
 
+pytestmark = pytest.mark.xdist_group("test_tune")  # its module fixture runs once: keep its tests on one worker
+
 
 @pytest.fixture(scope="module")
 def res():
