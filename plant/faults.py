@@ -100,15 +100,22 @@ def make_fault(
     return Fault(kind, target, float(at_s), v, float(until_s))
 
 
+def split_fault_text(text: str) -> tuple[str, str, str, str, str]:
+    """WHAT:WHICH@T0[-T1][=VALUE] -> its five parts ('' where absent); ValueError without WHAT, WHICH or T0.
+    The grammar of --fault (KIND:TARGET) and --bus-fault (MESSAGE:ACTION) alike."""
+    head, _, value = text.partition("=")
+    where, _, when = head.partition("@")
+    what, _, which = where.partition(":")
+    t0, _, t1 = when.partition("-")
+    if not (what and which and t0):
+        raise ValueError(text)
+    return what, which, t0, t1, value
+
+
 def parse_fault(text: str) -> Fault:
     """KIND:TARGET@T[-T2][=VALUE], e.g. valve_stuck:1@5=0.5, pump_weak:0@2-10=0.2, speed_dropout:3@4."""
     try:
-        head, _, value = text.partition("=")
-        where, _, when = head.partition("@")
-        kind, _, target = where.partition(":")
-        t0, _, t1 = when.partition("-")
-        if not (kind and target and t0):
-            raise ValueError
+        kind, target, t0, t1, value = split_fault_text(text)
         return make_fault(
             kind_of(kind), int(target), float(t0), float(value) if value else None, float(t1) if t1 else math.inf
         )

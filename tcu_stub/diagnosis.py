@@ -19,6 +19,16 @@ from dbc.values import TcuFault as Fault
 
 from .clutch_control import ClutchController, Phase
 
+#: the faults of one half-transmission (its clutch, its sensors, its reducing valve) -> that half (0, 1)
+HALF_FAULTS: dict[int, int] = {
+    int(f) + i: i for f in (Fault.VALVE_K1, Fault.PRESSURE_K1, Fault.POSITION_K1, Fault.REDUCER_K1) for i in (0, 1)
+}
+
+
+def half_of(fault: int) -> int | None:
+    """The half a fault vents (None: not a fault of one half)."""
+    return HALF_FAULTS.get(int(fault))
+
 
 class Debounce:
     """True once `condition` has held for `hold_s` without a break."""
@@ -152,8 +162,4 @@ class Diagnosis:
 
     def failed_half(self) -> int | None:
         """The half (0, 1) to vent: the first confirmed clutch, sensor or reducing-valve fault."""
-        for f in self.confirmed:
-            for i in (0, 1):
-                if f in (Fault.VALVE_K1 + i, Fault.PRESSURE_K1 + i, Fault.POSITION_K1 + i, Fault.REDUCER_K1 + i):
-                    return i
-        return None
+        return next((half_of(f) for f in self.confirmed if half_of(f) is not None), None)

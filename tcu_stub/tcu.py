@@ -25,7 +25,7 @@ from .adaptation import (
     save_learnt,
 )
 from .clutch_control import ClutchController, Phase
-from .diagnosis import Diagnosis, HalfInputs
+from .diagnosis import Diagnosis, HalfInputs, half_of
 from .shift_strategy import GEARS, ShiftMap
 
 PARAMS = Path(__file__).resolve().parent / "params.toml"
@@ -384,12 +384,7 @@ class Tcu:
             return self.fault
         failed = self.diag.failed_half()
         for f in self.diag.confirmed:
-            if failed is None or f in (
-                Fault.VALVE_K1 + failed,
-                Fault.PRESSURE_K1 + failed,
-                Fault.POSITION_K1 + failed,
-                Fault.REDUCER_K1 + failed,
-            ):
+            if failed is None or half_of(f) == failed:
                 return Fault(f)
         return self.thermal
 

@@ -15,6 +15,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from plant.faults import split_fault_text  # the one grammar of fault texts
+
 ACTIONS = {
     "drop": "the frames are lost",
     "delay": "the frames arrive VALUE ms late",
@@ -64,12 +66,9 @@ def make_bus_fault(message: str, action: str, at_s: float, until_s: float, value
 def parse_bus_fault(text: str) -> BusFault:
     """MESSAGE:ACTION@T1-T2[=VALUE]."""
     try:
-        head, _, value = text.partition("=")
-        where, _, when = head.partition("@")
-        message, _, action = where.partition(":")
-        t0, _, t1 = when.partition("-")
-        if not (message and action and t0 and t1):
-            raise ValueError
+        message, action, t0, t1, value = split_fault_text(text)
+        if not t1:
+            raise ValueError(text)
         return make_bus_fault(message, action, float(t0), float(t1), value)
     except BusFaultError as exc:
         raise BusFaultError(f"--bus-fault {text!r}: {exc}") from None

@@ -27,6 +27,7 @@ there), traces/<key>.log.gz, summary.md and its PNGs. One case's exception is it
 
 from __future__ import annotations
 
+import functools
 import gzip
 import hashlib
 import itertools
@@ -47,6 +48,7 @@ class CampaignError(ValueError):
     """A campaign file that is missing, malformed or names what does not exist."""
 
 
+@functools.cache
 def code_version() -> str:
     """A hash of the code that computes a case (the installed packages' sources and data files)."""
     h = hashlib.sha256()
@@ -173,6 +175,7 @@ def run_case(case: dict, out: str) -> dict:
     from hil.can.contract import Contract
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import decode_trace
+    from plant.faults import parse_fault
     from plant.params import load_params
 
     version = code_version()
@@ -204,7 +207,7 @@ def run_case(case: dict, out: str) -> dict:
         if check_safety:
             contract = Contract.load()
             dec = decode_trace(contract, read_in_sim_time(work / "trace.log", contract)[0])
-            onset = min((float(f.split("@")[1].split("=")[0].split("-")[0]) for f in case["faults"]), default=0.0)
+            onset = min((parse_fault(f).at_s for f in case["faults"]), default=0.0)
             rev = float(load_params("detailed", tuple(case["sets"]))["engine"]["rev_limit_rpm"])
             crit = safety.criteria(dec, rev, None, onset)
             row.update({f"safety_{k}": v["ok"] for k, v in crit.items()})
