@@ -102,10 +102,11 @@ class Reading:
 
 
 class Tcu:
-    def __init__(self, params: dict | None = None, h: float = 0.001, adapt_path: Path | None = None) -> None:
+    def __init__(self, params: dict | None = None, h: float | None = None, adapt_path: Path | None = None) -> None:
         prm = params or load_tcu_params()
         self.prm = prm
-        self.h = h
+        self.h = float(prm["task"]["period_s"]) if h is None else h
+        self.task_period_s = self.h  # the node steps this model once per task period (hil.runtime.node)
         self.clutches = (ClutchController(prm), ClutchController(prm))
         self.adapt_path = adapt_path
         self.learnt = load_learnt(adapt_path)
@@ -236,6 +237,8 @@ class Tcu:
             self.t_fresh = None
             return self._safe_outputs(t, inp)
         if not self.seen_plant:
+            if stale:  # (re)started: the restart decides from the rails, speeds and pedal, so all of them first
+                return self._safe_outputs(t, inp)
             self.seen_plant = True
             self._restart(t, inp)  # start from the plant's state: a TCU (re)started while the car rolls
         if self.fault is not Fault.NONE:

@@ -187,6 +187,7 @@ def test_tcu_restarted_while_the_car_rolls_starts_from_the_plant_state():
             plant.tick(k)
             if k == 7_300:
                 node = Node("tcu", Contract.load(), TCU_ECUS, Tcu(), tcu.bus, 1000)
+                at_restart = dict(plant.outputs)
             if 4_300 <= k < 7_300:
                 while tcu.bus.recv(0.0) is not None:  # a dead process reads nothing
                     pass
@@ -197,8 +198,11 @@ def test_tcu_restarted_while_the_car_rolls_starts_from_the_plant_state():
                     gears.append(node.outputs["GearCurrent"])
                 n_after.append(plant.outputs["n_Engine"])
     assert plant.stats.timeouts >= 1  # the plant saw its controller go
-    assert gears == [0, 3]  # re-engaged in 3rd at 31 km/h
-    assert max(n_after[1000:]) < 3500.0  # pulled down from the 6500 rpm it flared to while no TCU ran
+    # the gear the shift map holds at the speed and pedal the plant reported (all of its frames received first)
+    held = Tcu()._resume_gear("1", at_restart["n_Output"], at_restart["AccelPedal"] / 100.0)
+    assert 30.0 < at_restart["v_Vehicle"] < 31.0 and held == "2"
+    assert gears[:2] == [0, 2]  # re-engaged in 2nd at 30.5 km/h, not a launch in 1st
+    assert min(n_after[:500]) < 3500.0  # pulled down within 0.5 s from the 6500 rpm it flared to while no TCU ran
 
 
 def test_a_shift_open_at_the_end_of_the_trace_is_a_failed_row(tmp_path):

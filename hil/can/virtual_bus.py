@@ -13,38 +13,50 @@ import collections
 
 import can
 
-from hil.can.virtual_hub import VirtualCanHub
+from hil.can.virtual_hub import Frame, VirtualCanHub, frame_of, message_of
 
 __all__ = ["VirtualBus", "VirtualCanHub"]
 
 
 class VirtualBus(can.BusABC):
-    """One node's connection to a `VirtualCanHub`."""
+    """One node's connection to a `VirtualCanHub`. Besides `send`/`recv` (python-can Messages) it has
+    `send_frame`/`recv_frame` (plain tuples), the path the nodes use."""
 
     def __init__(self, hub: VirtualCanHub, receive_own_messages: bool = False, **kwargs) -> None:
         self.hub = hub
         self.receive_own_messages = receive_own_messages
-        self._queue: collections.deque[can.Message] = collections.deque()
+        self._queue: collections.deque[tuple[float, Frame, bool]] = collections.deque()
         self.channel_info = f"virtual hub {hub.channel} @ {hub.bitrate} bit/s"
         super().__init__(channel=hub.channel, **kwargs)
         hub.attach(self)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.hub.submit(msg, self)
+        self.hub.submit(frame_of(msg), self)
+
+    def send_frame(self, frame: Frame) -> None:
+        self.hub.submit(frame, self)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """BusABC.recv without its wall-clock wait loop: in simulated time nothing arrives while waiting."""
         queue = self._queue
         while queue:
-            msg = queue.popleft()
+            ts, frame, is_rx = queue.popleft()
+            msg = message_of(ts, frame, self.hub.channel, is_rx)
             if self._filters is None or self._matches_filters(msg):
                 return msg
         return None
 
+    def recv_frame(self) -> Frame | None:
+        """The next received frame as a tuple (no Message); with filters set, the filtered `recv` path."""
+        if self._filters is not None:
+            msg = self.recv()
+            return None if msg is None else frame_of(msg)
+        queue = self._queue
+        return queue.popleft()[1] if queue else None
+
     def _recv_internal(self, timeout: float | None):
-        if self._queue:
-            return self._queue.popleft(), False
-        return None, False
+        msg = self.recv()
+        return msg, True
 
     def shutdown(self) -> None:
         self.hub.detach(self)

@@ -1,7 +1,9 @@
 """The wire of the in-process CAN bus: arbitration by ID and frame timing in simulated time.
 
-Compiled with mypyc (setup.py); the endpoints (`hil.can.virtual_bus.VirtualBus`, a python-can `BusABC`)
-stay Python classes, as mypyc cannot compile a subclass of a Python class.
+Frames travel as plain tuples (`Frame`), not python-can Messages: a Message is built only for a caller of
+the `BusABC` interface (`VirtualBus.recv`), so the nodes' fast path (`send_frame`/`recv_frame`) allocates
+nothing but the tuple. Compiled with mypyc (setup.py); the endpoints (`hil.can.virtual_bus.VirtualBus`, a
+python-can `BusABC`) stay Python classes, as mypyc cannot compile a subclass of a Python class.
 """
 
 from __future__ import annotations
@@ -17,6 +19,41 @@ from hil.can.busload import frame_bits
 if TYPE_CHECKING:
     from hil.can.virtual_bus import VirtualBus
 
+#: (arbitration_id, is_extended_id, data, special): `special` is the sender's Message for a remote, error or
+#: FD frame (delivered as a copy of it), None for a classic data frame
+Frame = tuple[int, bool, bytes, "can.Message | None"]
+#: what a tap is called with for every frame on the wire: (end of transmission, s; frame)
+Tap = Callable[[float, Frame], None]
+
+
+def frame_of(msg: can.Message) -> Frame:
+    special = msg if (msg.is_remote_frame or msg.is_error_frame or msg.is_fd) else None
+    return (msg.arbitration_id, msg.is_extended_id, bytes(msg.data), special)
+
+
+def message_of(ts: float, frame: Frame, channel: str, is_rx: bool) -> can.Message:
+    """The python-can Message of a frame, as a receiver sees it."""
+    arb, ext, data, special = frame
+    if special is None:
+        return can.Message(
+            timestamp=ts, arbitration_id=arb, is_extended_id=ext, data=data, channel=channel, is_rx=is_rx, check=False
+        )
+    return can.Message(
+        timestamp=ts,
+        arbitration_id=arb,
+        is_extended_id=ext,
+        is_remote_frame=special.is_remote_frame,
+        is_error_frame=special.is_error_frame,
+        is_fd=special.is_fd,
+        bitrate_switch=special.bitrate_switch,
+        error_state_indicator=special.error_state_indicator,
+        dlc=special.dlc,
+        data=data,
+        channel=channel,
+        is_rx=is_rx,
+        check=False,
+    )
+
 
 class VirtualCanHub:
     """The wire. `lockstep=True` is the bus of synchronised time (hil.runtime.sync): no arbitration and no
@@ -26,16 +63,16 @@ class VirtualCanHub:
     def __init__(self, bitrate: int = 500_000, channel: str = "vcan0", lockstep: bool = False) -> None:
         self.bitrate = bitrate
         self.lockstep = lockstep
-        self._fifo: list[tuple[int, can.Message, VirtualBus]] = []
+        self._fifo: list[tuple[int, Frame, VirtualBus]] = []
         self.channel = channel
         self.now_ns = 0
         self._seq = 0
-        self._pending: list[tuple[int, int, int, can.Message, VirtualBus]] = []
-        self._ready: list[tuple[int, int, can.Message, VirtualBus]] = []  # (ID, sequence, ...) for arbitration
-        self._inflight: tuple[int, can.Message, VirtualBus] | None = None
+        self._pending: list[tuple[int, int, int, Frame, VirtualBus]] = []
+        self._ready: list[tuple[int, int, Frame, VirtualBus]] = []  # (ID, sequence, ...) for arbitration
+        self._inflight: tuple[int, Frame, VirtualBus] | None = None
         self._bus_free_ns = 0
         self._endpoints: list[VirtualBus] = []
-        self.taps: list[Callable[[float, can.Message], None]] = []  # (end time s, frame)
+        self.taps: list[Tap] = []
         self.frames_delivered = 0
 
     def attach(self, endpoint: VirtualBus) -> None:
@@ -45,15 +82,17 @@ class VirtualCanHub:
         if endpoint in self._endpoints:
             self._endpoints.remove(endpoint)
 
-    def submit(self, msg: can.Message, sender: VirtualBus) -> None:
+    def submit(self, frame: Frame, sender: VirtualBus) -> None:
         if self.lockstep:
-            self._fifo.append((self.now_ns, msg, sender))
+            self._fifo.append((self.now_ns, frame, sender))
             return
         self._seq += 1
-        heapq.heappush(self._pending, (self.now_ns, msg.arbitration_id, self._seq, msg, sender))
+        heapq.heappush(self._pending, (self.now_ns, frame[0], self._seq, frame, sender))
 
-    def _duration_ns(self, msg: can.Message) -> int:
-        return frame_bits(msg.dlc, msg.is_extended_id) * 1_000_000_000 // self.bitrate
+    def _duration_ns(self, frame: Frame) -> int:
+        special = frame[3]
+        dlc = len(frame[2]) if special is None else special.dlc
+        return frame_bits(dlc, frame[1]) * 1_000_000_000 // self.bitrate
 
     def advance(self, to_ns: int) -> None:
         """Transmit and deliver every frame whose transmission ends by `to_ns`.
@@ -65,8 +104,8 @@ class VirtualCanHub:
             fifo = self._fifo
             n = 0
             while n < len(fifo) and fifo[n][0] < to_ns:
-                sent_ns, msg, sender = fifo[n]
-                self._deliver(msg, sender, sent_ns)
+                sent_ns, frame, sender = fifo[n]
+                self._deliver(frame, sender, sent_ns)
                 n += 1
             del fifo[:n]
             self.now_ns = to_ns
@@ -74,12 +113,12 @@ class VirtualCanHub:
         pending, ready = self._pending, self._ready
         while True:
             if self._inflight is not None:
-                end_ns, msg, sender = self._inflight
+                end_ns, frame, sender = self._inflight
                 if end_ns > to_ns:
                     break
                 self._inflight = None
                 self._bus_free_ns = end_ns
-                self._deliver(msg, sender, end_ns)
+                self._deliver(frame, sender, end_ns)
                 continue
             if ready:
                 start = self._bus_free_ns  # frames in `ready` were queued before the bus came free
@@ -90,31 +129,20 @@ class VirtualCanHub:
             if start > to_ns:
                 break
             while pending and pending[0][0] <= start:
-                _, arb, seq, msg, sender = heapq.heappop(pending)
-                heapq.heappush(ready, (arb, seq, msg, sender))
-            _, _, msg, sender = heapq.heappop(ready)
-            self._inflight = (start + self._duration_ns(msg), msg, sender)
+                _, arb, seq, frame, sender = heapq.heappop(pending)
+                heapq.heappush(ready, (arb, seq, frame, sender))
+            _, _, frame, sender = heapq.heappop(ready)
+            self._inflight = (start + self._duration_ns(frame), frame, sender)
         self.now_ns = to_ns
 
-    def _deliver(self, msg: can.Message, sender: VirtualBus, end_ns: int) -> None:
+    def _deliver(self, frame: Frame, sender: VirtualBus, end_ns: int) -> None:
         self.frames_delivered += 1
         ts = end_ns / 1e9
         for ep in self._endpoints:
-            if ep is sender and not ep.receive_own_messages:
+            if ep is sender:
+                if ep.receive_own_messages:
+                    ep._queue.append((ts, frame, False))
                 continue
-            ep._queue.append(
-                can.Message(
-                    timestamp=ts,
-                    arbitration_id=msg.arbitration_id,
-                    is_extended_id=msg.is_extended_id,
-                    is_remote_frame=msg.is_remote_frame,
-                    is_error_frame=msg.is_error_frame,
-                    dlc=msg.dlc,
-                    data=msg.data,
-                    channel=self.channel,
-                    is_rx=ep is not sender,
-                    check=False,
-                )
-            )
+            ep._queue.append((ts, frame, True))
         for tap in self.taps:
-            tap(ts, msg)
+            tap(ts, frame)

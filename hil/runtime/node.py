@@ -8,6 +8,7 @@ step size, in simulated time, in both runners.
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from dbc.values import FaultFlag
 from hil.can.bus_faults import BusFaultInjector
 from hil.can.codec import Codec, Reject
 from hil.can.contract import Contract, ContractError, MessageSpec
+from hil.can.virtual_hub import Frame, frame_of
 
 
 class Model(Protocol):
@@ -67,6 +69,30 @@ def _declared_inputs(model: object) -> tuple[str, ...] | None:
     return tuple(declared) if declared is not None else None
 
 
+def _schedule(tx: list[tuple[MessageSpec, int, int]]) -> list[list[tuple[MessageSpec, tuple]]]:
+    """For each step of the schedule's cycle (the LCM of the periods), the messages due then, each with its
+    (signal, minimum, maximum) fields: the tick looks its list up instead of testing every message."""
+    cycle = math.lcm(*(period for _, period, _ in tx)) if tx else 1
+    due: list[list[tuple[MessageSpec, tuple]]] = [[] for _ in range(cycle)]
+    for spec, period, phase in tx:
+        fields = tuple((s.name, s.minimum, s.maximum) for s in spec.app_signals)
+        for k in range(phase, cycle, period):
+            due[k].append((spec, fields))
+    return due
+
+
+def _task_steps(model: object, dt_us: int) -> int:
+    """Ticks per model step: a model with a `task_period_s` (firmware with a slower task than the bus step) is
+    stepped on every n-th tick; the frames due in between carry its last outputs, as a COM stack sends them."""
+    period = getattr(model, "task_period_s", None)
+    if period is None:
+        return 1
+    n = round(float(period) * 1e6 / dt_us)
+    if n < 1 or abs(n * dt_us - float(period) * 1e6) > 1e-3:
+        raise ValueError(f"the model's task period {float(period) * 1e3:g} ms is not a multiple of the step {dt_us} us")
+    return n
+
+
 class FaultCommandSink(Protocol):
     frame_id: int | None
 
@@ -107,14 +133,19 @@ class Node:
             period = max(1, m.cycle_ms * 1000 // dt_us)
             self._tx.append((m, period, i % period))  # stagger phases to spread bus load
         self._tx_values: dict[str, float] = {s.name: s.initial for m, _, _ in self._tx for s in m.app_signals}
+        self._due = _schedule(self._tx)
         self._check_inputs(model)
+        self.task_steps = _task_steps(model, dt_us)
         self._outputs_checked = False
         self._health_page = 0
         self.extra_fault_flags = 0  # HIL_Health.FaultFlags bits set from outside the node (hil.runtime.sync)
         self.fault_commands: FaultCommandSink | None = None  # HIL_FaultCmd (hil.runtime.fault_commands)
         self.bus_faults: BusFaultInjector | None = None  # frames changed on their way in and out (the plant's)
-        self._delayed_rx: list[tuple[int, can.Message]] = []
-        self._delayed_tx: list[tuple[int, can.Message]] = []
+        self._delayed_rx: list[tuple[int, Frame]] = []
+        self._delayed_tx: list[tuple[int, Frame]] = []
+        # the virtual bus's tuple path (no python-can Message per frame); None on any other bus
+        self._send_frame = getattr(bus, "send_frame", None)
+        self._recv_frame = getattr(bus, "recv_frame", None)
         self.outputs: Mapping[str, float] = {}
 
     # -- the contract between the model and the DBC -------------------------
@@ -151,31 +182,33 @@ class Node:
             )
 
     # -- receive ------------------------------------------------------------
-    def _on_frame(self, msg: can.Message, t_us: int) -> None:
+    def _on_frame(self, frame: Frame, t_us: int) -> None:
         self.stats.frames_rx += 1
-        if msg.is_error_frame or msg.is_remote_frame:
+        arb, ext, data, special = frame
+        if special is not None and (special.is_remote_frame or special.is_error_frame):
             self.codec.rejects[Reject.REMOTE_OR_ERROR] += 1
             return
-        if self.fault_commands is not None and msg.arbitration_id == self.fault_commands.frame_id:
-            if not msg.is_extended_id:
-                self.fault_commands.handle(bytes(msg.data))
-                return
-        spec = self.rx.get(msg.arbitration_id)
-        if spec is None or msg.is_extended_id != spec.is_extended:
-            if msg.arbitration_id in self.contract.by_id and not msg.is_extended_id:
+        fc = self.fault_commands
+        if fc is not None and arb == fc.frame_id and not ext:
+            fc.handle(data)
+            return
+        spec = self.rx.get(arb)
+        if spec is None or ext != spec.is_extended:
+            if arb in self.contract.by_id and not ext:
                 self.stats.ignored += 1
             else:
                 self.codec.rejects[Reject.UNKNOWN_ID] += 1
             return
-        _, result = self.codec.decode(msg.arbitration_id, msg.data)  # the same spec as self.rx's
+        _, result = self.codec.decode(arb, data)  # the same spec as self.rx's
         if isinstance(result, Reject):
             return  # counted by the codec; the last valid values are held
         if self.bus_faults is not None and self.bus_faults.freezes:
             result = self.bus_faults.freeze(spec.name, result, t_us / 1e6)
         self.inputs.update(result)
-        self._last_rx_us[spec.name] = t_us
-        if spec.name in self._stale:
-            self._stale.discard(spec.name)
+        name = spec.name
+        self._last_rx_us[name] = t_us
+        if name in self._stale:
+            self._stale.discard(name)
             self.stale = frozenset(self._stale)
 
     def _check_timeouts(self, t_us: int) -> None:
@@ -236,61 +269,63 @@ class Node:
 
     def _send_due(self, k: int, outputs: Mapping[str, float]) -> None:
         tx_values = self._tx_values
-        for spec, period, phase in self._tx:
-            if k % period != phase:
-                continue
+        stats = self.stats
+        bf = self.bus_faults
+        for spec, fields in self._due[k % len(self._due)]:
             if spec.name == _HEALTH:
                 values = self._health_values()
             else:
-                for s in spec.app_signals:
-                    v = outputs.get(s.name)
+                for name, lo, hi in fields:
+                    v = outputs.get(name)
                     if v is None:  # not an output of this model: hold the last sent value
                         continue
                     if v != v:  # NaN: hold the last sent value, and count it
-                        self.stats.held_nan += 1
+                        stats.held_nan += 1
                         continue
-                    if v < s.minimum:
-                        v = s.minimum
-                        self.stats.clamped += 1
-                    elif v > s.maximum:
-                        v = s.maximum
-                        self.stats.clamped += 1
-                    tx_values[s.name] = v
+                    if v < lo:
+                        v = lo
+                        stats.clamped += 1
+                    elif v > hi:
+                        v = hi
+                        stats.clamped += 1
+                    tx_values[name] = v
                 values = tx_values
-            bf = self.bus_faults
             if bf is not None and bf.freezes:
                 values = bf.freeze(spec.name, values, k * self.dt_us / 1e6)
             data = self.codec.encode(spec.name, values)
             if bf is not None and spec.frame_id in bf.by_id:
                 t_us = k * self.dt_us
-                for delay, changed in bf.frame(spec.frame_id, bytes(data), t_us / 1e6, "tx", spec.name):
-                    m = self._message(spec.frame_id, spec.is_extended, changed, t_us)
+                for delay, changed in bf.frame(spec.frame_id, data, t_us / 1e6, "tx", spec.name):
+                    frame = (spec.frame_id, spec.is_extended, changed, None)
                     if delay > 0.0:
-                        self._delayed_tx.append((t_us + int(delay * 1e6), m))
+                        self._delayed_tx.append((t_us + int(delay * 1e6), frame))
                     else:
-                        self._transmit(m)
+                        self._transmit(frame, t_us)
                 continue
-            self._transmit(self._message(spec.frame_id, spec.is_extended, data, k * self.dt_us))
+            self._transmit((spec.frame_id, spec.is_extended, data, None), k * self.dt_us)
 
-    def _message(self, frame_id: int, extended: bool, data: bytes | bytearray, t_us: int) -> can.Message:
-        return can.Message(
-            timestamp=t_us / 1e6, arbitration_id=frame_id, is_extended_id=extended, data=data, check=False
-        )
-
-    def _transmit(self, msg: can.Message) -> None:
+    def _transmit(self, frame: Frame, t_us: int) -> None:
+        send_frame = self._send_frame
         try:
-            self.bus.send(msg)
+            if send_frame is not None:
+                send_frame(frame)
+            else:
+                arb, ext, data, _ = frame
+                self.bus.send(
+                    can.Message(timestamp=t_us / 1e6, arbitration_id=arb, is_extended_id=ext, data=data, check=False)
+                )
             self.stats.frames_tx += 1
         except can.CanError:
             self.stats.send_errors += 1  # a full TX queue drops this frame; the next cycle retries
 
-    def _receive_with_faults(self, msg: can.Message, t_us: int, bf: BusFaultInjector) -> None:
-        spec = self.rx.get(msg.arbitration_id)
-        if spec is None or msg.is_extended_id or msg.arbitration_id not in bf.by_id:
-            self._on_frame(msg, t_us)
+    def _receive_with_faults(self, frame: Frame, t_us: int, bf: BusFaultInjector) -> None:
+        arb, ext, data, special = frame
+        spec = self.rx.get(arb)
+        if spec is None or ext or special is not None or arb not in bf.by_id:
+            self._on_frame(frame, t_us)
             return
-        for delay, data in bf.frame(msg.arbitration_id, bytes(msg.data), t_us / 1e6, "rx", spec.name):
-            m = self._message(msg.arbitration_id, False, data, t_us)
+        for delay, changed in bf.frame(arb, data, t_us / 1e6, "rx", spec.name):
+            m = (arb, False, changed, None)
             if delay > 0.0:
                 self._delayed_rx.append((t_us + int(delay * 1e6), m))
             else:
@@ -307,27 +342,35 @@ class Node:
             due = [m for d, m in self._delayed_tx if d <= t_us]
             self._delayed_tx = [(d, m) for d, m in self._delayed_tx if d > t_us]
             for m in due:
-                self._transmit(m)
+                self._transmit(m, t_us)
+
+    def _receive(self) -> Frame | None:
+        """The next received frame as a tuple: from the virtual bus directly, else from a python-can Message."""
+        if self._recv_frame is not None:
+            return self._recv_frame()
+        msg = self.bus.recv(0.0)
+        return None if msg is None else frame_of(msg)
 
     # -- the tick -----------------------------------------------------------
     def tick(self, k: int) -> None:
         t_us = k * self.dt_us
-        recv = self.bus.recv
+        receive = self._receive
         bf = self.bus_faults
         while True:
-            msg = recv(0.0)
-            if msg is None:
+            frame = receive()
+            if frame is None:
                 break
             if bf is None:
-                self._on_frame(msg, t_us)
+                self._on_frame(frame, t_us)
             else:
-                self._receive_with_faults(msg, t_us, bf)
+                self._receive_with_faults(frame, t_us, bf)
         if bf is not None:
             self._release_delayed(t_us)
-        self._check_timeouts(t_us)
-        self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale)
-        if not self._outputs_checked:
-            self._check_outputs(self.outputs)
+        if k % self.task_steps == 0:
+            self._check_timeouts(t_us)
+            self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale)
+            if not self._outputs_checked:
+                self._check_outputs(self.outputs)
         self._send_due(k, self.outputs)
         self.stats.steps = k + 1
 

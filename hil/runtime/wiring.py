@@ -65,7 +65,7 @@ def tcu_node(
     if firmware is None:
         from tcu_stub.tcu import Tcu
 
-        firmware = Tcu(h=dt_us / 1e6, adapt_path=adapt_path)
+        firmware = Tcu(adapt_path=adapt_path)  # its task period from its calibration
     return Node("tcu", contract, TCU_ECUS, firmware, bus, dt_us)
 
 

@@ -10,6 +10,10 @@ from pathlib import Path
 
 import can
 
+from hil.can.virtual_hub import Frame, message_of
+
+_BLOCK_LINES = 4096  # lines joined and written at once: one write call per block instead of per frame
+
 
 def format_frame(ts: float, channel: str, msg: can.Message) -> str:
     """One candump -l line for `msg` at time `ts` (seconds)."""
@@ -27,29 +31,52 @@ def format_frame(ts: float, channel: str, msg: can.Message) -> str:
 
 
 class CandumpWriter:
-    """Writes frames as candump -l lines; flushed and closed exactly once."""
+    """Writes frames as candump -l lines, in blocks; flushed and closed exactly once.
+
+    Called with (ts, frame) it is a tap of the virtual hub (`hil.can.virtual_hub.Tap`)."""
 
     def __init__(self, path: str | Path, channel: str = "vcan0") -> None:
         self.path = Path(path)
         self.channel = channel
         self.frames = 0
         self._file: io.TextIOWrapper | None = open(self.path, "w", buffering=1 << 16, encoding="ascii")
+        self._lines: list[str] = []
+        self._prefix: dict[tuple[int, bool], str] = {}  # ") vcan0 110#" per (ID, extended)
+
+    def _add(self, line: str) -> None:
+        lines = self._lines
+        lines.append(line)
+        self.frames += 1
+        if len(lines) >= _BLOCK_LINES:
+            self.flush()
 
     def write(self, ts: float, msg: can.Message) -> None:
         if self._file is not None:
-            self._file.write(format_frame(ts, self.channel, msg))
-            self.frames += 1
+            self._add(format_frame(ts, self.channel, msg))
 
-    def __call__(self, ts: float, msg: can.Message) -> None:
-        self.write(ts, msg)
+    def __call__(self, ts: float, frame: Frame) -> None:
+        if self._file is None:
+            return
+        arb, ext, data, special = frame
+        if special is not None:
+            self._add(format_frame(ts, self.channel, message_of(ts, frame, self.channel, True)))
+            return
+        key = (arb, ext)
+        prefix = self._prefix.get(key)
+        if prefix is None:
+            prefix = self._prefix[key] = f") {self.channel} {arb:08X}#" if ext else f") {self.channel} {arb:03X}#"
+        self._add(f"({ts:.6f}{prefix}{data.hex().upper()}\n")
 
     def flush(self) -> None:
         if self._file is not None:
+            if self._lines:
+                self._file.write("".join(self._lines))
+                self._lines.clear()
             self._file.flush()
 
     def close(self) -> None:
         if self._file is not None:
-            self._file.flush()
+            self.flush()
             self._file.close()
             self._file = None
 
