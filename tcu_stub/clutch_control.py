@@ -12,8 +12,14 @@ from __future__ import annotations
 
 import bisect
 import math
+from typing import Final
 
 from dbc.values import ClutchPhase as Phase  # PhaseK1/PhaseK2 of the DBC
+
+_OPEN: Final = Phase.OPEN  # module constants: compiled, a static instead of an attribute lookup on the enum
+_PREFILL: Final = Phase.PREFILL
+_ACTIVE: Final = Phase.ACTIVE
+_EMPTYING: Final = Phase.EMPTYING
 
 
 class PI:
@@ -131,13 +137,13 @@ class ClutchController:
 
     # requests from the shift logic
     def request_prefill(self, t: float) -> None:
-        if self.phase in (Phase.OPEN, Phase.EMPTYING):
+        if self.phase is _OPEN or self.phase is _EMPTYING:
             self.inner.reset()
             self._resting = 0.0
             self._enter(Phase.PREFILL, t)
 
     def request_open(self, t: float) -> None:
-        if self.phase in (Phase.PREFILL, Phase.ACTIVE):
+        if self.phase is _PREFILL or self.phase is _ACTIVE:
             self._enter(Phase.EMPTYING, t)
 
     def force_open(self, t: float) -> None:
@@ -149,7 +155,7 @@ class ClutchController:
     @property
     def ready(self) -> bool:
         """Pre-fill finished: the clutch is at its touch point and under position control."""
-        return self.phase is Phase.ACTIVE
+        return self.phase is _ACTIVE
 
     def update(self, t: float, h: float, target_nm: float, p_bar: float, s_m: float) -> float:
         """One control step; returns S_CCV in -1..1."""
@@ -157,7 +163,7 @@ class ClutchController:
         if self._s_prev is not None:
             self._v += ((s_m - self._s_prev) / h - self._v) * h / (0.004 + h)  # the frame comes every 2 ms
         self._s_prev = s_m
-        if self.phase is Phase.PREFILL:
+        if self.phase is _PREFILL:
             # fast fill, then a fill-hold just above the touch pressure: the plate comes to rest on the lining's
             # cushion (the disc spring alone cannot hold it against the hold pressure), at the kiss point
             holding = s_m >= self.s_touch - self.fast_margin
@@ -169,19 +175,19 @@ class ClutchController:
                     self.fill_rest = s_m
                 self.outer.reset(max(p_bar, self.p_touch))  # bumpless: start at the last pre-fill pressure
                 self._enter(Phase.ACTIVE, t)
-        if self.phase is Phase.ACTIVE:
+        if self.phase is _ACTIVE:
             self.s_set = self.position_for(self.target_nm)
             self.p_set = self.outer.update(self.s_set - s_m, h)
-        elif self.phase is Phase.EMPTYING:
+        elif self.phase is _EMPTYING:
             self.p_set = 0.0
             if p_bar < self.p_empty or t - self.t_phase > self.empty_timeout:
                 self.inner.reset()  # anti-windup: S_CCV back to about zero at once (figure 10)
                 self._enter(Phase.OPEN, t)
-        if self.phase is Phase.OPEN:
+        if self.phase is _OPEN:
             self.p_set = 0.0
             self.command = 0.0
             return 0.0
         # condition-based gain: soft volume while filling or emptying, stiff once the clutch is clamped
-        self.inner.kp = self.kp_active if self.phase is Phase.ACTIVE else self.kp_fill
+        self.inner.kp = self.kp_active if self.phase is _ACTIVE else self.kp_fill
         self.command = self.inner.update(self.p_set - p_bar, h)
         return self.command

@@ -14,6 +14,7 @@ it until the next ignition cycle); the TCU (tcu.py) chooses the reaction:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Final
 
 from dbc.values import TcuFault as Fault
 
@@ -34,7 +35,7 @@ class Debounce:
     """True once `condition` has held for `hold_s` without a break."""
 
     def __init__(self, hold_s: float) -> None:
-        self.hold_s = hold_s
+        self.hold_s = float(hold_s)
         self.time = 0.0
 
     def update(self, condition: bool, h: float) -> bool:
@@ -54,10 +55,32 @@ class HalfInputs:
     n_shaft_expected: float  # ratio x output speed of that gear (0 if none)
 
 
+_OPEN: Final = Phase.OPEN
+_ACTIVE: Final = Phase.ACTIVE
+
+
 class Diagnosis:
     def __init__(self, prm: dict) -> None:
         d = prm["diagnosis"]
         self.cal = d
+        # the calibration as typed attributes: read every step (compiled, a float attribute is a C field)
+        self.engaged_margin_m = float(d["engaged_margin_m"])
+        self.pressure_error_bar = float(d["pressure_error_bar"])
+        self.min_target_nm = float(d["min_target_nm"])
+        self.reducer_min_bar = float(d["reducer_min_bar"])
+        self.reducer_max_bar = float(d["reducer_max_bar"])
+        self.sensor_margin_bar = float(d["sensor_margin_bar"])
+        self.open_margin_m = float(d["open_margin_m"])
+        self.stuck_travel_m = float(d["stuck_travel_m"])
+        self.open_pressure_margin_bar = float(d["open_pressure_margin_bar"])
+        self.clamp_margin_bar = float(d["clamp_margin_bar"])
+        self.stuck_pressure_bar = float(d["stuck_pressure_bar"])
+        self.supply_min_bar = float(d["supply_min_bar"])
+        self.supply_ok_bar = float(d["supply_ok_bar"])
+        self.speed_min_rpm = float(d["speed_min_rpm"])
+        self.speed_zero_rpm = float(d["speed_zero_rpm"])
+        self.output_min_kmh = float(d["output_min_kmh"])
+        self.rail_travel_mm = float(d["rail_travel_mm"])
         h = (0, 1)
         self.uncommanded = [Debounce(d["uncommanded_s"]) for _ in h]
         self.no_pressure = [Debounce(d["no_pressure_s"]) for _ in h]
@@ -78,6 +101,12 @@ class Diagnosis:
         self.s_at_p_change = [0.0, 0.0]
         self.enabled = bool(d.get("enabled", True))
         self.confirmed: list[Fault] = []  # in the order seen; latched
+        self._valve = (Fault.VALVE_K1, Fault.VALVE_K2)
+        self._pressure = (Fault.PRESSURE_K1, Fault.PRESSURE_K2)
+        self._position = (Fault.POSITION_K1, Fault.POSITION_K2)
+        self._reducer = (Fault.REDUCER_K1, Fault.REDUCER_K2)
+        self._speed = (Fault.SPEED_SHAFT1, Fault.SPEED_SHAFT2)
+        self._rails = (Fault.RAIL1, Fault.RAIL2, Fault.RAIL3, Fault.RAIL4)
 
     def _confirm(self, fault: Fault) -> None:
         if fault not in self.confirmed:
@@ -94,71 +123,73 @@ class Diagnosis:
         rails_moving: tuple[bool, bool, bool, bool],
         rail_mm: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
     ) -> None:
-        d = self.cal
         if not self.enabled:
             return
-        for i, (c, x) in enumerate(zip(clutches, halves)):
-            if Fault.VALVE_K1 + i in self.confirmed:
+        for i in (0, 1):
+            c, x = clutches[i], halves[i]
+            if self._valve[i] in self.confirmed:
                 continue
+            p_cyl, s_c, p_red = x.p_cyl, x.s_c, x.p_red
+            s_touch, p_touch, p_set, phase = c.s_touch, c.p_touch, c.p_set, c.phase
             # the clutch engages although it is told to stay open: a stuck or leaking valve
-            engaged = x.s_c > c.s_touch + d["engaged_margin_m"] and x.p_cyl > c.p_touch
-            if self.uncommanded[i].update(c.phase is Phase.OPEN and engaged, h):
-                self._confirm(Fault(Fault.VALVE_K1 + i))
+            engaged = s_c > s_touch + self.engaged_margin_m and p_cyl > p_touch
+            if self.uncommanded[i].update(phase is _OPEN and engaged, h):
+                self._confirm(self._valve[i])
             # it cannot build the pressure it is asked for, with the reduced line there to give it
-            short = c.phase is Phase.ACTIVE and c.p_set < x.p_red - 1.0 and x.p_cyl < c.p_set - d["pressure_error_bar"]
-            if self.no_pressure[i].update(short and c.target_nm > d["min_target_nm"], h):
-                self._confirm(Fault(Fault.VALVE_K1 + i))
+            short = phase is _ACTIVE and p_set < p_red - 1.0 and p_cyl < p_set - self.pressure_error_bar
+            if self.no_pressure[i].update(short and c.target_nm > self.min_target_nm, h):
+                self._confirm(self._valve[i])
             # ... or it holds more pressure than asked for, well below what the reduced line could give: the valve
             # does not meter (stuck open); a clutch that cannot be opened any more
-            over = c.phase is Phase.ACTIVE and x.p_cyl > c.p_set + d["pressure_error_bar"] and c.p_set < x.p_red - 2.0
+            over = phase is _ACTIVE and p_cyl > p_set + self.pressure_error_bar and p_set < p_red - 2.0
             if self.over_pressure[i].update(over, h):
-                self._confirm(Fault(Fault.VALVE_K1 + i))
+                self._confirm(self._valve[i])
             # a cylinder cannot hold more than its supply; an open clutch (by its position) holds no pressure
-            above = x.p_cyl > max(x.p_red, d["reducer_max_bar"]) + d["sensor_margin_bar"]
-            open_by_position = x.s_c < c.s_touch - d["open_margin_m"]
+            above = p_cyl > max(p_red, self.reducer_max_bar) + self.sensor_margin_bar
+            open_by_position = s_c < s_touch - self.open_margin_m
             # ... and a pressure reading that has not changed at all while the plate travelled into the cushion
             # (before the touch point the piston may stroke at a steady fill pressure; beyond it, it cannot)
-            if x.p_cyl != self.p_last[i]:
-                self.p_last[i], self.s_at_p_change[i] = x.p_cyl, x.s_c
-            travel = max(x.s_c, c.s_touch) - max(self.s_at_p_change[i], c.s_touch)
-            p_stuck = abs(travel) > d["stuck_travel_m"]
+            if p_cyl != self.p_last[i]:
+                self.p_last[i], self.s_at_p_change[i] = p_cyl, s_c
+            travel = max(s_c, s_touch) - max(self.s_at_p_change[i], s_touch)
+            p_stuck = abs(travel) > self.stuck_travel_m
             if (
                 self.p_above_red[i].update(above, h)
                 or self.p_open[i].update(
-                    c.phase is Phase.OPEN and open_by_position and x.p_cyl > c.p_touch + d["open_pressure_margin_bar"],
-                    h,
+                    phase is _OPEN and open_by_position and p_cyl > p_touch + self.open_pressure_margin_bar, h
                 )
                 or p_stuck
             ):
-                self._confirm(Fault(Fault.PRESSURE_K1 + i))
+                self._confirm(self._pressure[i])
             # the position says open while the pressure clamps it well past the touch point (lost), or it has not
             # moved while the pressure went through several bar (stuck)
-            if x.s_c != self.s_last[i]:
-                self.s_last[i], self.p_at_s_change[i] = x.s_c, x.p_cyl
-            lost = x.p_cyl > c.p_touch + d["clamp_margin_bar"] and x.s_c < c.s_touch - d["open_margin_m"]
-            stuck = abs(x.p_cyl - self.p_at_s_change[i]) > d["stuck_pressure_bar"]
+            if s_c != self.s_last[i]:
+                self.s_last[i], self.p_at_s_change[i] = s_c, p_cyl
+            lost = p_cyl > p_touch + self.clamp_margin_bar and s_c < s_touch - self.open_margin_m
+            stuck = abs(p_cyl - self.p_at_s_change[i]) > self.stuck_pressure_bar
             if self.s_lost[i].update(lost, h) or stuck:
-                self._confirm(Fault(Fault.POSITION_K1 + i))
+                self._confirm(self._position[i])
             if self.supply_seen and self.reducer[i].update(
-                p_supply > d["supply_min_bar"] and not d["reducer_min_bar"] < x.p_red < d["reducer_max_bar"], h
+                p_supply > self.supply_min_bar and not self.reducer_min_bar < p_red < self.reducer_max_bar, h
             ):
-                self._confirm(Fault(Fault.REDUCER_K1 + i))
-            dropout = x.gear_engaged and x.n_shaft_expected > d["speed_min_rpm"] and x.n_shaft < d["speed_zero_rpm"]
+                self._confirm(self._reducer[i])
+            dropout = x.gear_engaged and x.n_shaft_expected > self.speed_min_rpm and x.n_shaft < self.speed_zero_rpm
             if self.shaft[i].update(dropout, h):
-                self._confirm(Fault(Fault.SPEED_SHAFT1 + i))
-        if self.output.update(v_kmh > d["output_min_kmh"] and abs(n_output) < d["speed_zero_rpm"], h):
+                self._confirm(self._speed[i])
+        if self.output.update(v_kmh > self.output_min_kmh and abs(n_output) < self.speed_zero_rpm, h):
             self._confirm(Fault.SPEED_OUTPUT)
-        if p_supply > d["supply_ok_bar"]:
+        if p_supply > self.supply_ok_bar:
             self.supply_seen = True
-        if self.supply_seen and self.supply.update(p_supply < d["supply_min_bar"], h):
+        if self.supply_seen and self.supply.update(p_supply < self.supply_min_bar, h):
             self._confirm(Fault.SUPPLY_LOW)
-        for r, driven in enumerate(rails_moving):
+        for r in range(4):
+            driven = rails_moving[r]
             # driven all the time without getting anywhere: jammed, or held at its blocker ring for good
             if not driven or self.rail[r].time == 0.0:
                 self.rail_start[r] = rail_mm[r]
-            stuck = driven and abs(rail_mm[r] - self.rail_start[r]) < d["rail_travel_mm"]
+            stuck = driven and abs(rail_mm[r] - self.rail_start[r]) < self.rail_travel_mm
             if self.rail[r].update(stuck, h):
-                self._confirm(Fault(Fault.RAIL1 + r))
+                self._confirm(self._rails[r])
 
     def failed_half(self) -> int | None:
         """The half (0, 1) to vent: the first confirmed clutch, sensor or reducing-valve fault."""

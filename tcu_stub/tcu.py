@@ -11,6 +11,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Final
 
 from dbc.values import Gear, ShiftPhase, TcuReaction
 from dbc.values import TcuFault as Fault
@@ -58,6 +59,16 @@ INPUTS = (
     "v_Vehicle",
 )
 S_GA = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")  # rail valve commands, as sent
+P_CYL, S_C, P_RED = ("p_Cyl1", "p_Cyl2"), ("s_C1", "s_C2"), ("p_Red1", "p_Red2")  # per half (0: K1, 1: K2)
+#: per shaft, its gears in the order their rails are looked at: (gear, rail, direction)
+SHAFT_GEARS = (
+    (("1", 0, -1.0), ("3", 0, 1.0), ("5", 1, -1.0), ("7", 1, 1.0)),
+    (("2", 2, -1.0), ("4", 2, 1.0), ("6", 3, -1.0), ("R", 3, 1.0)),
+)
+_OPEN: Final = Phase.OPEN
+_PREFILL: Final = Phase.PREFILL
+_ACTIVE: Final = Phase.ACTIVE
+_EMPTYING: Final = Phase.EMPTYING
 NO_TORQUE_LIMIT_NM = 1000.0  # TrqLimitReq at the top of its DBC range: no limit
 
 
@@ -168,6 +179,33 @@ class Tcu:
         self.launch_gear = "1"
         self.reaction = TcuReaction.NONE
         self.rail_cmds = {name: 0.0 for name in S_GA}
+        # the calibration read every step, as typed attributes (compiled: a C field, not a dict lookup)
+        self.brake_on = float(self.driver_cal["brake_on"])
+        self.closed_margin = float(self.shift_cal["closed_margin"])
+        self.closed_offset_nm = float(self.shift_cal["closed_offset_nm"])
+        self.dither_amplitude = float(self.dither["amplitude"])
+        self.dither_frequency_hz = float(self.dither["frequency_hz"])
+        self.finish_hold_s = float(self.shift_cal["finish_hold_s"])
+        self.inertia_target_s = float(self.shift_cal["inertia_target_s"])
+        self.launch_lock_rpm = float(self.launch_cal["lock_rpm"])
+        self.launch_open_below_kmh = float(self.launch_cal["open_below_kmh"])
+        self.launch_relaunch_below_rpm = float(self.launch_cal["relaunch_below_rpm"])
+        self.launch_resume_min_rpm = float(self.launch_cal["resume_min_rpm"])
+        self.launch_rollback_kmh = float(self.launch_cal["rollback_kmh"])
+        self.launch_speed_gain_nm_per_rpm = float(self.launch_cal["speed_gain_nm_per_rpm"])
+        self.lug_down_below_rpm = float(self.shift_cal["lug_down_below_rpm"])
+        self.min_reference_torque_nm = float(self.shift_cal["min_reference_torque_nm"])
+        self.pedal_on = float(self.driver_cal["pedal_on"])
+        self.power_on_above_nm = float(self.shift_cal["power_on_above_nm"])
+        self.preselect_hold_s = float(self.shift_cal["preselect_hold_s"])
+        self.rail_engaged_mm = float(self.rail_cal["engaged_mm"])
+        self.rail_engaged_threshold_mm = float(self.rail_cal["engaged_threshold_mm"])
+        self.rail_moving_command = float(self.diag_cal["rail_moving_command"])
+        self.rail_neutral_mm = float(self.rail_cal["neutral_mm"])
+        self.sync_hold_s = float(self.shift_cal["sync_hold_s"])
+        self.sync_rpm = float(self.shift_cal["sync_rpm"])
+        self.torque_limit_nm = float(self.diag_cal["torque_limit_nm"])
+        self.vent_settle_s = float(self.diag_cal["vent_settle_s"])
 
     # -- helpers ------------------------------------------------------------
     def _enter(self, phase: ShiftPhase, t: float) -> None:
@@ -175,7 +213,7 @@ class Tcu:
 
     def _engaged(self, inp: Mapping[str, float], gear: str) -> bool:
         rail, sign = RAIL_OF[gear]
-        return sign * inp.get(X_GA[rail], 0.0) >= self.rail_cal["engaged_threshold_mm"]
+        return sign * inp.get(X_GA[rail], 0.0) >= self.rail_engaged_threshold_mm
 
     def _rail_commands(self, inp: Mapping[str, float]) -> dict[str, float]:
         """Position control of the four rails towards the preselected gear on each shaft (interlock-aware)."""
@@ -186,9 +224,9 @@ class Tcu:
                 continue
             rail, sign = RAIL_OF[g]
             other = rail ^ 1
-            if abs(inp.get(X_GA[other], 0.0)) > self.rail_cal["neutral_mm"]:
+            if abs(inp.get(X_GA[other], 0.0)) > self.rail_neutral_mm:
                 continue  # take the other rail of this shaft to neutral first
-            want[rail] = sign * self.rail_cal["engaged_mm"]
+            want[rail] = sign * self.rail_engaged_mm
         out = {}
         hold, gain = self.rail_hold_band_mm, self.rail_gain_per_mm
         for i in range(4):
@@ -197,11 +235,11 @@ class Tcu:
         return out
 
     def _closed_target(self, t_in: float) -> float:
-        return self.shift_cal["closed_margin"] * max(t_in, 0.0) + self.shift_cal["closed_offset_nm"]
+        return self.closed_margin * max(t_in, 0.0) + self.closed_offset_nm
 
     def _sync_boost(self, slip_rpm: float) -> float:
         """Clutch torque beyond the engine's that brings `slip_rpm` to zero in inertia_target_s."""
-        return self.j_engine * abs(slip_rpm) * RAD_S_PER_RPM / self.shift_cal["inertia_target_s"]
+        return self.j_engine * abs(slip_rpm) * RAD_S_PER_RPM / self.inertia_target_s
 
     def _open_both(self, t: float, force: bool) -> None:
         """Both clutches open (drained at once if `force`, else through emptying); no launch, resume or shift."""
@@ -230,8 +268,7 @@ class Tcu:
 
     # -- main step ----------------------------------------------------------
     def step(self, t: float, inp: Mapping[str, float], stale: frozenset[str] = frozenset()) -> dict[str, float]:
-        lost = [m for m in CRITICAL_RX if m in stale]
-        if lost:
+        if stale and any(m in stale for m in CRITICAL_RX):
             if self.seen_plant:
                 self.fault = Fault.RX_TIMEOUT
             self.t_fresh = None
@@ -259,7 +296,7 @@ class Tcu:
             self._open_both(t, force=False)
         elif self.phase in (ShiftPhase.NONE, ShiftPhase.LAUNCH):
             targets = self._drive(t, inp, r)
-        elif r.n_engine_rpm < self.launch_cal["relaunch_below_rpm"]:
+        elif r.n_engine_rpm < self.launch_relaunch_below_rpm:
             # the engine is being pulled down mid-shift (the car stops on the brake): abort the shift, both
             # clutches open, and drive off again as a launch rather than stall the engine
             self._open_both(t, force=False)
@@ -271,17 +308,17 @@ class Tcu:
             iv, limit = self.intervention
             self.intervention = (
                 True,
-                min(limit, self.diag_cal["torque_limit_nm"]) if iv else self.diag_cal["torque_limit_nm"],
+                min(limit, self.torque_limit_nm) if iv else self.torque_limit_nm,
             )
         cmds = []
         for i, c in enumerate(self.clutches):
             if self.vent[i]:  # vented, and its valve told to drain as well: whichever of the two still works
                 c.force_open(t)
                 targets[i] = 0.0
-                c.update(t, self.h, 0.0, inp.get(f"p_Cyl{i + 1}", 0.0), inp.get(f"s_C{i + 1}", 0.0))
+                c.update(t, self.h, 0.0, inp.get(P_CYL[i], 0.0), inp.get(S_C[i], 0.0))
                 cmds.append(-1.0)
                 continue
-            cmds.append(c.update(t, self.h, targets[i], inp.get(f"p_Cyl{i + 1}", 0.0), inp.get(f"s_C{i + 1}", 0.0)))
+            cmds.append(c.update(t, self.h, targets[i], inp.get(P_CYL[i], 0.0), inp.get(S_C[i], 0.0)))
         self.targets = targets
         self.rail_cmds = self._rail_commands(inp)
         return self._outputs(inp, cmds, self.rail_cmds)
@@ -303,8 +340,9 @@ class Tcu:
         return out
 
     def _engaged_gear(self, inp: Mapping[str, float], shaft: int) -> str | None:
-        for g in RAIL_OF:
-            if shaft_of(g) == shaft and self._engaged(inp, g):
+        threshold = self.rail_engaged_threshold_mm
+        for g, rail, sign in SHAFT_GEARS[shaft]:
+            if sign * inp.get(X_GA[rail], 0.0) >= threshold:
                 return g
         return None
 
@@ -314,17 +352,16 @@ class Tcu:
             g = self._engaged_gear(inp, i)
             halves.append(
                 HalfInputs(
-                    p_cyl=inp.get(f"p_Cyl{i + 1}", 0.0),
-                    s_c=inp.get(f"s_C{i + 1}", 0.0),
-                    p_red=inp.get(f"p_Red{i + 1}", 0.0),
+                    p_cyl=inp.get(P_CYL[i], 0.0),
+                    s_c=inp.get(S_C[i], 0.0),
+                    p_red=inp.get(P_RED[i], 0.0),
                     n_shaft=r.n_shaft_rpm[i],
                     gear_engaged=g is not None,
                     n_shaft_expected=self.map.engine_rpm(g, r.n_output_rpm) if g is not None else 0.0,
                 )
             )
-        moving = self.diag_cal["rail_moving_command"]
-        rails = tuple(abs(self.rail_cmds[name]) > moving for name in S_GA)
-        x = [inp.get(name, 0.0) for name in X_GA]
+        moving = self.rail_moving_command
+        cmds = self.rail_cmds
         self.diag.update(
             self.h,
             self.clutches,
@@ -332,8 +369,13 @@ class Tcu:
             inp.get("p_Supply", 0.0),
             r.v_kmh,
             r.n_output_rpm,
-            (rails[0], rails[1], rails[2], rails[3]),
-            (x[0], x[1], x[2], x[3]),
+            (
+                abs(cmds["S_GA1"]) > moving,
+                abs(cmds["S_GA2"]) > moving,
+                abs(cmds["S_GA3"]) > moving,
+                abs(cmds["S_GA4"]) > moving,
+            ),
+            (inp.get("x_GA1", 0.0), inp.get("x_GA2", 0.0), inp.get("x_GA3", 0.0), inp.get("x_GA4", 0.0)),
         )
         if not self.diag.confirmed:
             return
@@ -409,11 +451,11 @@ class Tcu:
             c.set_oil_temperature(oil)
             raw = r.n_engine_rpm - r.n_shaft_rpm[i]
             self.slip_filtered[i] += (raw - self.slip_filtered[i]) * h / (self.sync_filter_s + h)
-            near = abs(self.slip_filtered[i]) < self.shift_cal["sync_rpm"]
+            near = abs(self.slip_filtered[i]) < self.sync_rpm
             self.sync_time[i] = self.sync_time[i] + h if near else 0.0
-            s = inp.get(f"s_C{i + 1}", 0.0)
+            s = inp.get(S_C[i], 0.0)
             slip = (r.n_engine_rpm - r.n_shaft_rpm[i]) * RAD_S_PER_RPM
-            engaging = c.phase in (Phase.PREFILL, Phase.ACTIVE)
+            engaging = c.phase is _PREFILL or c.phase is _ACTIVE
             power = c.capacity_at(s) * abs(slip) if engaging else 0.0
             self.temps[i].step(h, power, oil)
             if not self.adapt_on or not engaging:
@@ -425,8 +467,8 @@ class Tcu:
             # friction only once the kiss point has been seen (a wrong touch point would be taken for friction),
             # and with the other clutch carrying nothing (open, or emptied past its kiss point)
             other = self.clutches[1 - i]
-            other_free = other.capacity_at(inp.get(f"s_C{2 - i}", 0.0)) < self.friction.other_open_nm
-            if c.phase is Phase.ACTIVE and other_free and learnt.kiss_updates >= 2:
+            other_free = other.capacity_at(inp.get(S_C[1 - i], 0.0)) < self.friction.other_open_nm
+            if c.phase is _ACTIVE and other_free and learnt.kiss_updates >= 2:
                 self.friction.sample(h, r.t_engine_nm, alpha, slip, c.characteristic_at(s), learnt)
             c.set_learnt(learnt.touch_offset_m, learnt.friction_factor)
         self._protect()
@@ -470,7 +512,7 @@ class Tcu:
             if nxt == gear:
                 break
             gear = nxt
-        return gear if self.map.engine_rpm(gear, n_out) >= self.launch_cal["resume_min_rpm"] else None
+        return gear if self.map.engine_rpm(gear, n_out) >= self.launch_resume_min_rpm else None
 
     def _drive(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
         """Not shifting: stop, launch, resume, or drive in gear and decide the next shift."""
@@ -478,7 +520,7 @@ class Tcu:
         g = self.gear
         a = shaft_of(g)
         b = 1 - a
-        pedal_on = r.pedal > self.driver_cal["pedal_on"]
+        pedal_on = r.pedal > self.pedal_on
         if self.phase is ShiftPhase.NONE and self.closed[a] and g in self.allowed:
             # preselect the likely next gear on the idle shaft
             seq = self.allowed
@@ -486,11 +528,11 @@ class Tcu:
             nxt = seq[min(i + 1, len(seq) - 1)] if pedal_on else seq[max(i - 1, 0)]
             # hold a preselection a while: a pedal that flickers around its threshold must not swing the rail
             # between two gears (every swing synchronises and wears the rings)
-            held = t - self.t_preselect < self.shift_cal["preselect_hold_s"]
+            held = t - self.t_preselect < self.preselect_hold_s
             if shaft_of(nxt) == b and not self.vent[b] and nxt != self.preselect[b] and not held:
                 self.preselect[b] = nxt
                 self.t_preselect = t
-        if r.v_kmh < self.launch_cal["open_below_kmh"] and r.brake > self.driver_cal["brake_on"] and not pedal_on:
+        if r.v_kmh < self.launch_open_below_kmh and r.brake > self.brake_on and not pedal_on:
             # stop: clutch open, first gear on shaft 1, second on shaft 2 (or the limp-home half's lowest)
             self._open_both(t, force=False)
             self._to_standstill()
@@ -500,17 +542,17 @@ class Tcu:
         if self.stopped or self.launching:
             return self._launch(t, inp, r)
         # in gear, clutch a closed
-        if r.n_engine_rpm < self.launch_cal["relaunch_below_rpm"] and g == self.launch_gear:
+        if r.n_engine_rpm < self.launch_relaunch_below_rpm and g == self.launch_gear:
             self.launching = True
             self.closed[a] = False
             return self._launch(t, inp, r)
         targets[a] = self._closed_target(r.t_engine_nm)
-        if self.clutches[a].phase is not Phase.ACTIVE:
+        if self.clutches[a].phase is not _ACTIVE:
             self.clutches[a].request_prefill(t)
         self.t_gear += self.h
         want = self.map.desired(g, r.n_output_rpm, r.pedal, self.t_gear, self.allowed)
         # lugging judged from the output speed in this gear: the crank's own speed rings on the dual-mass flywheel
-        lugging = self.map.engine_rpm(g, r.n_output_rpm) < self.shift_cal["lug_down_below_rpm"]
+        lugging = self.map.engine_rpm(g, r.n_output_rpm) < self.lug_down_below_rpm
         if lugging and g in self.allowed and self.allowed.index(g) > 0:
             want = self.allowed[self.allowed.index(g) - 1]
         if want != g and shaft_of(want) == a:
@@ -544,14 +586,14 @@ class Tcu:
         g = self.launch_gear
         a = shaft_of(g)
         self.gear = self.target = g
-        if not self._engaged(inp, g) or t - self.t_vent < self.diag_cal["vent_settle_s"]:
+        if not self._engaged(inp, g) or t - self.t_vent < self.vent_settle_s:
             self.preselect[a] = g
             return targets
         self.stopped = False
         self.launching = True
         self.phase = ShiftPhase.LAUNCH
         c = self.clutches[a]
-        if c.phase in (Phase.OPEN, Phase.EMPTYING):
+        if c.phase is _OPEN or c.phase is _EMPTYING:
             c.request_prefill(t)
         if self.thermal is Fault.CLUTCH_OVERHEAT:
             # protection: the clutch opens and stays open until the estimate has cooled, as production DCTs do
@@ -563,8 +605,8 @@ class Tcu:
         if self.thermal is Fault.CLUTCH_HOT:  # warning: pull away at the base engine speed (less slip power)
             n_target = cal["target_rpm_base"]
             # a hot, fading clutch that lets the car roll back on a hill: the ESC holds it (HoldReq)
-            self.hold = r.v_kmh < -self.launch_cal["rollback_kmh"]
-        if r.pedal < self.driver_cal["pedal_on"]:
+            self.hold = r.v_kmh < -self.launch_rollback_kmh
+        if r.pedal < self.pedal_on:
             targets[a] = cal["creep_torque_nm"]
         else:
             targets[a] = max(0.0, r.t_demand_nm + cal["speed_gain_nm_per_rpm"] * (r.n_engine_rpm - n_target))
@@ -580,17 +622,17 @@ class Tcu:
         g = self.gear
         a = shaft_of(g)
         self.phase = ShiftPhase.LAUNCH
-        if not self._engaged(inp, g) or t - self.t_vent < self.diag_cal["vent_settle_s"]:
+        if not self._engaged(inp, g) or t - self.t_vent < self.vent_settle_s:
             # the clutch is open (the gear not in yet, or the failed half still draining: closing this one now
             # would tie the gearbox up): the engine must not flare to the rev limit meanwhile
             self.intervention = (True, 0.0)
             return targets
         c = self.clutches[a]
-        if c.phase in (Phase.OPEN, Phase.EMPTYING):
+        if c.phase is _OPEN or c.phase is _EMPTYING:
             c.request_prefill(t)
         slip = r.n_engine_rpm - r.n_shaft_rpm[a]
-        targets[a] = max(r.t_demand_nm, 0.0) + self.launch_cal["speed_gain_nm_per_rpm"] * abs(slip)
-        if abs(slip) < self.launch_cal["lock_rpm"] and c.ready:
+        targets[a] = max(r.t_demand_nm, 0.0) + self.launch_speed_gain_nm_per_rpm * abs(slip)
+        if abs(slip) < self.launch_lock_rpm and c.ready:
             self._lock(a, targets, r.t_engine_nm)
         return targets
 
@@ -614,7 +656,7 @@ class Tcu:
         if self.phase is ShiftPhase.FINISH:
             targets[b] = self._closed_target(max(r.t_engine_nm, self.t_before))
             # hold FINISH for at least two status cycles so every trace shows it
-            if self.clutches[a].phase is Phase.OPEN and t - self.t_phase >= self.shift_cal["finish_hold_s"]:
+            if self.clutches[a].phase is _OPEN and t - self.t_phase >= self.finish_hold_s:
                 self.preselect[a] = None
                 self.phase = ShiftPhase.NONE
         return targets
@@ -622,13 +664,13 @@ class Tcu:
     def _synchronised(self, shaft: int) -> bool:
         """The on-coming clutch has caught its shaft: the crank's speed (it rings on the dual-mass flywheel
         after a lock-up) low-passed, within sync_rpm of the shaft for sync_hold_s."""
-        return self.sync_time[shaft] >= self.shift_cal["sync_hold_s"]
+        return self.sync_time[shaft] >= self.sync_hold_s
 
     def _power_on(self) -> bool:
-        return self.t_before > self.shift_cal["power_on_above_nm"]
+        return self.t_before > self.power_on_above_nm
 
     def _reference_torque(self) -> float:
-        return max(self.t_before, self.shift_cal["min_reference_torque_nm"])
+        return max(self.t_before, self.min_reference_torque_nm)
 
     def _after_prefill(self, t: float, a: int, b: int) -> None:
         """The on-coming clutch is at its touch point: up-shifts and power-on down-shifts hand over torque first;
@@ -651,7 +693,7 @@ class Tcu:
             targets[b] = alpha * t_ref * cal["handover_lead"]
             targets[a] = (1.0 - alpha) * t_hold
             # hand over when the on-coming clutch carries the torque (capacity from its position), not by time
-            carried = on.capacity_at(inp.get(f"s_C{b + 1}", 0.0))
+            carried = on.capacity_at(inp.get(S_C[b], 0.0))
             late = t - self.t_phase > cal["torque_phase_s"] + cal["handover_wait_s"]
             if alpha >= 1.0 and (carried >= cal["handover_fraction"] * t_ref or late):
                 self.clutches[a].request_open(t)
@@ -727,8 +769,8 @@ class Tcu:
             "TrqIntervReq": float(iv),
             "HoldReq": float(self.hold),
             "TrqLimitReq": min(max(limit, 0.0), NO_TORQUE_LIMIT_NM),
-            "DitherAmp": self.dither["amplitude"] if self.fault is Fault.NONE else 0.0,
-            "DitherFreq": self.dither["frequency_hz"],
+            "DitherAmp": self.dither_amplitude if self.fault is Fault.NONE else 0.0,
+            "DitherFreq": self.dither_frequency_hz,
             "GearCurrent": GEAR_CODE[self.gear] if self.closed[shaft_of(self.gear)] else 0,
             "GearTarget": GEAR_CODE[self.target],
             "PhaseK1": int(k1.phase),
