@@ -171,6 +171,8 @@ class Tcu:
         self.shift_up = True
         self.diag = Diagnosis(prm)
         self.diag_cal = prm["diagnosis"]
+        self.diag_every = max(1, round(float(self.diag_cal["period_s"]) / self.h))  # steps per diagnosis task
+        self._diag_count = 0
         self.rpm_per_kmh = 60.0 / (3.6 * 2.0 * math.pi * float(prm["vehicle"]["wheel_radius_m"]))
         self.vent = [False, False]  # safety valves: a failed half is vented for the rest of the drive
         self.t_vent = -math.inf  # when it was vented: the other clutch closes only once it has drained
@@ -287,7 +289,9 @@ class Tcu:
             self._restart(t, inp)
         inp = self._substitute(inp)
         r = Reading.of(inp)
-        self._diagnose(t, inp, r)
+        if self._diag_count % self.diag_every == 0:  # the monitors run in a slower task of their own
+            self._diagnose(t, inp, r)
+        self._diag_count += 1
         self._observe(inp, r)
         self.hold = False
         targets = [0.0, 0.0]
@@ -363,7 +367,7 @@ class Tcu:
         moving = self.rail_moving_command
         cmds = self.rail_cmds
         self.diag.update(
-            self.h,
+            self.h * self.diag_every,
             self.clutches,
             (halves[0], halves[1]),
             inp.get("p_Supply", 0.0),

@@ -71,6 +71,79 @@ class _Packer:
             out[name] = raw * scale + offset
         return out
 
+    def unpack_checked(self, word: int) -> dict[str, float] | None:
+        """`unpack`, or None when a value is outside its signal's range (a frame to reject)."""
+        out = {}
+        for name, start, mask, length, signed, scale, offset, lo, hi in self.fields:
+            raw = (word >> start) & mask
+            if signed and raw >> (length - 1):
+                raw -= 1 << length
+            v = raw * scale + offset
+            if v < lo - 1e-9 or v > hi + 1e-9:
+                return None
+            out[name] = v
+        return out
+
+
+class TxSlot:
+    """One sent message's signals in fixed slots: the values last sent, updated from a model's outputs with
+    clamping to the signal ranges, and packed without a dictionary in between (little-endian messages).
+
+    `update` holds the last value for a signal the outputs lack or give as NaN; `step_clamped` and
+    `step_nan` count what the last update clamped and held."""
+
+    __slots__ = ("spec", "codec", "names", "fields", "values", "step_clamped", "step_nan")
+
+    def __init__(self, spec: MessageSpec, codec: Codec) -> None:
+        self.spec = spec
+        self.codec = codec
+        self.names = tuple(s.name for s in spec.app_signals)
+        self.fields = tuple(
+            (s.name, s.minimum, s.maximum, s.scale, s.offset, (1 << s.length) - 1, s.start) for s in spec.app_signals
+        )
+        self.values = [s.initial for s in spec.app_signals]
+        self.step_clamped = 0
+        self.step_nan = 0
+
+    def update(self, outputs: Mapping[str, float]) -> bool:
+        """Take this message's signals from `outputs`; True when one was clamped or held (see step_*)."""
+        values = self.values
+        clamped = held = 0
+        j = 0
+        for name, lo, hi, _scale, _offset, _mask, _start in self.fields:
+            v = outputs.get(name)
+            if v is not None:
+                if v != v:  # NaN: hold the last sent value, and count it
+                    held += 1
+                else:
+                    if v < lo:
+                        v = lo
+                        clamped += 1
+                    elif v > hi:
+                        v = hi
+                        clamped += 1
+                    values[j] = v
+            j += 1
+        self.step_clamped, self.step_nan = clamped, held
+        return clamped > 0 or held > 0
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(zip(self.names, self.values))
+
+    def pack(self) -> bytes:
+        """The payload of the values held, with E2E applied (the codec's counter, shared with `Codec.encode`)."""
+        word = 0
+        j = 0
+        values = self.values
+        for _name, _lo, _hi, scale, offset, mask, start in self.fields:
+            word |= (round((values[j] - offset) / scale) & mask) << start
+            j += 1
+        spec = self.spec
+        data = bytearray(word.to_bytes(spec.length, "little"))
+        if spec.e2e_data_id is not None:
+            self.codec.protect(spec, data)
+        return bytes(data)
+
 
 class Codec:
     """Encodes and decodes the contract's frames and keeps the rejection counts."""
@@ -97,11 +170,20 @@ class Codec:
         else:
             data = bytearray(packer.pack(values).to_bytes(spec.length, "little"))
         if spec.e2e_data_id is not None:
-            counter = self._tx_counter.get(name, 0)
-            self._tx_counter[name] = (counter + 1) & 0x0F
-            data[1] = (data[1] & 0xF0) | counter
-            data[0] = e2e_crc(spec.e2e_data_id, data)
+            self.protect(spec, data)
         return bytes(data)
+
+    def protect(self, spec: MessageSpec, data: bytearray) -> None:
+        """E2E in place: this message's next alive counter, then the CRC."""
+        name = spec.name
+        counter = self._tx_counter.get(name, 0)
+        self._tx_counter[name] = (counter + 1) & 0x0F
+        data[1] = (data[1] & 0xF0) | counter
+        data[0] = e2e_crc(spec.e2e_data_id or 0, data)
+
+    def tx_slot(self, name: str) -> TxSlot | None:
+        """Fixed slots for a sent message (None for one the fast packer cannot take: cantools encodes it)."""
+        return TxSlot(self.contract.messages[name], self) if name in self._packers else None
 
     # -- receive ------------------------------------------------------------
     def decode(
@@ -120,11 +202,10 @@ class Codec:
                 return self._reject(spec, _E2E_REJECT[status])
         packer = self._packers.get(spec.name)
         if packer is not None:
-            values = packer.unpack(int.from_bytes(data, "little"))
-            for s in packer.spec.app_signals:
-                v = values[s.name]
-                if v < s.minimum - 1e-9 or v > s.maximum + 1e-9:
-                    return self._reject(spec, Reject.OUT_OF_RANGE)
+            checked = packer.unpack_checked(int.from_bytes(data, "little"))
+            if checked is None:
+                return self._reject(spec, Reject.OUT_OF_RANGE)
+            values = checked
         else:
             try:
                 values = spec.message.decode(bytes(data), decode_choices=False, scaling=True)  # type: ignore[assignment]

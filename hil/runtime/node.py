@@ -18,7 +18,7 @@ import can
 
 from dbc.values import FaultFlag
 from hil.can.bus_faults import BusFaultInjector
-from hil.can.codec import Codec, Reject
+from hil.can.codec import Codec, Reject, TxSlot
 from hil.can.contract import Contract, ContractError, MessageSpec
 from hil.can.virtual_hub import Frame, frame_of
 
@@ -69,15 +69,16 @@ def _declared_inputs(model: object) -> tuple[str, ...] | None:
     return tuple(declared) if declared is not None else None
 
 
-def _schedule(tx: list[tuple[MessageSpec, int, int]]) -> list[list[tuple[MessageSpec, tuple]]]:
+def _schedule(tx: list[tuple[MessageSpec, int, int]], codec: Codec) -> list[list[tuple[MessageSpec, TxSlot | None]]]:
     """For each step of the schedule's cycle (the LCM of the periods), the messages due then, each with its
-    (signal, minimum, maximum) fields: the tick looks its list up instead of testing every message."""
+    fixed signal slots (None: HIL_Health, or a message cantools encodes): the tick looks its list up
+    instead of testing every message."""
     cycle = math.lcm(*(period for _, period, _ in tx)) if tx else 1
-    due: list[list[tuple[MessageSpec, tuple]]] = [[] for _ in range(cycle)]
+    due: list[list[tuple[MessageSpec, TxSlot | None]]] = [[] for _ in range(cycle)]
     for spec, period, phase in tx:
-        fields = tuple((s.name, s.minimum, s.maximum) for s in spec.app_signals)
+        slot = None if spec.name == _HEALTH else codec.tx_slot(spec.name)
         for k in range(phase, cycle, period):
-            due[k].append((spec, fields))
+            due[k].append((spec, slot))
     return due
 
 
@@ -133,7 +134,7 @@ class Node:
             period = max(1, m.cycle_ms * 1000 // dt_us)
             self._tx.append((m, period, i % period))  # stagger phases to spread bus load
         self._tx_values: dict[str, float] = {s.name: s.initial for m, _, _ in self._tx for s in m.app_signals}
-        self._due = _schedule(self._tx)
+        self._due = _schedule(self._tx, self.codec)
         self._check_inputs(model)
         self.task_steps = _task_steps(model, dt_us)
         self._outputs_checked = False
@@ -268,31 +269,23 @@ class Node:
         return values
 
     def _send_due(self, k: int, outputs: Mapping[str, float]) -> None:
-        tx_values = self._tx_values
         stats = self.stats
         bf = self.bus_faults
-        for spec, fields in self._due[k % len(self._due)]:
-            if spec.name == _HEALTH:
-                values = self._health_values()
+        freezes = bf is not None and bool(bf.freezes)
+        for spec, slot in self._due[k % len(self._due)]:
+            if slot is not None:
+                if slot.update(outputs):
+                    stats.clamped += slot.step_clamped
+                    stats.held_nan += slot.step_nan
+                if freezes and bf is not None:
+                    data = self.codec.encode(spec.name, bf.freeze(spec.name, slot.as_dict(), k * self.dt_us / 1e6))
+                else:
+                    data = slot.pack()
             else:
-                for name, lo, hi in fields:
-                    v = outputs.get(name)
-                    if v is None:  # not an output of this model: hold the last sent value
-                        continue
-                    if v != v:  # NaN: hold the last sent value, and count it
-                        stats.held_nan += 1
-                        continue
-                    if v < lo:
-                        v = lo
-                        stats.clamped += 1
-                    elif v > hi:
-                        v = hi
-                        stats.clamped += 1
-                    tx_values[name] = v
-                values = tx_values
-            if bf is not None and bf.freezes:
-                values = bf.freeze(spec.name, values, k * self.dt_us / 1e6)
-            data = self.codec.encode(spec.name, values)
+                values = self._health_values() if spec.name == _HEALTH else self._held_values(spec, outputs)
+                if freezes and bf is not None:
+                    values = bf.freeze(spec.name, values, k * self.dt_us / 1e6)
+                data = self.codec.encode(spec.name, values)
             if bf is not None and spec.frame_id in bf.by_id:
                 t_us = k * self.dt_us
                 for delay, changed in bf.frame(spec.frame_id, data, t_us / 1e6, "tx", spec.name):
@@ -303,6 +296,23 @@ class Node:
                         self._transmit(frame, t_us)
                 continue
             self._transmit((spec.frame_id, spec.is_extended, data, None), k * self.dt_us)
+
+    def _held_values(self, spec: MessageSpec, outputs: Mapping[str, float]) -> dict[str, float]:
+        """A message without fixed slots (encoded by cantools): its signals from the outputs, clamped, the last
+        sent value held for one that is missing or NaN."""
+        tx_values = self._tx_values
+        for s in spec.app_signals:
+            v = outputs.get(s.name)
+            if v is None:
+                continue
+            if v != v:
+                self.stats.held_nan += 1
+                continue
+            if v < s.minimum or v > s.maximum:
+                v = min(max(v, s.minimum), s.maximum)
+                self.stats.clamped += 1
+            tx_values[s.name] = v
+        return tx_values
 
     def _transmit(self, frame: Frame, t_us: int) -> None:
         send_frame = self._send_frame

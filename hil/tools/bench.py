@@ -48,7 +48,8 @@ def _codec_ratio(contract: Contract, n: int = 20000) -> dict:
     }
 
 
-def _plant_alone(seconds: float) -> float:
+def _plant_idle(seconds: float) -> float:
+    """Simulated s per wall s of the plant stepped with every command zero (the cheapest step: nothing moves)."""
     from hil.runtime.runners import gc_paused
     from plant.model import Plant
 
@@ -60,6 +61,38 @@ def _plant_alone(seconds: float) -> float:
         for k in range(n):
             plant.step(k * 1e-3, cmd)
         return seconds / (time.perf_counter() - t0)
+
+
+def plant_inputs_of_closed_loop(seconds: float) -> tuple[list[tuple[dict[str, float], frozenset[str]]], dict]:
+    """What the plant node gave its model at each step of the up-shift closed loop, (inputs, stale), and the
+    plant's outputs at the end."""
+    rec = []
+    with upshift_closed_loop() as (hub, plant, tcu):
+        for k in range(int(seconds * 1000)):
+            hub.advance(k * 1_000_000)
+            rec.append((dict(plant.inputs), plant.stale))
+            plant.tick(k)
+            tcu.tick(k)
+        return rec, dict(plant.outputs)
+
+
+def plant_alone_rtf(seconds: float) -> tuple[float, bool]:
+    """The plant alone doing the closed loop's work: a fresh plant stepped with the inputs the closed loop gave it
+    (recorded first), without nodes, codec, bus or controller. Returns (simulated s per wall s, whether its
+    outputs equal the closed loop's at the end: the same work was done)."""
+    from hil.runtime.runners import gc_paused
+    from hil.runtime.wiring import build_plant
+
+    rec, want = plant_inputs_of_closed_loop(seconds)
+    plant, _ = build_plant("upshift")
+    step = plant.step
+    out: dict[str, float] = {}
+    with gc_paused():
+        t0 = time.perf_counter()
+        for k, (inputs, stale) in enumerate(rec):
+            out = step(k * 1e-3, inputs, stale)
+        wall = time.perf_counter() - t0
+    return seconds / wall, out == want
 
 
 def upshift_nodes(contract: Contract, plant_bus, tcu_bus, dt_us: int = 1000):
@@ -160,15 +193,23 @@ def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
     rep = run_in_virtual_time("upshift", out, plots=False, duration=duration)
     compiled = is_compiled()
     loop_s = min(duration, 10.0)
+    alone, same_work = plant_alone_rtf(loop_s)
     loop, pure = closed_loop_rtf(loop_s), _pure_python_rtf(loop_s)
     return {
         "closed_loop_rtf": rep["rtf"],  # simulated seconds per wall second: the baseline is real time (1.0)
         "simulated_s": rep["duration_s"],
         "wall_s": rep["wall_s"],
-        "target_rtf": 20.0,
-        "plant_alone_rtf": round(_plant_alone(min(duration, 5.0)), 2),
+        "target_rtf": 60.0,
+        # the plant alone on the closed loop's inputs (the same physics, no nodes, bus or TCU), and the
+        # closed loop over the same seconds against it: what the node path, the bus and the TCU cost
+        "plant_alone_rtf": round(alone, 2),
+        "plant_alone_same_outputs": same_work,
+        "loop_to_plant_alone": round(loop / alone, 3),
+        "target_loop_to_plant_alone": 0.6,
+        "plant_idle_rtf": round(_plant_idle(min(duration, 5.0)), 2),  # every command zero: the cheapest step
         "compiled": compiled,
         # the loop without trace and report, compiled and interpreted, measured back to back
+        "loop_s": loop_s,
         "loop_rtf": round(loop, 2),
         "loop_rtf_pure_python": round(pure, 2),
         "compiled_speedup": round(loop / pure, 2),
