@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
 
@@ -82,34 +81,37 @@ def load_tcu_params(path: str | Path | None = None) -> dict:
         return tomllib.load(f)
 
 
-@dataclass(frozen=True)
 class Reading:
-    """One step's inputs from the bus, in the units the calibration uses."""
+    """One step's inputs from the bus, in the units the calibration uses (read-only by convention: a plain class,
+    which compiles to C fields; a frozen dataclass would set each field through object.__setattr__)."""
 
-    n_engine_rpm: float
-    n_output_rpm: float
-    n_shaft_rpm: tuple[float, float]
-    t_engine_nm: float
-    t_demand_nm: float  # the driver's demand before interventions
-    pedal: float  # 0..1
-    brake: float  # 0..1
-    v_kmh: float
-    engine_running: bool
+    __slots__ = (
+        "n_engine_rpm",
+        "n_output_rpm",
+        "n_shaft_rpm",
+        "t_engine_nm",
+        "t_demand_nm",
+        "pedal",
+        "brake",
+        "v_kmh",
+        "engine_running",
+    )
+
+    def __init__(self, inp: Mapping[str, float]) -> None:
+        t_engine = inp.get("T_Engine", 0.0)
+        self.n_engine_rpm: float = inp.get("n_Engine", 0.0)
+        self.n_output_rpm: float = inp.get("n_Output", 0.0)
+        self.n_shaft_rpm: tuple[float, float] = (inp.get("n_Shaft1", 0.0), inp.get("n_Shaft2", 0.0))
+        self.t_engine_nm: float = t_engine
+        self.t_demand_nm: float = inp.get("T_EngineDemand", t_engine)  # the driver's demand before interventions
+        self.pedal: float = inp.get("AccelPedal", 0.0) / 100.0  # 0..1
+        self.brake: float = inp.get("BrakePedal", 0.0) / 100.0  # 0..1
+        self.v_kmh: float = inp.get("v_Vehicle", 0.0)
+        self.engine_running: bool = inp.get("EngineRunning", 0.0) >= 0.5
 
     @classmethod
     def of(cls, inp: Mapping[str, float]) -> Reading:
-        t_engine = inp.get("T_Engine", 0.0)
-        return cls(
-            n_engine_rpm=inp.get("n_Engine", 0.0),
-            n_output_rpm=inp.get("n_Output", 0.0),
-            n_shaft_rpm=(inp.get("n_Shaft1", 0.0), inp.get("n_Shaft2", 0.0)),
-            t_engine_nm=t_engine,
-            t_demand_nm=inp.get("T_EngineDemand", t_engine),
-            pedal=inp.get("AccelPedal", 0.0) / 100.0,
-            brake=inp.get("BrakePedal", 0.0) / 100.0,
-            v_kmh=inp.get("v_Vehicle", 0.0),
-            engine_running=inp.get("EngineRunning", 0.0) >= 0.5,
-        )
+        return cls(inp)
 
 
 class Tcu:

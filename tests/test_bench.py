@@ -22,3 +22,12 @@ def test_pure_python_baseline_runs_the_sources_interpreted(tmp_path):
     assert (src / "plant" / "model.py").is_file() and (src / "dbc" / "dct.dbc").is_file()
     assert not list(src.rglob("*.so"))
     assert _pure_python_rtf(0.2) > 0.0
+
+
+def test_the_plant_alone_baseline_does_the_closed_loops_work():
+    """`hil bench`'s plant alone is stepped with the inputs the closed loop gave the plant: it ends in the same
+    outputs, so the ratio of the two compares the same physics with and without nodes, bus and TCU."""
+    from hil.tools.bench import plant_alone_rtf
+
+    rtf, same = plant_alone_rtf(1.0)
+    assert same and rtf > 0.0

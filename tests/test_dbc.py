@@ -85,6 +85,27 @@ def test_every_frame_round_trips_and_matches_cantools(contract):
     assert sum(rx.rejects.values()) == 0
 
 
+def test_fixed_slots_pack_as_the_codec_and_cantools_do(contract):
+    """TxSlot (32-bit halves, no dictionary) and Codec.encode give the same bytes for every message, ties of the
+    rounding included (values half a step off the grid), and cantools reads the same values back."""
+    rng = random.Random(11)
+    a, b = Codec(contract), Codec(contract)  # two codecs: the E2E counters advance alike
+    for spec in contract.messages.values():
+        slot = a.tx_slot(spec.name)
+        if slot is None or spec.name == "HIL_Health":
+            continue
+        for n in range(60):
+            vals = _random_values(spec, rng)
+            if n % 3 == 0:  # a tie: half a step up (clamped into the range): round-half-even decides
+                vals = {s.name: min(vals[s.name] + 0.5 * s.scale, s.maximum) for s in spec.app_signals}
+            slot.update(vals)  # (a random value one ulp past its maximum is clamped to it: the same raw)
+            data = slot.pack()
+            assert data == b.encode(spec.name, vals), spec.name
+            ref = spec.message.decode(data, decode_choices=False)
+            for s in spec.app_signals:
+                assert ref[s.name] == pytest.approx(Codec(contract).unpack(spec.name, data)[s.name], abs=1e-9)
+
+
 def test_health_frame_pages_round_trip(contract):
     codec = Codec(contract)
     data = codec.encode("HIL_Health", {"HealthPage": 2, "RejCrc": 7, "RejSequence": 3, "RejRepeated": 1})

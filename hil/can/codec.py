@@ -39,14 +39,62 @@ class EncodeError(ValueError):
     """A value does not fit its signal (strict encoding)."""
 
 
+def _round_even(x: float) -> int:
+    """round(x) (ties to even) with native int and float operations only (compiled: no generic call)."""
+    f = int(x)  # toward zero
+    if x < f:
+        f -= 1  # floor
+    d = x - f  # exact: the fraction of a double
+    if d > 0.5 or (d == 0.5 and f & 1):
+        f += 1
+    return f
+
+
+def _halves(data: bytes | bytearray) -> tuple[int, int]:
+    """The first 8 bytes of a payload as two little-endian 32-bit words: (bytes 0-3, bytes 4-7).
+
+    32-bit halves keep every shift and mask within a machine word (compiled, a 64-bit payload as one Python
+    int is a big integer); `_Packer.narrow` says whether a message's signals allow it."""
+    n = len(data)
+    lo = hi = 0
+    for i in range(n if n < 4 else 4):
+        lo |= data[i] << (8 * i)
+    for i in range(4, n if n < 8 else 8):
+        hi |= data[i] << (8 * (i - 4))
+    return lo, hi
+
+
+def _get_field(lo: int, hi: int, start: int, length: int, mask: int) -> int:
+    if start >= 32:
+        return (hi >> (start - 32)) & mask
+    if start + length <= 32:
+        return (lo >> start) & mask
+    return ((lo >> start) | (hi << (32 - start))) & mask
+
+
+def _from_halves(lo: int, hi: int, length: int) -> bytearray:
+    data = bytearray(length)
+    for i in range(length if length < 4 else 4):
+        data[i] = (lo >> (8 * i)) & 0xFF
+    for i in range(4, length):
+        data[i] = (hi >> (8 * (i - 4))) & 0xFF
+    return data
+
+
+def _is_narrow(spec: MessageSpec) -> bool:
+    """Every signal fits the 32-bit-halves path (at most 31 bits, within 8 bytes)."""
+    return spec.length <= 8 and all(s.length <= 31 and s.start + s.length <= 64 for s in spec.app_signals)
+
+
 class _Packer:
     """Integer packing of one little-endian message; E2E header handled by the caller."""
 
-    __slots__ = ("spec", "fields", "length")
+    __slots__ = ("spec", "fields", "length", "narrow")
 
     def __init__(self, spec: MessageSpec) -> None:
         self.spec = spec
         self.length = spec.length
+        self.narrow = _is_narrow(spec)
         self.fields = tuple(
             (s.name, s.start, (1 << s.length) - 1, s.length, s.signed, s.scale, s.offset, s.minimum, s.maximum)
             for s in spec.app_signals
@@ -71,8 +119,23 @@ class _Packer:
             out[name] = raw * scale + offset
         return out
 
-    def unpack_checked(self, word: int) -> dict[str, float] | None:
-        """`unpack`, or None when a value is outside its signal's range (a frame to reject)."""
+    def unpack_checked(self, data: bytes | bytearray) -> dict[str, float] | None:
+        """The physical values of a payload, or None when one is outside its signal's range (a frame to reject)."""
+        if not self.narrow:
+            return self._unpack_checked_wide(int.from_bytes(data, "little"))
+        w_lo, w_hi = _halves(data)
+        out = {}
+        for name, start, mask, length, signed, scale, offset, lo, hi in self.fields:
+            raw = _get_field(w_lo, w_hi, start, length, mask)
+            if signed and raw >> (length - 1):
+                raw -= 1 << length
+            v = raw * scale + offset
+            if v < lo - 1e-9 or v > hi + 1e-9:
+                return None
+            out[name] = v
+        return out
+
+    def _unpack_checked_wide(self, word: int) -> dict[str, float] | None:
         out = {}
         for name, start, mask, length, signed, scale, offset, lo, hi in self.fields:
             raw = (word >> start) & mask
@@ -92,14 +155,16 @@ class TxSlot:
     `update` holds the last value for a signal the outputs lack or give as NaN; `step_clamped` and
     `step_nan` count what the last update clamped and held."""
 
-    __slots__ = ("spec", "codec", "names", "fields", "values", "step_clamped", "step_nan")
+    __slots__ = ("spec", "codec", "names", "fields", "values", "step_clamped", "step_nan", "narrow")
 
     def __init__(self, spec: MessageSpec, codec: Codec) -> None:
         self.spec = spec
         self.codec = codec
+        self.narrow = _is_narrow(spec)
         self.names = tuple(s.name for s in spec.app_signals)
         self.fields = tuple(
-            (s.name, s.minimum, s.maximum, s.scale, s.offset, (1 << s.length) - 1, s.start) for s in spec.app_signals
+            (s.name, s.minimum, s.maximum, s.scale, s.offset, (1 << s.length) - 1, s.start, s.length)
+            for s in spec.app_signals
         )
         self.values = [s.initial for s in spec.app_signals]
         self.step_clamped = 0
@@ -110,7 +175,7 @@ class TxSlot:
         values = self.values
         clamped = held = 0
         j = 0
-        for name, lo, hi, _scale, _offset, _mask, _start in self.fields:
+        for name, lo, hi, _scale, _offset, _mask, _start, _length in self.fields:
             v = outputs.get(name)
             if v is not None:
                 if v != v:  # NaN: hold the last sent value, and count it
@@ -132,14 +197,28 @@ class TxSlot:
 
     def pack(self) -> bytes:
         """The payload of the values held, with E2E applied (the codec's counter, shared with `Codec.encode`)."""
-        word = 0
-        j = 0
-        values = self.values
-        for _name, _lo, _hi, scale, offset, mask, start in self.fields:
-            word |= (round((values[j] - offset) / scale) & mask) << start
-            j += 1
         spec = self.spec
-        data = bytearray(word.to_bytes(spec.length, "little"))
+        values = self.values
+        j = 0
+        if self.narrow:
+            w_lo = w_hi = 0
+            for _name, _lo, _hi, scale, offset, mask, start, length in self.fields:
+                raw = _round_even((values[j] - offset) / scale) & mask
+                if start >= 32:
+                    w_hi |= raw << (start - 32)
+                elif start + length <= 32:
+                    w_lo |= raw << start
+                else:  # across the middle: its low bits in the first half, the rest in the second
+                    w_lo |= (raw << start) & 0xFFFFFFFF
+                    w_hi |= raw >> (32 - start)
+                j += 1
+            data = _from_halves(w_lo, w_hi, spec.length)
+        else:
+            word = 0
+            for _name, _lo, _hi, scale, offset, mask, start, _length in self.fields:
+                word |= (round((values[j] - offset) / scale) & mask) << start
+                j += 1
+            data = bytearray(word.to_bytes(spec.length, "little"))
         if spec.e2e_data_id is not None:
             self.codec.protect(spec, data)
         return bytes(data)
@@ -202,7 +281,7 @@ class Codec:
                 return self._reject(spec, _E2E_REJECT[status])
         packer = self._packers.get(spec.name)
         if packer is not None:
-            checked = packer.unpack_checked(int.from_bytes(data, "little"))
+            checked = packer.unpack_checked(data)
             if checked is None:
                 return self._reject(spec, Reject.OUT_OF_RANGE)
             values = checked

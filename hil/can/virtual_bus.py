@@ -54,6 +54,11 @@ class VirtualBus(can.BusABC):
         queue = self._queue
         return queue.popleft()[1] if queue else None
 
+    def direct(self) -> tuple[collections.deque, object] | None:
+        """(receive queue, hub.submit) for a caller that pops (ts, frame, is_rx) itself and submits (frame, self):
+        the node's path, which needs no Python method per frame; None once filters are set (use recv_frame)."""
+        return None if self._filters is not None else (self._queue, self.hub.submit)
+
     def _recv_internal(self, timeout: float | None):
         msg = self.recv()
         return msg, True

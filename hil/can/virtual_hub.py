@@ -8,6 +8,7 @@ python-can `BusABC`) stay Python classes, as mypyc cannot compile a subclass of 
 
 from __future__ import annotations
 
+import collections
 import heapq
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -67,7 +68,8 @@ class VirtualCanHub:
         self.channel = channel
         self.now_ns = 0
         self._seq = 0
-        self._pending: list[tuple[int, int, int, Frame, VirtualBus]] = []
+        # frames queued, in the order sent (so by queueing time: the hub's time only moves forward)
+        self._pending: collections.deque[tuple[int, int, Frame, VirtualBus]] = collections.deque()
         self._ready: list[tuple[int, int, Frame, VirtualBus]] = []  # (ID, sequence, ...) for arbitration
         self._inflight: tuple[int, Frame, VirtualBus] | None = None
         self._bus_free_ns = 0
@@ -87,7 +89,7 @@ class VirtualCanHub:
             self._fifo.append((self.now_ns, frame, sender))
             return
         self._seq += 1
-        heapq.heappush(self._pending, (self.now_ns, frame[0], self._seq, frame, sender))
+        self._pending.append((self.now_ns, self._seq, frame, sender))
 
     def _duration_ns(self, frame: Frame) -> int:
         special = frame[3]
@@ -97,7 +99,7 @@ class VirtualCanHub:
     def advance(self, to_ns: int) -> None:
         """Transmit and deliver every frame whose transmission ends by `to_ns`.
 
-        `_pending` holds frames by queueing time; when the bus becomes free at `start`, every frame
+        `_pending` holds frames in queueing order; when the bus becomes free at `start`, every frame
         queued by then moves to `_ready`, where the lowest ID wins arbitration (then the earliest queued).
         """
         if self.lockstep:
@@ -129,8 +131,8 @@ class VirtualCanHub:
             if start > to_ns:
                 break
             while pending and pending[0][0] <= start:
-                _, arb, seq, frame, sender = heapq.heappop(pending)
-                heapq.heappush(ready, (arb, seq, frame, sender))
+                _, seq, frame, sender = pending.popleft()
+                heapq.heappush(ready, (frame[0], seq, frame, sender))
             _, _, frame, sender = heapq.heappop(ready)
             self._inflight = (start + self._duration_ns(frame), frame, sender)
         self.now_ns = to_ns

@@ -59,6 +59,7 @@ _TIMEOUT_FLAGS = tuple(
     (int(f), str(f.name).removesuffix("_TIMEOUT")) for f in FaultFlag if str(f.name).endswith("_TIMEOUT")
 )
 _HEALTH_PAGES = 5
+_NO_DEADLINE = 1 << 62  # us: no fresh message can time out
 _SATURATE = 0xFFFF
 
 
@@ -147,6 +148,9 @@ class Node:
         # the virtual bus's tuple path (no python-can Message per frame); None on any other bus
         self._send_frame = getattr(bus, "send_frame", None)
         self._recv_frame = getattr(bus, "recv_frame", None)
+        direct = getattr(bus, "direct", None)  # the virtual bus's queue and hub, for a caller without filters
+        self._direct: tuple | None = direct() if direct is not None else None
+        self._next_deadline_us = _NO_DEADLINE
         self.outputs: Mapping[str, float] = {}
 
     # -- the contract between the model and the DBC -------------------------
@@ -211,14 +215,26 @@ class Node:
         if name in self._stale:
             self._stale.discard(name)
             self.stale = frozenset(self._stale)
+            if spec.timeout_ms:
+                self._next_deadline_us = min(self._next_deadline_us, t_us + spec.timeout_ms * 1000)
 
     def _check_timeouts(self, t_us: int) -> None:
+        """Fresh messages silent past their timeout become stale (fail-safe values). `_next_deadline_us` is a lower
+        bound of the fresh messages' deadlines (a frame only moves its own later), so most ticks return at once."""
+        if t_us <= self._next_deadline_us:
+            return
         changed = False
+        bound = _NO_DEADLINE
         for spec in self.rx.values():
             if not spec.timeout_ms or spec.name in self._stale:
                 continue
             last = self._last_rx_us.get(spec.name)
-            if last is not None and t_us - last > spec.timeout_ms * 1000:
+            if last is None:
+                continue
+            deadline = last + spec.timeout_ms * 1000
+            if t_us <= deadline:
+                bound = min(bound, deadline)
+            else:
                 self._stale.add(spec.name)
                 changed = True
                 self.stats.timeouts += 1
@@ -226,6 +242,7 @@ class Node:
                 self.codec.resync(spec.frame_id)
                 for s in spec.app_signals:
                     self.inputs[s.name] = s.fail_safe if s.fail_safe is not None else s.initial
+        self._next_deadline_us = bound
         if changed:
             self.stale = frozenset(self._stale)
 
@@ -317,7 +334,9 @@ class Node:
     def _transmit(self, frame: Frame, t_us: int) -> None:
         send_frame = self._send_frame
         try:
-            if send_frame is not None:
+            if self._direct is not None:
+                self._direct[1](frame, self.bus)  # hub.submit: compiled to compiled, no Python method between
+            elif send_frame is not None:
                 send_frame(frame)
             else:
                 arb, ext, data, _ = frame
@@ -356,6 +375,9 @@ class Node:
 
     def _receive(self) -> Frame | None:
         """The next received frame as a tuple: from the virtual bus directly, else from a python-can Message."""
+        if self._direct is not None:
+            queue = self._direct[0]
+            return queue.popleft()[1] if queue else None
         if self._recv_frame is not None:
             return self._recv_frame()
         msg = self.bus.recv(0.0)
@@ -364,16 +386,22 @@ class Node:
     # -- the tick -----------------------------------------------------------
     def tick(self, k: int) -> None:
         t_us = k * self.dt_us
-        receive = self._receive
         bf = self.bus_faults
-        while True:
-            frame = receive()
-            if frame is None:
-                break
-            if bf is None:
-                self._on_frame(frame, t_us)
-            else:
-                self._receive_with_faults(frame, t_us, bf)
+        direct = self._direct
+        if direct is not None and bf is None:
+            queue = direct[0]
+            while queue:
+                self._on_frame(queue.popleft()[1], t_us)
+        else:
+            receive = self._receive
+            while True:
+                frame = receive()
+                if frame is None:
+                    break
+                if bf is None:
+                    self._on_frame(frame, t_us)
+                else:
+                    self._receive_with_faults(frame, t_us, bf)
         if bf is not None:
             self._release_delayed(t_us)
         if k % self.task_steps == 0:

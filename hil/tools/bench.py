@@ -63,17 +63,29 @@ def _plant_idle(seconds: float) -> float:
         return seconds / (time.perf_counter() - t0)
 
 
+class _Recording:
+    """A model between the node and the plant that keeps what the node gives it at each step."""
+
+    def __init__(self, model) -> None:
+        self.model = model
+        self.steps: list[tuple[dict[str, float], frozenset[str]]] = []
+
+    def step(self, t: float, inputs, stale: frozenset[str]):
+        self.steps.append((dict(inputs), stale))
+        return self.model.step(t, inputs, stale)
+
+
 def plant_inputs_of_closed_loop(seconds: float) -> tuple[list[tuple[dict[str, float], frozenset[str]]], dict]:
     """What the plant node gave its model at each step of the up-shift closed loop, (inputs, stale), and the
     plant's outputs at the end."""
-    rec = []
     with upshift_closed_loop() as (hub, plant, tcu):
+        rec = _Recording(plant.model)
+        plant.model = rec
         for k in range(int(seconds * 1000)):
             hub.advance(k * 1_000_000)
-            rec.append((dict(plant.inputs), plant.stale))
             plant.tick(k)
             tcu.tick(k)
-        return rec, dict(plant.outputs)
+        return rec.steps, dict(plant.outputs)
 
 
 def plant_alone_rtf(seconds: float) -> tuple[float, bool]:
@@ -90,7 +102,7 @@ def plant_alone_rtf(seconds: float) -> tuple[float, bool]:
     with gc_paused():
         t0 = time.perf_counter()
         for k, (inputs, stale) in enumerate(rec):
-            out = step(k * 1e-3, inputs, stale)
+            out = step(k * 1000 / 1e6, inputs, stale)  # the node's time, to the bit
         wall = time.perf_counter() - t0
     return seconds / wall, out == want
 
@@ -193,8 +205,16 @@ def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
     rep = run_in_virtual_time("upshift", out, plots=False, duration=duration)
     compiled = is_compiled()
     loop_s = min(duration, 10.0)
-    alone, same_work = plant_alone_rtf(loop_s)
-    loop, pure = closed_loop_rtf(loop_s), _pure_python_rtf(loop_s)
+    # the plant alone and the closed loop measured in turns, three rounds; each figure is its best round (the
+    # least disturbed by the rest of the machine, as timeit takes its minimum), the rounds are reported too
+    rounds = []
+    same_work = True
+    for _ in range(3):
+        alone_r, same = plant_alone_rtf(loop_s)
+        rounds.append((alone_r, closed_loop_rtf(loop_s)))
+        same_work = same_work and same
+    alone, loop = max(a for a, _ in rounds), max(b for _, b in rounds)
+    pure = _pure_python_rtf(loop_s)
     return {
         "closed_loop_rtf": rep["rtf"],  # simulated seconds per wall second: the baseline is real time (1.0)
         "simulated_s": rep["duration_s"],
@@ -205,6 +225,7 @@ def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
         "plant_alone_rtf": round(alone, 2),
         "plant_alone_same_outputs": same_work,
         "loop_to_plant_alone": round(loop / alone, 3),
+        "rounds_plant_alone_loop_rtf": [[round(a, 2), round(b, 2)] for a, b in rounds],
         "target_loop_to_plant_alone": 0.6,
         "plant_idle_rtf": round(_plant_idle(min(duration, 5.0)), 2),  # every command zero: the cheapest step
         "compiled": compiled,
