@@ -235,7 +235,11 @@ class Tcu:
         hold, gain = self.rail_hold_band_mm, self.rail_gain_per_mm
         for i in range(4):
             err = want[i] - inp.get(X_GA[i], 0.0)
-            out[S_GA[i]] = 0.0 if abs(err) < hold else max(-1.0, min(1.0, gain * err))
+            u = 0.0
+            if abs(err) >= hold:
+                u = gain * err
+                u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
+            out[S_GA[i]] = u
         return out
 
     def _closed_target(self, t_in: float) -> float:
@@ -771,7 +775,10 @@ class Tcu:
         out = {
             "S_CCV1": cmds[0],
             "S_CCV2": cmds[1],
-            **rails,
+            "S_GA1": rails["S_GA1"],
+            "S_GA2": rails["S_GA2"],
+            "S_GA3": rails["S_GA3"],
+            "S_GA4": rails["S_GA4"],
             "TrqIntervReq": float(iv),
             "HoldReq": float(self.hold),
             "TrqLimitReq": min(max(limit, 0.0), NO_TORQUE_LIMIT_NM),
