@@ -40,6 +40,7 @@ COMPILED = [
     "hil/can/codec.py",
     "hil/runtime/node.py",
     "hil/traces/writer.py",
+    "hil/analysis/filters.py",  # the jerk filter's recursion: a loop over samples
     "hil/can/virtual_hub.py",  # not virtual_bus.py: a subclass of python-can's BusABC stays Python
 ]
 

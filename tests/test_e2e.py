@@ -45,3 +45,36 @@ def test_counter_wraps():
     chk = E2EChecker(0x1234)
     statuses = [chk.check(fr) for fr in _frames(40)]
     assert all(s is E2EStatus.OK for s in statuses)
+
+
+def test_vectorised_classification_counts_as_the_checker_does():
+    """hil analyze classifies all frames of a message at once (kpi.e2e_classify); on frames with bad CRCs,
+    repeats, lost frames, short and over-long payloads it counts exactly what E2EChecker says frame by frame."""
+    import random
+
+    import numpy as np
+
+    from hil.analysis.kpi import e2e_classify
+    from hil.can.e2e import E2EChecker, protect
+
+    rng = random.Random(9)
+    data_id, rows, dlcs = 0x1A5, [], []
+    counter = 0
+    for _ in range(4000):
+        n = rng.choice([8] * 12 + [0, 1, 2, 5])
+        payload = protect(data_id, bytearray(rng.randrange(256) for _ in range(max(n, 2))), counter)[:n]
+        r = rng.random()
+        if r < 0.05 and n:
+            payload[0] ^= 0x40  # corrupted
+        counter = (counter + (0 if r < 0.1 else rng.choice([1, 1, 1, 2, 3, 7]))) % 16
+        rows.append(bytes(payload).ljust(8, b"\0"))
+        dlcs.append(n)
+    chk = E2EChecker(data_id)
+    want: dict = {}
+    for row, n in zip(rows, dlcs):
+        status = chk.check(row[:n]).value
+        want[status] = want.get(status, 0) + 1
+    data = np.frombuffer(b"".join(rows), np.uint8).reshape(-1, 8)
+    got = e2e_classify(data_id, data, np.array(dlcs))
+    assert {k: v for k, v in got.items() if v} == want
+    assert all(want.get(k, 0) > 50 for k in ("OK", "REPEATED", "WRONGSEQUENCE", "WRONGCRC"))

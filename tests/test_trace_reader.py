@@ -137,6 +137,14 @@ def test_vectorised_reader_equals_line_parser(tmp_path):
         got = tr.frames[can_id]
         assert np.allclose(got.t, [f[0] for f in frames], rtol=0, atol=1e-6)
         assert [bytes(row[:n]) for row, n in zip(got.data, got.dlc)] == [f[1] for f in frames]
+    # read in blocks of a few hundred bytes (lines cut at every boundary, FD and slow lines in some blocks only):
+    # the same frames, counts and absolute line numbers as in one block
+    small = read_candump(p, block_bytes=301)
+    assert (small.lines, small.bad, small.bad_examples, small.remote) == (tr.lines, tr.bad, tr.bad_examples, tr.remote)
+    for can_id, got in tr.frames.items():
+        other = small.frames[can_id]
+        assert np.array_equal(other.t, got.t) and np.array_equal(other.dlc, got.dlc)
+        assert np.array_equal(other.data[:, : got.data.shape[1]], got.data[:, : other.data.shape[1]])
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".parquet", ".mf4"])

@@ -74,7 +74,7 @@ def analyze(
     contract = Contract.load(dbc)
     path = Path(trace_path)
     trace, pauses = read_in_sim_time(path, contract, speed)
-    dec = decode_trace(contract, trace)
+    dec = decode_trace(contract, trace)  # decoded column by column as the KPIs read them, let go after each
     unknown = {f"{fid:X}": len(fr.t) for fid, fr in trace.frames.items() if fid not in contract.by_id}
     e2e = kpi.e2e_stats(contract, trace)
     res = {
@@ -92,12 +92,17 @@ def analyze(
         "bus_load": kpi.bus_load(contract, trace, bitrate),
         "bus_pauses": pauses,
         "health": kpi.health(dec),
-        "shifts": kpi.shifts(dec),
-        "valve_to_pressure_latency": kpi.valve_latency(dec),
-        **kpi.run_summary(dec),
     }
+    for key, part in (("shifts", kpi.shifts), ("valve_to_pressure_latency", kpi.valve_latency), ("", kpi.run_summary)):
+        got = part(dec)
+        if key:
+            res[key] = got
+        else:
+            res.update(got)
+        dec.release()
     res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
     res["verdict"] = verdict(contract, dec, res, scenario)
+    dec.release()
     if plots_dir:
         from hil.analysis.plots import bus_load_figure, standard_plots
         from hil.analysis.plots import signals as plot_signals

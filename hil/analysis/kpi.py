@@ -12,15 +12,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from dbc.values import ClutchPhase, Gear, ShiftPhase
+from hil.analysis.filters import butter2_lowpass, filtfilt2
 from hil.can.busload import frame_bits
 from hil.can.contract import Contract
-from hil.can.e2e import E2EChecker, E2EStatus
+from hil.can.e2e import COUNTER_MODULO, CRC_TABLE, DEFAULT_MAX_DELTA, E2EStatus
 from hil.traces.reader import Frames, Trace, decode_frames
 
 SHIFT_NONE, PRESELECT, PREFILL, TORQUE, INERTIA, FINISH, LAUNCH = (int(p) for p in ShiftPhase)
 #: gear code -> the name reports use ("N", "1".."7", "R")
 GEAR_NAMES = {int(g): g.name.removeprefix("G") for g in Gear if g is not Gear.INVALID}
 E_SLIP_WRAP = 1 << 20
+_CRC_TABLE = np.frombuffer(CRC_TABLE, dtype=np.uint8)
 MIN_DRIVE_TORQUE_NM = 50.0  # output torque before a shift below which min_output_torque_ratio is not defined
 
 
@@ -67,6 +69,11 @@ def _first_run(ok: np.ndarray, start: int, n: int) -> int | None:
         if run >= n:
             return i - n + 1
     return None
+
+
+def _rows(msg, name: str, i0: int, i1: int) -> np.ndarray:
+    """msg[name][i0:i1], decoding only those rows where the trace decodes lazily (hil.traces.reader)."""
+    return msg.rows(name, i0, i1) if hasattr(msg, "rows") else msg[name][i0:i1]
 
 
 def _first(mask: np.ndarray, start: int) -> int | None:
@@ -120,13 +127,11 @@ def driving_gear_now(out, judge: ShiftJudge = JUDGE) -> int:
 
 
 def _lowpass(x: np.ndarray, t: np.ndarray, f_hz: float) -> np.ndarray:
-    from scipy.signal import butter, filtfilt
-
     if len(x) < 16:
         return x
     fs = 1.0 / float(np.median(np.diff(t)))
-    b, a = butter(2, min(f_hz / (fs / 2.0), 0.99))
-    return filtfilt(b, a, x)
+    b, a = butter2_lowpass(min(f_hz / (fs / 2.0), 0.99))
+    return filtfilt2(b, a, x)
 
 
 def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
@@ -156,6 +161,7 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
     active = (ph >= PRESELECT) & (ph <= FINISH)
     starts = np.flatnonzero(active & ~np.r_[False, active[:-1]])
     out = []
+    tail_s = max(j.steady_s, 0.1)  # what the KPIs read after the completion (or the end of the search)
     for n, i0 in enumerate(starts):
         t_req = float(t[i0])
         t_next = float(t[starts[n + 1]]) if n + 1 < len(starts) else float("inf")
@@ -165,38 +171,45 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
         k0 = int(np.searchsorted(tt, t_req))
         k_end = int(np.searchsorted(tt, t_next))  # the search ends at the next request
         frm = int(drive[k0 - 1]) if k0 > 0 else 0
-        engaged = view.gear[on] == to
-        opened = view.cap[off] <= j.open_nm
-        synced = np.abs(view.slip[on]) <= j.sync_band_rpm
+        # the shift's window of the truth samples: from the steady torque before the request to what is read
+        # after the end of its search; every mask below is over this window only (w0: its first sample)
+        w0 = int(np.searchsorted(tt, t_req - j.steady_s))
+        w1 = int(np.searchsorted(tt, float(tt[min(k_end, len(tt)) - 1]) + tail_s, side="right")) + 1
+        ts = tt[w0:w1]
+        engaged = view.gear[on][w0:w1] == to
+        opened = view.cap[off][w0:w1] <= j.open_nm
+        synced = np.abs(view.slip[on][w0:w1]) <= j.sync_band_rpm
         ok = engaged & opened & synced
-        ok[k_end:] = False
-        kc = _first_run(ok, k0, hold_n)
+        ok[k_end - w0 :] = False
+        kc = _first_run(ok, k0 - w0, hold_n)
         entry: dict = {
             "from_gear": GEAR_NAMES.get(frm, str(frm)),
             "to_gear": GEAR_NAMES.get(to, str(to)),
             "t_request_s": round(t_req, 4),
             "completed": kc is not None,
         }
-        k_stop = kc if kc is not None else min(k_end, len(tt)) - 1
-        touch = view.cap[on] > j.touch_nm
+        k_stop = kc if kc is not None else min(k_end, len(tt)) - 1 - w0
+        touch = view.cap[on][w0:w1] > j.touch_nm
         touch[k_stop + 1 :] = False
-        kt = _first(touch, k0)
+        kt = _first(touch, k0 - w0)
         t_fill = t_req
-        if cmd is not None and len(cmd["t"]):
+        if cmd is not None and len(cmd["t"]) and kt is not None:
             c0 = int(np.searchsorted(cmd["t"], t_req))
-            kf = _first(cmd[f"S_CCV{on}"] > 0.0, c0)
-            if kf is not None and (kt is None or cmd["t"][kf] <= tt[kt]):
-                t_fill = float(cmd["t"][kf])
-        t_touch = float(tt[kt]) if kt is not None else None
+            c1 = int(np.searchsorted(cmd["t"], ts[kt], side="right"))  # a fill that starts after the touch: none
+            kf = _first(_rows(cmd, f"S_CCV{on}", c0, c1) > 0.0, 0)
+            if kf is not None:
+                t_fill = float(cmd["t"][c0 + kf])
+        t_touch = float(ts[kt]) if kt is not None else None
         entry["prefill_s"] = round(t_touch - t_fill, 4) if t_touch is not None else None
         t_hand = None
         if kt is not None and truth2 is not None and len(truth2["t"]):
-            tk_off = np.abs(_interp(tt, truth2["t"], truth2[f"T_K{off}"]))
+            tk_off = np.abs(_interp(ts, truth2["t"], truth2[f"T_K{off}"]))
             handed = tk_off <= j.handover_nm
             handed[k_stop + 1 :] = False
             kh = _first(handed, kt)
-            t_hand = float(tt[kh]) if kh is not None else None
+            t_hand = float(ts[kh]) if kh is not None else None
         if kc is None:
+            k_a = k0 - w0
             reason = [
                 name
                 for name, cond in (
@@ -205,25 +218,25 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
                     ("the on-coming clutch never reached its touch point", touch),
                     ("the engine never synchronised with the on-coming shaft", synced),
                 )
-                if not cond[k0 : k_stop + 1].any()
+                if not cond[k_a : k_stop + 1].any()
             ]
             entry["failure"] = "; ".join(reason) or (
                 "the plant never held all of: gear engaged, off-going clutch open, engine synchronised"
             )
             entry.update(duration_s=None, torque_phase_s=None, inertia_phase_s=None)
         else:
-            t_done = float(tt[kc])
+            t_done = float(ts[kc])
             entry["duration_s"] = round(t_done - t_req, 4)
             entry["torque_phase_s"] = round(t_hand - t_touch, 4) if t_hand is not None and t_touch is not None else None
             entry["inertia_phase_s"] = round(t_done - t_hand, 4) if t_hand is not None else None
-        t_done_or_end = float(tt[k_stop])
-        win = (tt >= t_req) & (tt <= t_done_or_end + 0.1)
-        entry["peak_jerk_mps3"] = round(float(np.max(np.abs(jerk[win]))) if win.any() else 0.0, 3)
+        t_done_or_end = float(ts[k_stop])
+        win = (ts >= t_req) & (ts <= t_done_or_end + 0.1)
+        entry["peak_jerk_mps3"] = round(float(np.max(np.abs(jerk[w0:w1][win]))) if win.any() else 0.0, 3)
         # torque hole: output torque against the line from the old gear's steady value to the new one's, so that
         # the gear step is not counted as a hole (a perfect shift scores 1.0)
-        tout = truth["T_Output"]
-        before = (tt >= t_req - j.steady_s) & (tt < t_req)
-        after = (tt >= t_done_or_end) & (tt < t_done_or_end + j.steady_s)
+        tout = truth["T_Output"][w0:w1]
+        before = (ts >= t_req - j.steady_s) & (ts < t_req)
+        after = (ts >= t_done_or_end) & (ts < t_done_or_end + j.steady_s)
         ratio = None
         if kc is not None and before.any() and after.any():
             t_b, t_a = float(np.mean(tout[before])), float(np.mean(tout[after]))
@@ -231,8 +244,8 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
                 # the shift's own samples, up to (not including) its completion: the lock-up's transient after
                 # it (the engine's inertia torque ends, the half-shafts ring) is the jerk KPI's, and whether a
                 # 10 ms truth sample lands just before or after the lock must not move the hole
-                sel = (tt >= t_req) & (tt < t_done_or_end)
-                ref = t_b + (t_a - t_b) * (tt[sel] - t_req) / max(t_done_or_end - t_req, dt)
+                sel = (ts >= t_req) & (ts < t_done_or_end)
+                ref = t_b + (t_a - t_b) * (ts[sel] - t_req) / max(t_done_or_end - t_req, dt)
                 ratio = round(float(np.min(tout[sel] / ref)), 4)
         entry["min_output_torque_ratio"] = ratio
         if truth2 is not None and len(truth2["t"]) > 1:
@@ -243,16 +256,16 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
                 entry[f"slip_energy_j_K{k}"] = round(float((e1 - e0) % E_SLIP_WRAP), 1)
         if eng is not None:
             entry["engine_rpm_at_request"] = round(float(_interp(np.array([t_req]), eng["t"], eng["n_Engine"])[0]), 1)
-        entry.update(_claims(st, i0, t_next, view, on, to, kc, hold_n, j))
+        entry.update(_claims(st, i0, t_next, view, on, to, None if kc is None else w0 + kc, hold_n, j))
         out.append(entry)
     return out
 
 
 def _claims(st: dict, i0: int, t_next: float, view: PlantView, on: int, to: int, kc, hold_n: int, j) -> dict:
     """What the controller said (its FINISH phase, its current gear) beside what the plant did."""
-    t, ph = st["t"], st["ShiftPhase"].astype(int)
-    sel = (t >= t[i0]) & (t < t_next)
-    fin = np.flatnonzero(sel & (ph == FINISH))
+    t = st["t"]
+    i1 = int(np.searchsorted(t, t_next))  # this shift's status frames: from its request to the next one's
+    fin = i0 + np.flatnonzero((t[i0:i1] >= t[i0]) & (st["ShiftPhase"][i0:i1].astype(int) == FINISH))
     res: dict = {"claimed_finish_s": None, "findings": []}
     if len(fin):
         t_fin = float(t[fin[0]])
@@ -366,6 +379,27 @@ def run_summary(dec: dict) -> dict:
     return res
 
 
+def e2e_classify(data_id: int, data: np.ndarray, dlc: np.ndarray, max_delta: int = DEFAULT_MAX_DELTA) -> dict:
+    """What hil.can.e2e.E2EChecker would say of each frame in turn, counted, for all frames at once: the CRC
+    byte by byte over the columns; the alive counter of the frames with a good CRC against the one before
+    (the first is accepted as it comes, a resynchronisation; a bad CRC leaves the counter chain alone)."""
+    n = len(dlc)
+    width = data.shape[1] if data.ndim == 2 else 0
+    crc = np.full(n, _CRC_TABLE[_CRC_TABLE[0xFF ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)], dtype=np.uint8)
+    for i in range(1, width):
+        crc = np.where(dlc > i, _CRC_TABLE[crc ^ data[:, i]], crc)
+    good = (dlc >= 2) & ((crc ^ 0xFF) == (data[:, 0] if width else 0))
+    counter = (data[good, 1] & 0x0F).astype(np.int16) if width > 1 else np.zeros(0, np.int16)
+    delta = (counter[1:] - counter[:-1]) % COUNTER_MODULO
+    repeated, wrong = int(np.sum(delta == 0)), int(np.sum(delta > max_delta))
+    return {
+        E2EStatus.OK.value: len(counter) - repeated - wrong,
+        E2EStatus.REPEATED.value: repeated,
+        E2EStatus.WRONGSEQUENCE.value: wrong,
+        E2EStatus.WRONGCRC.value: n - len(counter),
+    }
+
+
 def e2e_stats(contract: Contract, trace: Trace) -> dict:
     """Per protected message: how many frames a receiver would classify OK / REPEATED / WRONGSEQUENCE / WRONGCRC."""
     out = {}
@@ -373,11 +407,7 @@ def e2e_stats(contract: Contract, trace: Trace) -> dict:
         fr = trace.frames.get(spec.frame_id)
         if spec.e2e_data_id is None or fr is None:
             continue
-        chk = E2EChecker(spec.e2e_data_id)
-        counts = {s.value: 0 for s in E2EStatus if s is not E2EStatus.NONEWDATA}
-        for row, dlc in zip(fr.data, fr.dlc):
-            counts[chk.check(bytes(row[:dlc])).value] += 1
-        out[spec.name] = counts
+        out[spec.name] = e2e_classify(spec.e2e_data_id, fr.data, fr.dlc)
     return out
 
 
@@ -418,6 +448,35 @@ def sync_time_axis(contract: Contract, trace: Trace, speed: float = 1.0) -> dict
     return {"steps": int(np.sum(v["SyncState"] == 0)), "free_running_stretches": int(jump.sum())}
 
 
+def _merged_times(trace: Trace, chunks: int = 32):
+    """All frames' finite times in order, as consecutive sorted pieces: memory for one piece, not for every frame
+    of a long trace at once. Each ID's times are cut at the same edges (they are in time order, as a recorder
+    writes them; a trace where an ID's are not is merged in one piece)."""
+    ts = [f.t if bool(np.isfinite(f.t).all()) else f.t[np.isfinite(f.t)] for f in trace.frames.values()]
+    ts = [t for t in ts if len(t)]  # (a copy only of an ID with NaN times, from the screen format)
+    if not ts:
+        return
+    if not all(bool(np.all(t[1:] >= t[:-1])) for t in ts):
+        yield np.sort(np.concatenate(ts))
+        return
+    edges = np.linspace(min(float(t[0]) for t in ts), max(float(t[-1]) for t in ts), chunks + 1)
+    edges[-1] = np.inf
+    for a, b in zip(edges[:-1], edges[1:]):
+        part = [t[np.searchsorted(t, a) : np.searchsorted(t, b)] for t in ts]
+        part = [p for p in part if len(p)]
+        if part:
+            yield np.sort(np.concatenate(part))
+
+
+def _spacings(trace: Trace):
+    """(times, spacing to the frame before) piece by piece over the merged times (see _merged_times)."""
+    prev = None
+    for t in _merged_times(trace):
+        base = t if prev is None else np.r_[prev, t]
+        yield base[:-1], np.diff(base)
+        prev = t[-1]
+
+
 def remove_bus_pauses(trace: Trace, min_pause_s: float) -> dict:
     """Close every bus-wide silence longer than `min_pause_s` (shifts later frames back), in place.
 
@@ -425,22 +484,21 @@ def remove_bus_pauses(trace: Trace, min_pause_s: float) -> dict:
     pause of the whole emulator (a stalled machine or VM, which the real-time runner's stall guard turns
     into paused simulated time) or of the recorder, and is reported as such instead of as timeouts.
     """
-    ts = [f.t for f in trace.frames.values() if len(f.t)]
-    if not ts:
+    starts_l, gaps_l = [], []
+    for t, d in _spacings(trace):
+        idx = np.nonzero(d > min_pause_s)[0]
+        starts_l.append(t[idx])
+        gaps_l.append(d[idx])
+    if not sum(len(x) for x in starts_l):
         return {"count": 0, "total_s": 0.0}
-    t = np.sort(np.concatenate(ts))
-    t = t[np.isfinite(t)]
-    d = np.diff(t)
-    idx = np.nonzero(d > min_pause_s)[0]
-    if not len(idx):
-        return {"count": 0, "total_s": 0.0}
-    starts = t[idx]  # last frame before each pause
-    cut = d[idx] - np.median(d)  # leave a typical inter-frame spacing in place of the silence
+    starts, gaps = np.concatenate(starts_l), np.concatenate(gaps_l)  # last frame before each pause, its length
+    # leave a typical inter-frame spacing (the median of the whole trace) in place of the silence
+    cut = gaps - float(np.median(np.concatenate([d for _, d in _spacings(trace)])))
     shift = np.concatenate([[0.0], np.cumsum(cut)])
     for f in trace.frames.values():
         if len(f.t):
             f.t = f.t - shift[np.searchsorted(starts, f.t, side="left")]
-    return {"count": int(len(idx)), "total_s": round(float(cut.sum()), 4)}
+    return {"count": int(len(starts)), "total_s": round(float(cut.sum()), 4)}
 
 
 def timing_stats(contract: Contract, trace: Trace) -> dict:
@@ -451,48 +509,51 @@ def timing_stats(contract: Contract, trace: Trace) -> dict:
         if fr is None:
             out[spec.name] = {"count": 0}
             continue
-        t = fr.t[np.isfinite(fr.t)]
-        d = np.diff(t)
+        finite = np.isfinite(fr.t)
+        d = np.diff(fr.t if bool(finite.all()) else fr.t[finite])
+        del finite
         cyc = spec.cycle_ms / 1000.0
         ent = {"count": int(len(fr.t)), "cycle_ms": spec.cycle_ms, "dlc_mismatch": int(np.sum(fr.dlc != spec.length))}
         if len(d) and not spec.event:  # event frames (the sync pair) have no cycle to be late against
-            jit = np.abs(d - cyc) * 1000.0
+            mean_ms = round(float(d.mean()) * 1000.0, 4)
+            gaps = int(np.sum(d > spec.timeout_ms / 1000.0)) if spec.timeout_ms else None
+            jit = d  # in place from here: the periods become their jitter, ms
+            jit -= cyc
+            np.abs(jit, out=jit)
+            jit *= 1000.0
+            p50, p99 = np.percentile(jit, [50, 99])
             ent.update(
-                mean_period_ms=round(float(d.mean()) * 1000.0, 4),
-                jitter_ms={
-                    "p50": round(float(np.percentile(jit, 50)), 4),
-                    "p99": round(float(np.percentile(jit, 99)), 4),
-                    "max": round(float(jit.max()), 4),
-                },
+                mean_period_ms=mean_ms,
+                jitter_ms={"p50": round(float(p50), 4), "p99": round(float(p99), 4), "max": round(float(jit.max()), 4)},
             )
-            if spec.timeout_ms:
-                ent["gaps_over_timeout"] = int(np.sum(d > spec.timeout_ms / 1000.0))
+            if gaps is not None:
+                ent["gaps_over_timeout"] = gaps
         out[spec.name] = ent
     return out
 
 
 def bus_load(contract: Contract, trace: Trace, bitrate: int | None = None, window_s: float = 0.1) -> dict:
-    """Worst-case-stuffing bus load per window and its peak."""
+    """Worst-case-stuffing bus load per window and its peak (summed ID by ID: no copy of every frame at once)."""
     bitrate = bitrate or contract.bitrate
-    ts, bits = [], []
-    for fid, fr in trace.frames.items():
-        ext = fid > 0x7FF
-        table = np.array([frame_bits(n, ext) for n in range(65)], dtype=float)
-        ts.append(fr.t)
-        bits.append(table[np.clip(fr.dlc, 0, 64)])
-    if not ts:
+    lo, hi, total_bits = math.inf, -math.inf, 0.0
+    for f in trace.frames.values():
+        t = f.t[np.isfinite(f.t)]
+        if len(t):
+            lo, hi = min(lo, float(t.min())), max(hi, float(t.max()))
+    if lo > hi:
         return {"bitrate": bitrate, "mean": 0.0, "peak": 0.0}
-    t = np.concatenate(ts)
-    b = np.concatenate(bits)
-    ok = np.isfinite(t)
-    t, b = t[ok], b[ok]
-    if not len(t):
-        return {"bitrate": bitrate, "mean": 0.0, "peak": 0.0}
-    t0, t1 = t.min(), t.max()
+    t0, t1 = lo, hi
     nwin = max(1, int(math.ceil((t1 - t0) / window_s)))
-    idx = np.minimum(((t - t0) / window_s).astype(int), nwin - 1)
-    per = np.bincount(idx, weights=b, minlength=nwin) / (window_s * bitrate)
-    total = b.sum() / (max(t1 - t0, window_s) * bitrate)
+    per = np.zeros(nwin)
+    for fid, fr in trace.frames.items():
+        table = np.array([frame_bits(n, fid > 0x7FF) for n in range(65)], dtype=float)
+        ok = np.isfinite(fr.t)
+        bits = table[np.clip(fr.dlc[ok], 0, 64)]
+        idx = np.minimum(((fr.t[ok] - t0) / window_s).astype(int), nwin - 1)
+        per += np.bincount(idx, weights=bits, minlength=nwin)
+        total_bits += float(bits.sum())
+    per /= window_s * bitrate
+    total = total_bits / (max(t1 - t0, window_s) * bitrate)
     return {
         "bitrate": bitrate,
         "window_s": window_s,
@@ -508,6 +569,8 @@ def health(dec: dict) -> dict:
     h = dec.get("HIL_Health")
     if h is None:
         return {}
+    if hasattr(h, "tail"):  # a long trace's last pages only: every page comes every 5 frames
+        h = h.tail(1000)
     out = {}
     for name, arr in h.items():
         if name in ("t", "HealthPage"):
@@ -528,7 +591,9 @@ def valve_latency(dec: dict, step: float = 0.2, dp_bar: float = 0.1, window_s: f
     for k in (1, 2):
         s, tc = cmd[f"S_CCV{k}"], cmd["t"]
         p, tp = cl[f"p_Cyl{k}"], cl["t"]
-        steps = np.flatnonzero(np.abs(np.diff(s)) >= step) + 1
+        ds = np.diff(s)
+        steps = np.flatnonzero(np.abs(ds, out=ds) >= step) + 1
+        del ds
         lat = []
         last = -np.inf
         for i in steps:
@@ -540,10 +605,10 @@ def valve_latency(dec: dict, step: float = 0.2, dp_bar: float = 0.1, window_s: f
             if j0 >= len(tp):
                 continue
             p0 = p[j0 - 1] if j0 > 0 else p[j0]
-            sel = (tp >= t0) & (tp <= t0 + window_s) & (np.abs(p - p0) >= dp_bar)
-            hit = np.flatnonzero(sel)
+            j1 = int(np.searchsorted(tp, t0 + window_s, side="right"))
+            hit = np.flatnonzero(np.abs(p[j0:j1] - p0) >= dp_bar)
             if len(hit):
-                lat.append((tp[hit[0]] - t0) * 1000.0)
+                lat.append((tp[j0 + hit[0]] - t0) * 1000.0)
         out[f"K{k}"] = (
             {"median_ms": round(float(np.median(lat)), 3), "max_ms": round(float(np.max(lat)), 3), "events": len(lat)}
             if lat

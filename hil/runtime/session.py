@@ -65,7 +65,9 @@ def build_report(
         report["cycle"] = kpi.cycle_following(dec, scenario.name, scenario.speed_kmh.t, scenario.speed_kmh.v)
     report["frames"] = trace.n_frames
     report["shifts"] = kpi.shifts(dec)
+    dec.release()  # the decoded columns of one part at a time (a long trace's would not fit all at once)
     report.update(kpi.run_summary(dec))
+    dec.release()
     load = kpi.bus_load(contract, trace)
     load.pop("series")
     report["bus_load"] = load

@@ -1,8 +1,12 @@
-"""Benchmark: reading and decoding a 1,000,000-frame candump trace of the project's own frames.
+"""Benchmark: a candump trace of this bus (1,000,000 frames by default) read three ways, in one run.
 
-(a) baseline: python-can's CanutilsLogReader and cantools' decode_message for every frame;
-(b) hil analyze's reader (vectorised) and column-wise decoding. Both run in the same invocation, each
-in a fresh subprocess so that peak memory (max RSS) is measured separately.
+(a) baseline: python-can's CanutilsLogReader and cantools' decode_message for every frame (reading and
+    decoding only);
+(b) the whole `hil analyze`: the trace read block by block, E2E, timing, bus load, health, every shift's
+    KPIs, valve latency, the run summary and the verdict;
+(c) hil's reader and every signal of every message decoded (the same work as the baseline).
+Each runs in a fresh subprocess (set up as the `hil` command sets itself up), so that its time excludes
+start-up and its peak memory (max RSS) is its own.
 """
 
 from __future__ import annotations
@@ -13,24 +17,32 @@ import sys
 import time
 from pathlib import Path
 
-from hil.can.contract import Contract
+EPOCH_S = 1_700_000_000.0  # candump -l stamps wall-clock time: lines as long as a logger's
 
 
 def make_trace(path: Path, n_frames: int = 1_000_000) -> Path:
-    from hil.can.codec import Codec
+    """A trace of this bus as a logger would record it: the up-shift run's frames (every message, shifts, E2E,
+    health pages) repeated end to end, with epoch timestamps, to `n_frames` lines. At each seam the E2E
+    counters and the run restart, as on a bench where the emulator is restarted."""
+    import tempfile
 
-    contract = Contract.load()
-    codec = Codec(contract)
-    specs = [m for m in contract.messages.values() if m.fast]
-    samples = {}
-    for m in specs:  # a handful of distinct payloads per message, counters advancing
-        vals = {s.name: min(max(0.0, s.minimum), s.maximum) for s in m.app_signals}
-        samples[m.frame_id] = [codec.encode(m.name, vals).hex().upper() for _ in range(16)]
-    ids = [m.frame_id for m in specs]
-    with open(path, "w") as f:
-        for k in range(n_frames):
-            fid = ids[k % len(ids)]
-            f.write(f"({1700000000 + k * 0.0004:.6f}) vcan0 {fid:03X}#{samples[fid][(k // len(ids)) % 16]}\n")
+    from hil.runtime.session import run_in_virtual_time
+
+    with tempfile.TemporaryDirectory() as tmp:
+        run_in_virtual_time("upshift", Path(tmp), plots=False)
+        lines = (Path(tmp) / "trace.log").read_text().splitlines()
+    times = [float(line[1 : line.index(")")]) for line in lines]
+    rests = [line[line.index(")") :] for line in lines]
+    period = times[-1] + 0.002  # the next copy 2 ms later: no bus-wide silence at the seam
+    written = 0
+    with open(path, "w", buffering=1 << 20) as f:
+        rep = 0
+        while written < n_frames:
+            base = EPOCH_S + rep * period
+            take = min(len(lines), n_frames - written)
+            f.write("".join(f"({base + times[i]:.6f}{rests[i]}\n" for i in range(take)))
+            written += take
+            rep += 1
     return path
 
 
@@ -38,7 +50,9 @@ def _baseline(path: str) -> dict:
     import can
     import cantools
 
-    db = cantools.database.load_file(str(Contract.load().path))
+    from hil.can.contract import DEFAULT_DBC
+
+    db = cantools.database.load_file(str(DEFAULT_DBC))
     t0 = time.perf_counter()
     n = 0
     for msg in can.CanutilsLogReader(path):
@@ -47,32 +61,51 @@ def _baseline(path: str) -> dict:
     return {"frames": n, "seconds": time.perf_counter() - t0}
 
 
-def _ours(path: str) -> dict:
+def _analyze(path: str) -> dict:
+    import hil.cli  # noqa: F401 - the process as `hil analyze` has it (hil/cli.py: what it keeps out of imports)
+    from hil.analysis.analyze import analyze
+
+    t0 = time.perf_counter()
+    res = analyze(path)
+    return {"frames": res["frames"], "seconds": time.perf_counter() - t0, "shifts": len(res["shifts"])}
+
+
+def _read_decode(path: str) -> dict:
+    import hil.cli  # noqa: F401
+    from hil.can.contract import Contract
     from hil.traces.reader import decode_trace, read_candump
 
     contract = Contract.load()
     t0 = time.perf_counter()
-    tr = read_candump(path)
-    dec = decode_trace(contract, tr)
-    n = sum(len(v["t"]) for v in dec.values())
+    dec = decode_trace(contract, read_candump(path))
+    n = 0
+    for m in dec.values():
+        n += len(m["t"])
+        for name in m:
+            m[name]  # every column decoded ...
+        m.release()  # ... one message at a time
     return {"frames": n, "seconds": time.perf_counter() - t0}
+
+
+_WORK = {"baseline": _baseline, "hil_analyze": _analyze, "read_decode": _read_decode}
 
 
 def _child(which: str, path: str) -> None:
     import resource
 
-    res = _baseline(path) if which == "baseline" else _ours(path)
-    res["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    res = _WORK[which](path)
+    res["max_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    res["seconds"] = round(res["seconds"], 3)
     print(json.dumps(res))
 
 
 def run(n_frames: int = 1_000_000, workdir: Path = Path("out/bench")) -> dict:
     workdir.mkdir(parents=True, exist_ok=True)
-    path = workdir / f"trace_{n_frames}.log"
+    path = workdir / f"upshift_trace_{n_frames}.log"
     if not path.exists():
         make_trace(path, n_frames)
-    out = {}
-    for which in ("baseline", "ours"):
+    out: dict = {"trace": str(path), "trace_mb": round(path.stat().st_size / 2**20, 1)}
+    for which in _WORK:
         r = subprocess.run(
             [sys.executable, "-P", "-m", "hil.tools.bench_analyze", which, str(path)],
             capture_output=True,
@@ -80,10 +113,14 @@ def run(n_frames: int = 1_000_000, workdir: Path = Path("out/bench")) -> dict:
             check=True,
         )
         out[which] = json.loads(r.stdout.strip().splitlines()[-1])
-    out["speedup"] = round(out["baseline"]["seconds"] / out["ours"]["seconds"], 1)
-    out["trace"] = str(path)
+    base = out["baseline"]["seconds"]
+    out["speedup_hil_analyze"] = round(base / out["hil_analyze"]["seconds"], 1)
+    out["speedup_read_decode"] = round(base / out["read_decode"]["seconds"], 1)
+    out["target"] = "hil_analyze at least 10x faster than the baseline; max RSS under 500 MB at 10M frames"
     return out
 
 
 if __name__ == "__main__":
+    if sys.argv[1] != "baseline":
+        import hil.cli  # noqa: F401 - first, as the `hil` command: its process set-up before anything imports can
     _child(sys.argv[1], sys.argv[2])

@@ -34,12 +34,18 @@ def _first_per_line(pos: np.ndarray, starts: np.ndarray, n: int) -> tuple[np.nda
 def _digits_value(arr: np.ndarray, start: np.ndarray, width: int, table: np.ndarray, base: int):
     """Integer value of `width` digits from each start position (rows share the width); and a bad mask."""
     value = np.zeros(len(start), dtype=np.int64)
-    bad = np.zeros(len(start), dtype=bool)
+    seen = np.zeros(len(start), dtype=np.uint8)  # OR of the digit values: 255 (not a digit) sets its top bit
+    pos = np.minimum(start, len(arr) - 1)
+    last = len(arr) - 1  # a short last line reads the final byte again: its row fails the layout checks anyway
     for j in range(width):  # column by column: n-sized temporaries only
-        d = table[arr[start + j]]
-        bad |= d == 255
-        value = value * base + d
-    return value, bad
+        if j:
+            pos += 1
+            np.minimum(pos, last, out=pos)
+        d = table[arr[pos]]
+        seen |= d
+        value *= base
+        value += d
+    return value, seen >= 128
 
 
 CHUNK_LINES = 1 << 16  # ~3 MB of text per block: the temporaries stay in cache
@@ -70,14 +76,21 @@ def _hex_bytes(arr: np.ndarray, d0: np.ndarray, d_len: np.ndarray) -> tuple[np.n
     data = np.zeros((len(d0), 8), dtype=np.uint8)
     bad = np.zeros(len(d0), dtype=bool)
     last = len(arr) - 1
+    pos = np.minimum(d0, last)
     for j in range(8):
         valid = d_len > 2 * j
         if not valid.any():
             break
-        hi = _HEX[arr[np.minimum(d0 + 2 * j, last)]]
-        lo = _HEX[arr[np.minimum(d0 + 2 * j + 1, last)]]
-        bad |= valid & ((hi == 255) | (lo == 255))
-        data[:, j] = np.where(valid, (hi << 4) | (lo & 15), 0)
+        if j:
+            pos += 2
+            np.minimum(pos, last, out=pos)
+        hi = _HEX[arr[pos]]
+        lo = _HEX[arr[np.minimum(pos + 1, last)]]
+        both = hi | lo  # 255 (not a hex digit) sets the top bit
+        bad |= valid & (both >= 128)
+        byte = (hi << 4) | (lo & 15)
+        byte *= valid
+        data[:, j] = byte
     return data, bad
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import gzip
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,11 +49,11 @@ class Trace:
         return sum(len(f.t) for f in self.frames.values())
 
 
-def _read_bytes(path: Path) -> bytes:
-    if path.suffix == ".gz":
-        with gzip.open(path, "rb") as f:
-            return f.read()
-    return path.read_bytes()
+def _open(path: Path):
+    return gzip.open(path, "rb") if path.suffix == ".gz" else open(path, "rb")
+
+
+BLOCK_BYTES = 1 << 22  # the file is read and parsed 4 MB at a time: memory holds the frames, never the text
 
 
 def parse_line(line: str):
@@ -100,73 +101,167 @@ def parse_line(line: str):
     return ("frame", ts, can_id, data)
 
 
-def read_candump(path: str | Path, max_examples: int = 5) -> Trace:
-    """Read a candump log: the common form vectorised (hil.traces.fast_candump), the rest line by line."""
-    from hil.traces.fast_candump import parse
+class _IdFrames:
+    """One ID's frames, appended block by block into arrays sized from an estimate of the whole file (grown by
+    half when it was low): one allocation per ID instead of a piece per block, so that joining the pieces at
+    the end does not need the memory twice, nor leave the allocator's heap fragmented."""
 
+    __slots__ = ("t", "data", "dlc", "n")
+
+    def __init__(self, capacity: int, width: int) -> None:
+        self.t = np.empty(capacity)
+        self.data = np.zeros((capacity, width), np.uint8)
+        self.dlc = np.empty(capacity, np.uint8)
+        self.n = 0
+
+    def append(self, t: np.ndarray, data: np.ndarray, dlc: np.ndarray) -> None:
+        n, m = self.n, len(t)
+        width = max(self.data.shape[1], data.shape[1])
+        if n + m > len(self.t) or width > self.data.shape[1]:
+            cap = max(n + m, len(self.t) + len(self.t) // 2)
+            grown = np.zeros((cap, width), np.uint8)
+            grown[:n, : self.data.shape[1]] = self.data[:n]
+            self.data = grown
+            self.t = np.resize(self.t, cap)
+            self.dlc = np.resize(self.dlc, cap)
+        self.t[n : n + m] = t
+        self.data[n : n + m, : data.shape[1]] = data
+        self.dlc[n : n + m] = dlc
+        self.n = n + m
+
+    def frames(self) -> Frames:
+        n = self.n
+        if n < 0.9 * len(self.t):  # an estimate far too high: give the rest back
+            return Frames(self.t[:n].copy(), self.data[:n].copy(), self.dlc[:n].copy())
+        return Frames(self.t[:n], self.data[:n], self.dlc[:n])
+
+
+class _Collector:
+    """Frames of each ID gathered block by block (file order), and what could not be read, counted."""
+
+    def __init__(self, max_examples: int, size_bytes: int | None) -> None:
+        self.ids: dict[int, _IdFrames] = {}
+        self.bad: Counter = Counter()
+        self.examples: list[tuple[int, str]] = []
+        self.max_examples = max_examples
+        self.remote = self.errors = 0
+        self.frames = 0
+        self.size_bytes = size_bytes  # of the whole file (None: not known, a .gz)
+        self.read_bytes = 0
+
+    def _capacity(self, in_block: int, block_bytes: int) -> int:
+        """Frames of an ID in the whole file, from its share of this block: 2 % over, and never less than twice
+        what this block has (growing later costs one copy of that ID)."""
+        if self.size_bytes is None or block_bytes <= 0:
+            return max(4 * in_block, 1024)
+        return int(in_block * self.size_bytes / block_bytes * 1.02) + 1024
+
+    def block(self, buf: bytes, line0: int) -> int:
+        """Parse one block of whole lines; `line0` lines came before it. Returns its number of lines."""
+        from hil.traces.fast_candump import parse
+
+        line_no, t, ids, data, dlc, others = parse(buf)
+        n_lines = buf.count(b"\n") + (0 if buf.endswith(b"\n") else 1)
+        slow: list[tuple[int, float, int, bytes]] = []
+        if len(others):
+            lines = buf.decode("ascii", errors="replace").split("\n")
+            for n in others.tolist():
+                line = lines[n - 1]
+                res = parse_line(line)
+                kind = res[0]
+                if kind == "frame":
+                    slow.append((n, res[1], res[2], res[3]))
+                elif kind == "remote":
+                    self.remote += 1
+                elif kind == "error":
+                    self.errors += 1
+                elif kind == "bad":
+                    self.bad[res[1]] += 1
+                    if len(self.examples) < self.max_examples:
+                        self.examples.append((line0 + n, f"{res[1]}: {line.strip()[:80]}"))
+        if slow:
+            width = max([8] + [len(x[3]) for x in slow])
+            s_data = np.frombuffer(b"".join(x[3].ljust(width, b"\0") for x in slow), np.uint8).reshape(len(slow), width)
+            if width > 8:
+                data = np.hstack([data, np.zeros((len(data), width - 8), np.uint8)])
+            line_no = np.r_[line_no, np.array([x[0] for x in slow])]
+            t = np.r_[t, np.array([x[1] for x in slow], dtype=float)]
+            ids = np.r_[ids, np.array([x[2] for x in slow], dtype=np.int64)]
+            dlc = np.r_[dlc, np.array([len(x[3]) for x in slow], dtype=np.int16)]
+            data = np.vstack([data, s_data])
+            order = np.lexsort((line_no, ids))  # by ID, then file order
+        else:
+            order = _group_by_id(ids)  # the fast path is already in file order
+        self.frames += len(order)
+        self.read_bytes += len(buf)
+        ids_sorted = ids[order]
+        bounds = np.r_[0, np.flatnonzero(np.diff(ids_sorted)) + 1, len(order)]
+        dlc8 = dlc.astype(np.uint8)
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if b > a:
+                rows = order[a:b]
+                fid = int(ids_sorted[a])
+                store = self.ids.get(fid)
+                if store is None:
+                    store = self.ids[fid] = _IdFrames(self._capacity(len(rows), self.read_bytes), data.shape[1])
+                store.append(t[rows], data[rows], dlc8[rows])
+        return n_lines
+
+    def frames_by_id(self) -> dict[int, Frames]:
+        return {fid: store.frames() for fid, store in self.ids.items()}
+
+
+def _group_by_id(ids: np.ndarray) -> np.ndarray:
+    """A stable order of the rows by ID: numpy sorts 16-bit keys stably by radix, in linear time."""
+    if not len(ids) or (ids.min() >= 0 and ids.max() < 1 << 15):  # standard IDs: their own 16-bit codes
+        return np.argsort(ids.astype(np.int16), kind="stable")
+    uniq, codes = np.unique(ids, return_inverse=True)
+    return np.argsort(codes.astype(np.int16) if len(uniq) < 1 << 15 else codes, kind="stable")
+
+
+def read_candump(path: str | Path, max_examples: int = 5, block_bytes: int = BLOCK_BYTES) -> Trace:
+    """Read a candump log block by block: the common form vectorised (hil.traces.fast_candump), the rest line by
+    line. Memory holds each ID's frames (time, 8 payload bytes, DLC: 17 bytes a frame) and one block of text."""
     path = Path(path)
     if not path.is_file():
         raise TraceError(f"trace not found: {path}")
+    col = _Collector(max_examples, None if path.suffix == ".gz" else path.stat().st_size)
+    n_lines = 0
+    head = tail = b""
     try:
-        buf = _read_bytes(path)
+        with _open(path) as f:
+            carry = b""
+            while True:
+                chunk = f.read(block_bytes)
+                if not chunk:
+                    break
+                buf = carry + chunk if carry else chunk
+                cut = buf.rfind(b"\n") + 1
+                if cut == 0:  # a line longer than a block: read on
+                    carry = buf
+                    continue
+                block, carry = buf[:cut], buf[cut:]
+                if not head:
+                    head = block[:200_000]
+                tail = (tail + block)[-200_000:]
+                n_lines += col.block(block, n_lines)
+            if carry:
+                if not head:
+                    head = carry[:200_000]
+                tail = (tail + carry)[-200_000:]
+                n_lines += col.block(carry, n_lines)
     except (OSError, EOFError) as exc:
         raise TraceError(f"cannot read {path}: {exc}") from None
-    line_no, t, ids, data, dlc, others = parse(buf)
-    bad: Counter = Counter()
-    examples: list[tuple[int, str]] = []
-    remote = errors = 0
-    slow: list[tuple[int, float, int, bytes]] = []
-    if len(others):
-        lines = buf.decode("ascii", errors="replace").split("\n")
-        for n in others.tolist():
-            line = lines[n - 1]
-            res = parse_line(line)
-            kind = res[0]
-            if kind == "frame":
-                slow.append((n, res[1], res[2], res[3]))
-            elif kind == "remote":
-                remote += 1
-            elif kind == "error":
-                errors += 1
-            elif kind == "bad":
-                bad[res[1]] += 1
-                if len(examples) < max_examples:
-                    examples.append((n, f"{res[1]}: {line.strip()[:80]}"))
-    n_lines = buf.count(b"\n") + (0 if buf.endswith(b"\n") or not buf else 1)
-    if not len(line_no) and not slow and bad:
-        raise TraceError(f"{path} is not a CAN trace (no frame in {n_lines} lines; first: {examples[0][1]})")
-    width = max([8] + [len(x[3]) for x in slow])
-    if slow:
-        s_line = np.array([x[0] for x in slow])
-        s_t = np.array([x[1] for x in slow], dtype=float)
-        s_id = np.array([x[2] for x in slow], dtype=np.int64)
-        s_dlc = np.array([len(x[3]) for x in slow], dtype=np.int16)
-        s_data = np.frombuffer(b"".join(x[3].ljust(width, b"\0") for x in slow), np.uint8).reshape(len(slow), width)
-        if width > 8:
-            data = np.hstack([data, np.zeros((len(data), width - 8), np.uint8)])
-        line_no = np.r_[line_no, s_line]
-        t = np.r_[t, s_t]
-        ids = np.r_[ids, s_id]
-        dlc = np.r_[dlc, s_dlc]
-        data = np.vstack([data, s_data])
-    if slow:
-        order = np.lexsort((line_no, ids))  # by ID, then file order
-    else:
-        order = np.argsort(ids, kind="stable")  # the fast path is already in file order
-    ids_sorted = ids[order]
-    bounds = np.flatnonzero(np.diff(ids_sorted)) + 1
-    frames = {}
-    for chunk in np.split(order, bounds):
-        if len(chunk):
-            frames[int(ids[chunk[0]])] = Frames(t[chunk], data[chunk], dlc[chunk])
-    channels = _channels(buf)
-    return Trace(frames, n_lines, bad, examples, remote, errors, channels)
+    if not col.frames and col.bad:
+        raise TraceError(f"{path} is not a CAN trace (no frame in {n_lines} lines; first: {col.examples[0][1]})")
+    channels = _channels(head, tail)
+    return Trace(col.frames_by_id(), n_lines, col.bad, col.examples, col.remote, col.errors, channels)
 
 
-def _channels(buf: bytes, sample: int = 2000) -> set[str]:
+def _channels(head: bytes, tail: bytes, sample: int = 2000) -> set[str]:
     """Channel names seen in the first and last lines (the trace is rarely mixed)."""
     out = set()
-    lines = buf[:200_000].split(b"\n")[:sample] + buf[-200_000:].split(b"\n")[-sample:]
+    lines = head.split(b"\n")[:sample] + tail.split(b"\n")[-sample:]
     for line in lines:
         parts = line.split()
         if len(parts) >= 2 and line.startswith(b"("):
@@ -176,50 +271,128 @@ def _channels(buf: bytes, sample: int = 2000) -> set[str]:
     return out
 
 
-def _words(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each frame's first 8 bytes as a little-endian and a big-endian 64-bit word."""
-    m8 = np.zeros((len(mat), 8), dtype=np.uint8)
-    m8[:, : min(8, mat.shape[1])] = mat[:, :8]
+def _words(mat: np.ndarray, big_endian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """Each frame's first 8 bytes as a little-endian (and, if asked, a big-endian) 64-bit word; the 8-byte
+    matrix the reader keeps is viewed, not copied."""
+    if mat.shape[1] == 8 and mat.flags.c_contiguous:
+        m8 = mat
+    else:
+        m8 = np.zeros((len(mat), 8), dtype=np.uint8)
+        m8[:, : min(8, mat.shape[1])] = mat[:, :8]
     le = m8.view("<u8").reshape(-1)
-    be = m8.view(">u8").reshape(-1).astype(np.uint64)
+    be = m8.view(">u8").reshape(-1).astype(np.uint64) if big_endian else None
     return le, be
 
 
-def _extract(words: tuple[np.ndarray, np.ndarray], start: int, length: int, little: bool) -> np.ndarray:
+def _extract(words: tuple[np.ndarray, np.ndarray | None], start: int, length: int, little: bool) -> np.ndarray:
     """Raw unsigned values of one signal for all rows at once."""
     mask = np.uint64((1 << length) - 1)
     if little:
-        return (words[0] >> np.uint64(start)) & mask
-    # Motorola: DBC start bit is the MSB in sawtooth numbering
-    msb = (start // 8) * 8 + (7 - start % 8)  # position from the first byte's MSB
-    return (words[1] >> np.uint64(64 - (msb + length))) & mask
+        raw = words[0] >> np.uint64(start)
+    else:
+        # Motorola: DBC start bit is the MSB in sawtooth numbering
+        msb = (start // 8) * 8 + (7 - start % 8)  # position from the first byte's MSB
+        assert words[1] is not None
+        raw = words[1] >> np.uint64(64 - (msb + length))
+    raw &= mask
+    return raw
+
+
+class DecodedMessage(Mapping):
+    """One message's signals, {'t': times, signal: values}, each decoded column-wise when first read and kept
+    until `release()`: an analysis holds the columns it reads, not every signal of a long trace."""
+
+    def __init__(self, contract: Contract, frames: Frames, frame_id: int) -> None:
+        self.msg = contract.db.get_message_by_frame_id(frame_id)
+        self.frames = frames
+        self.frame_id = frame_id
+        self.contract = contract
+        self._signals = {sig.name: sig for sig in self.msg.signals}
+        self._cache: dict[str, np.ndarray] = {}
+        self._words: tuple[np.ndarray, np.ndarray | None] | None = None
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name == "t":
+            return self.frames.t
+        got = self._cache.get(name)
+        if got is None:
+            sig = self._signals[name]  # KeyError for a signal the message does not have, as a dict
+            got = self._cache[name] = self._decode(sig)
+        return got
+
+    def __iter__(self):
+        yield "t"
+        yield from self._signals
+
+    def __len__(self) -> int:
+        return 1 + len(self._signals)
+
+    def _raw(self, sig) -> np.ndarray:
+        """The signal's raw values as int64 (the unsigned bits; a new array, worked on in place by the caller)."""
+        if self._words is None:
+            big = any(s.byte_order != "little_endian" for s in self.msg.signals)
+            self._words = _words(self.frames.data, big)
+        return _extract(self._words, sig.start, sig.length, sig.byte_order == "little_endian").view(np.int64)
+
+    def _decode(self, sig) -> np.ndarray:
+        raw = self._raw(sig)
+        if sig.is_signed:
+            raw[raw >= (1 << (sig.length - 1))] -= 1 << sig.length
+        val = raw.astype(np.float64)  # in place from here: one column of temporaries, not one per operation
+        del raw
+        val *= float(sig.scale)
+        val += float(sig.offset)
+        if sig.multiplexer_ids:
+            val[~np.isin(self._raw(self._signals[sig.multiplexer_signal]), sig.multiplexer_ids)] = np.nan
+        return val
+
+    def rows(self, name: str, i0: int, i1: int) -> np.ndarray:
+        """Rows i0:i1 of a signal, decoded alone (not kept): a few rows of a long column without all of it."""
+        if name == "t" or name in self._cache:
+            return self[name][i0:i1]
+        f = self.frames
+        return DecodedMessage(self.contract, Frames(f.t[i0:i1], f.data[i0:i1], f.dlc[i0:i1]), self.frame_id)[name]
+
+    def tail(self, n: int) -> DecodedMessage:
+        """The same message over its last n frames only."""
+        f = self.frames
+        return DecodedMessage(self.contract, Frames(f.t[-n:], f.data[-n:], f.dlc[-n:]), self.frame_id)
+
+    def release(self) -> None:
+        self._cache.clear()
+        self._words = None
+
+
+class DecodedTrace(Mapping):
+    """Per message name, its DecodedMessage (what `decode_trace` returns). `release()` lets every decoded column
+    go: an analysis calls it between its parts, so that a long trace holds one part's columns at a time."""
+
+    def __init__(self, messages: dict[str, DecodedMessage]) -> None:
+        self._messages = messages
+
+    def __getitem__(self, name: str) -> DecodedMessage:
+        return self._messages[name]
+
+    def __iter__(self):
+        return iter(self._messages)
+
+    def __len__(self) -> int:
+        return len(self._messages)
+
+    def release(self) -> None:
+        for m in self._messages.values():
+            m.release()
 
 
 def decode_frames(contract: Contract, frames: Frames, frame_id: int) -> dict[str, np.ndarray]:
     """Decode all frames of one message column-wise; multiplexed signals are NaN where another page is sent."""
-    msg = contract.db.get_message_by_frame_id(frame_id)
-    words = _words(frames.data)
-    out: dict[str, np.ndarray] = {"t": frames.t}
-    mux_values: dict[str, np.ndarray] = {}
-    for sig in msg.signals:
-        if sig.is_multiplexer:
-            mux_values[sig.name] = _extract(words, sig.start, sig.length, sig.byte_order == "little_endian").astype(
-                np.int64
-            )
-    for sig in msg.signals:
-        raw = _extract(words, sig.start, sig.length, sig.byte_order == "little_endian").astype(np.int64)
-        if sig.is_signed:
-            raw = np.where(raw >= (1 << (sig.length - 1)), raw - (1 << sig.length), raw)
-        val = raw * float(sig.scale) + float(sig.offset)
-        if sig.multiplexer_ids:
-            sel = mux_values[sig.multiplexer_signal]
-            val = np.where(np.isin(sel, sig.multiplexer_ids), val, np.nan)
-        out[sig.name] = val
-    return out
+    m = DecodedMessage(contract, frames, frame_id)
+    return {name: m[name] for name in m}
 
 
-def decode_trace(contract: Contract, trace: Trace) -> dict[str, dict[str, np.ndarray]]:
-    """Per message name: {'t': times, signal: values}. Frames with the wrong length are left out."""
+def decode_trace(contract: Contract, trace: Trace) -> DecodedTrace:
+    """Per message name: {'t': times, signal: values}, decoded when read. Frames with the wrong length are left
+    out."""
     result = {}
     for frame_id, frames in trace.frames.items():
         try:
@@ -229,5 +402,5 @@ def decode_trace(contract: Contract, trace: Trace) -> dict[str, dict[str, np.nda
         ok = frames.dlc == msg.length
         if not ok.all():
             frames = Frames(frames.t[ok], frames.data[ok], frames.dlc[ok])
-        result[msg.name] = decode_frames(contract, frames, frame_id)
-    return result
+        result[msg.name] = DecodedMessage(contract, frames, frame_id)
+    return DecodedTrace(result)
