@@ -10,9 +10,12 @@ Malformed lines are counted by kind with their first line numbers; they never ab
 
 from __future__ import annotations
 
+import collections
 import gzip
+import os
 from collections import Counter
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -101,6 +104,39 @@ def parse_line(line: str):
     return ("frame", ts, can_id, data)
 
 
+@dataclass
+class _Parsed:
+    """One block of lines parsed: the vectorised frames (line numbers, times, IDs, data, DLCs) and, for every
+    other line, parse_line's verdict with its line number (within the block)."""
+
+    fast: tuple
+    others: list[tuple]
+    n_lines: int
+    n_bytes: int
+
+
+def parse_block(buf: bytes) -> _Parsed:
+    """Parse whole lines: the common form vectorised (hil.traces.fast_candump), the rest line by line. Pure, so
+    blocks are parsed on two threads at once (numpy lets go of the GIL in its loops)."""
+    from hil.traces.fast_candump import parse
+
+    line_no, t, ids, data, dlc, others = parse(buf)
+    rest: list[tuple] = []
+    if len(others):
+        lines = buf.decode("ascii", errors="replace").split("\n")
+        for n in others.tolist():
+            line = lines[n - 1]
+            res = parse_line(line)
+            if res[0] == "frame":
+                rest.append(("frame", n, res[1], res[2], res[3]))
+            elif res[0] == "bad":
+                rest.append(("bad", res[1], n, line))
+            elif res[0] != "skip":
+                rest.append((res[0],))
+    n_lines = buf.count(b"\n") + (0 if buf.endswith(b"\n") else 1)
+    return _Parsed((line_no, t, ids, data, dlc), rest, n_lines, len(buf))
+
+
 class _IdFrames:
     """One ID's frames, appended block by block into arrays sized from an estimate of the whole file (grown by
     half when it was low): one allocation per ID instead of a piece per block, so that joining the pieces at
@@ -156,29 +192,22 @@ class _Collector:
             return max(4 * in_block, 1024)
         return int(in_block * self.size_bytes / block_bytes * 1.02) + 1024
 
-    def block(self, buf: bytes, line0: int) -> int:
-        """Parse one block of whole lines; `line0` lines came before it. Returns its number of lines."""
-        from hil.traces.fast_candump import parse
-
-        line_no, t, ids, data, dlc, others = parse(buf)
-        n_lines = buf.count(b"\n") + (0 if buf.endswith(b"\n") else 1)
+    def add(self, block: _Parsed, line0: int) -> int:
+        """One parsed block of whole lines (`parse_block`), after `line0` lines. Returns its number of lines."""
+        line_no, t, ids, data, dlc = block.fast
         slow: list[tuple[int, float, int, bytes]] = []
-        if len(others):
-            lines = buf.decode("ascii", errors="replace").split("\n")
-            for n in others.tolist():
-                line = lines[n - 1]
-                res = parse_line(line)
-                kind = res[0]
-                if kind == "frame":
-                    slow.append((n, res[1], res[2], res[3]))
-                elif kind == "remote":
-                    self.remote += 1
-                elif kind == "error":
-                    self.errors += 1
-                elif kind == "bad":
-                    self.bad[res[1]] += 1
-                    if len(self.examples) < self.max_examples:
-                        self.examples.append((line0 + n, f"{res[1]}: {line.strip()[:80]}"))
+        for res in block.others:
+            kind = res[0]
+            if kind == "frame":
+                slow.append((res[1], res[2], res[3], res[4]))
+            elif kind == "remote":
+                self.remote += 1
+            elif kind == "error":
+                self.errors += 1
+            elif kind == "bad":
+                self.bad[res[1]] += 1
+                if len(self.examples) < self.max_examples:
+                    self.examples.append((line0 + res[2], f"{res[1]}: {res[3].strip()[:80]}"))
         if slow:
             width = max([8] + [len(x[3]) for x in slow])
             s_data = np.frombuffer(b"".join(x[3].ljust(width, b"\0") for x in slow), np.uint8).reshape(len(slow), width)
@@ -193,7 +222,7 @@ class _Collector:
         else:
             order = _group_by_id(ids)  # the fast path is already in file order
         self.frames += len(order)
-        self.read_bytes += len(buf)
+        self.read_bytes += block.n_bytes
         ids_sorted = ids[order]
         bounds = np.r_[0, np.flatnonzero(np.diff(ids_sorted)) + 1, len(order)]
         dlc8 = dlc.astype(np.uint8)
@@ -205,7 +234,7 @@ class _Collector:
                 if store is None:
                     store = self.ids[fid] = _IdFrames(self._capacity(len(rows), self.read_bytes), data.shape[1])
                 store.append(t[rows], data[rows], dlc8[rows])
-        return n_lines
+        return block.n_lines
 
     def frames_by_id(self) -> dict[int, Frames]:
         return {fid: store.frames() for fid, store in self.ids.items()}
@@ -219,6 +248,24 @@ def _group_by_id(ids: np.ndarray) -> np.ndarray:
     return np.argsort(codes.astype(np.int16) if len(uniq) < 1 << 15 else codes, kind="stable")
 
 
+def _blocks(f, block_bytes: int):
+    """The file's text in blocks of whole lines (the last may lack its newline)."""
+    carry = b""
+    while True:
+        chunk = f.read(block_bytes)
+        if not chunk:
+            break
+        buf = carry + chunk if carry else chunk
+        cut = buf.rfind(b"\n") + 1
+        if cut == 0:  # a line longer than a block: read on
+            carry = buf
+            continue
+        yield buf[:cut]
+        carry = buf[cut:]
+    if carry:
+        yield carry
+
+
 def read_candump(path: str | Path, max_examples: int = 5, block_bytes: int = BLOCK_BYTES) -> Trace:
     """Read a candump log block by block: the common form vectorised (hil.traces.fast_candump), the rest line by
     line. Memory holds each ID's frames (time, 8 payload bytes, DLC: 17 bytes a frame) and one block of text."""
@@ -228,28 +275,19 @@ def read_candump(path: str | Path, max_examples: int = 5, block_bytes: int = BLO
     col = _Collector(max_examples, None if path.suffix == ".gz" else path.stat().st_size)
     n_lines = 0
     head = tail = b""
+    workers = min(2, os.cpu_count() or 1)
     try:
-        with _open(path) as f:
-            carry = b""
-            while True:
-                chunk = f.read(block_bytes)
-                if not chunk:
-                    break
-                buf = carry + chunk if carry else chunk
-                cut = buf.rfind(b"\n") + 1
-                if cut == 0:  # a line longer than a block: read on
-                    carry = buf
-                    continue
-                block, carry = buf[:cut], buf[cut:]
+        with _open(path) as f, ThreadPoolExecutor(workers) as pool:
+            pending: collections.deque = collections.deque()  # blocks being parsed, in file order
+            for block in _blocks(f, block_bytes):
                 if not head:
                     head = block[:200_000]
                 tail = (tail + block)[-200_000:]
-                n_lines += col.block(block, n_lines)
-            if carry:
-                if not head:
-                    head = carry[:200_000]
-                tail = (tail + carry)[-200_000:]
-                n_lines += col.block(carry, n_lines)
+                pending.append(pool.submit(parse_block, block))
+                if len(pending) > workers:
+                    n_lines += col.add(pending.popleft().result(), n_lines)
+            while pending:
+                n_lines += col.add(pending.popleft().result(), n_lines)
     except (OSError, EOFError) as exc:
         raise TraceError(f"cannot read {path}: {exc}") from None
     if not col.frames and col.bad:
