@@ -84,6 +84,17 @@ def test_a_failing_case_is_its_row_not_the_campaigns(tmp_path):
     assert json.loads((tmp_path / "cases" / f"{row['key']}.json").read_text())["error"] == row["error"]
 
 
+def test_a_case_over_its_time_limit_is_stopped_and_tried_again_by_a_rerun(tmp_path):
+    """The limit is on wall time (the run checks it every 500 steps): a case over it is its row's WallTimeout, its
+    trace flushed and the campaign goes on; a rerun with a limit it can meet runs it again."""
+    case = expand(load_campaign(_write(tmp_path)))[0]
+    row = run_case(case, str(tmp_path), limit_s=1e-9)
+    assert row["passed"] is False and row["error"].startswith("WallTimeout: stopped after")
+    assert "of 5.5 s simulated" in row["error"]
+    again = run_case(case, str(tmp_path), limit_s=600.0)
+    assert again["error"] == "" and again["key"] == row["key"]
+
+
 @pytest.mark.slow
 def test_a_campaign_on_a_local_cluster_of_processes_resumes_and_equals_a_serial_run(tmp_path):
     path = _write(tmp_path)
@@ -105,6 +116,16 @@ def test_a_campaign_on_a_local_cluster_of_processes_resumes_and_equals_a_serial_
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "cases").iterdir()}
     again = run_campaign(path, out, workers=2)
     assert again == rows and stamps == {p.name: p.stat().st_mtime_ns for p in (out / "cases").iterdir()}
+    # ... except a case that timed out (or lost its worker) last time: that one runs again, alone
+    timed_out = out / "cases" / f"{rows[1]['key']}.json"
+    timed_out.write_text(json.dumps({**rows[1], "passed": False, "error": "WallTimeout: stopped after 600.0 s"}))
+    stamps = {p.name: p.stat().st_mtime_ns for p in (out / "cases").iterdir()}
+    rerun = run_campaign(path, out, workers=1)
+    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in rerun] == [
+        {k: v for k, v in r.items() if k != "wall_s"} for r in rows
+    ]
+    changed = {n for n, ns in stamps.items() if (out / "cases" / n).stat().st_mtime_ns != ns}
+    assert changed == {timed_out.name}
     # bit-identical KPIs from a serial run in this process
     case = next(c for c in expand(load_campaign(path)) if c["variant"] == "oil 110 degC" and c["fault"] == "none")
     serial = run_case(case, str(tmp_path / "serial"))

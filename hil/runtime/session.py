@@ -117,9 +117,12 @@ def run_in_virtual_time(
     tcu_adapt: Path | None = None,
     faults: tuple[str, ...] = (),
     bus_faults: tuple[str, ...] = (),
+    wall_limit_s: float | None = None,
 ) -> dict:
     """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
-    two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus."""
+    two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus.
+    `wall_limit_s`: stop with WallTimeout once the run has taken this long (a campaign's limit per case); the
+    trace written so far is flushed."""
     contract = Contract.load(dbc)
     plant, sc = build_plant(scenario_name, params, sets, faults)
     if duration:
@@ -140,8 +143,14 @@ def run_in_virtual_time(
         tty = progress and sys.stderr.isatty()
 
         def on_step(k: int) -> bool:
-            if tty and k % 500 == 0:
-                _progress(k * dt_us / 1e6, sc.duration_s, kpi.driving_gear_now(pn.outputs))
+            if k % 500 == 0:
+                if tty:
+                    _progress(k * dt_us / 1e6, sc.duration_s, kpi.driving_gear_now(pn.outputs))
+                if wall_limit_s is not None and time.perf_counter() - wall0 > wall_limit_s:
+                    raise WallTimeout(
+                        f"stopped after {time.perf_counter() - wall0:.1f} s of wall time (limit {wall_limit_s:g} s), "
+                        f"at {k * dt_us / 1e6:.2f} s of {sc.duration_s:g} s simulated"
+                    )
             return end.done(k + 1, pn.outputs)
 
         wall0 = time.perf_counter()
@@ -183,6 +192,10 @@ def run_in_virtual_time(
     if pn.bus_faults is not None:
         pn.bus_faults.write_log(out_dir / "bus_faults.csv")
     return write_report(contract, trace_path, base, sc, out_dir, plots)
+
+
+class WallTimeout(Exception):
+    """A virtual-time run took longer in wall time than it was allowed (run_in_virtual_time's wall_limit_s)."""
 
 
 class _Recorder:

@@ -11,6 +11,7 @@ A campaign file:
     scenarios = ["upshift"]
     duration_s = 20.0                        # optional: cut every scenario
     seeds = [0]                              # sensors.seed per case (noise is off unless a variant turns it on)
+    timeout_s = 600                          # optional: wall seconds per case, then it is stopped (its row says so)
     faults = ["none", "valve_stuck:2@5=0.5"] # --fault texts; "none" for no fault
     [variants]
     corners = { nominal = [], "touch +0.5 mm" = ["clutch.touch_point_m=0.0019"] }
@@ -22,7 +23,8 @@ A campaign file:
 
 Output directory: cases.parquet (one row per case: inputs, KPIs, pass/fail, wall time, code version),
 cases/<key>.json (the stored result; a rerun skips a case whose key, a hash of the case and the code version, is
-there), traces/<key>.log.gz, summary.md and its PNGs. One case's exception is its row's `error`.
+there), traces/<key>.log.gz, summary.md and its PNGs. One case's exception, its timeout or its lost worker is
+its row's `error`; a rerun tries the timed-out and lost ones again.
 """
 
 from __future__ import annotations
@@ -97,7 +99,8 @@ def load_campaign(path: str | Path) -> dict:
         spec = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise CampaignError(f"{path}: {exc}") from None
-    unknown = sorted(set(spec) - {"name", "scenarios", "duration_s", "seeds", "faults", "variants", "criteria"})
+    known = {"name", "scenarios", "duration_s", "seeds", "faults", "variants", "criteria", "timeout_s"}
+    unknown = sorted(set(spec) - known)
     if unknown or not spec.get("scenarios"):
         raise CampaignError(f"{path}: needs 'scenarios'; unknown keys {unknown}")
     spec.setdefault("name", path.stem)
@@ -167,8 +170,14 @@ def _kpis(rep: dict) -> dict:
     }
 
 
-def run_case(case: dict, out: str) -> dict:
-    """One case, in this process: its row (never raises: an exception is the row's `error`)."""
+DEFAULT_CASE_LIMIT_S = 600.0  # wall seconds a case may take before it is stopped and recorded as timed out
+#: errors a rerun tries again (the machine's, not the case's): a case over its time limit, a worker lost under it
+RETRIED = ("WallTimeout", "WorkerLost")
+
+
+def run_case(case: dict, out: str, limit_s: float | None = DEFAULT_CASE_LIMIT_S) -> dict:
+    """One case, in this process: its row (never raises: an exception, or running longer than `limit_s` wall
+    seconds, is the row's `error`)."""
     from hil.analysis import safety
     from hil.analysis.analyze import read_in_sim_time
     from hil.analysis.kpi import acceptance
@@ -192,6 +201,7 @@ def run_case(case: dict, out: str) -> dict:
             duration=case["duration_s"],
             sets=tuple(case["sets"]),
             faults=tuple(case["faults"]),
+            wall_limit_s=limit_s,
         )
         row.update(_kpis(rep))
         # a campaign's [criteria] replace the scenario's own acceptance (a fault makes the up-shift fail its own);
@@ -226,9 +236,22 @@ def run_case(case: dict, out: str) -> dict:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     row["wall_s"] = round(time.perf_counter() - t0, 3)
-    stored = Path(out) / "cases"
+    _store(row, Path(out))
+    return row
+
+
+def _store(row: dict, out: Path) -> None:
+    stored = out / "cases"
     stored.mkdir(parents=True, exist_ok=True)
-    (stored / f"{key}.json").write_text(json.dumps(row, default=str))
+    (stored / f"{row['key']}.json").write_text(json.dumps(row, default=str))
+
+
+def _lost_row(case: dict, version: str, exc: BaseException, out: Path) -> dict:
+    """The row of a case whose worker died under it (Dask gave up on it: KilledWorker) or whose result never came."""
+    row = {"key": case_key(case, version), "code_version": version}
+    row.update({k: case[k] for k in ("scenario", "variant", "fault", "seed")}, sets=" ".join(case["sets"]))
+    row.update(passed=False, error=f"WorkerLost: {type(exc).__name__}: {exc}", wall_s=None)
+    _store(row, out)
     return row
 
 
@@ -240,8 +263,16 @@ def _progress(done: int, total: int, t0: float, skipped: int) -> None:
     sys.stderr.flush()
 
 
-def run_campaign(path: str | Path, out: Path, scheduler: str | None = None, workers: int | None = None) -> list[dict]:
-    """Run (or resume) a campaign; returns every case's row and writes cases.parquet and the summary."""
+def run_campaign(
+    path: str | Path,
+    out: Path,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    limit_s: float | None = None,
+) -> list[dict]:
+    """Run (or resume) a campaign; returns every case's row and writes cases.parquet and the summary. Each case
+    may take `limit_s` wall seconds (default: the file's timeout_s, else DEFAULT_CASE_LIMIT_S); a rerun skips
+    the stored cases except those that timed out or lost their worker."""
     import os
 
     from dask.distributed import Client, LocalCluster, as_completed
@@ -256,10 +287,13 @@ def run_campaign(path: str | Path, out: Path, scheduler: str | None = None, work
     for c in cases:
         key = case_key(c, version)
         f = stored_dir / f"{key}.json"
-        if f.is_file():
-            rows[key] = json.loads(f.read_text())
+        stored = json.loads(f.read_text()) if f.is_file() else None
+        if stored is not None and not str(stored.get("error", "")).startswith(RETRIED):
+            rows[key] = stored
         else:
             todo.append(c)
+    if limit_s is None:
+        limit_s = float(spec.get("timeout_s", DEFAULT_CASE_LIMIT_S))
     t0 = time.perf_counter()
     skipped = len(rows)
     cluster = None
@@ -271,9 +305,13 @@ def run_campaign(path: str | Path, out: Path, scheduler: str | None = None, work
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
             client = Client(cluster)
         try:
-            futures = client.map(run_case, todo, out=str(out.resolve()), pure=False)
+            futures = client.map(run_case, todo, out=str(out.resolve()), limit_s=limit_s, pure=False)
+            case_of = dict(zip(futures, todo))
             for fut in as_completed(futures):
-                row = fut.result()
+                try:
+                    row = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a worker killed under a case: that case's row
+                    row = _lost_row(case_of[fut], version, exc, out)
                 rows[row["key"]] = row
                 _progress(len(rows), len(cases), t0, skipped)
             sys.stderr.write("\n")
