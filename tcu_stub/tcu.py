@@ -513,10 +513,18 @@ class Tcu:
             self.preselect[shaft_of(g)] = g
 
     def _resume_gear(self, gear: str, n_out: float, pedal: float) -> str | None:
-        """The gear the shift map holds at this speed and pedal, walked one step at a time from `gear`; None
-        when even 1st would put the engine below `resume_min_rpm` (then it is a launch)."""
+        """The gear the shift map holds at this speed and pedal, walked one step at a time from `gear` through the
+        allowed gears; None when even 1st would put the engine below `resume_min_rpm` (then it is a launch)."""
+        if not self.allowed:
+            return None
         if gear not in self.allowed:
             gear = self.launch_gear
+        if gear not in self.allowed:
+            # the launch gear refused too (its rail locked out, on the half limp home drives): start from the lowest
+            # allowed gear that keeps the engine under the full-pedal up-shift line, never one that over-revs it
+            top = self.map.up_base + self.map.up_slope
+            fits = [g for g in self.allowed if self.map.engine_rpm(g, n_out) <= top]
+            gear = fits[0] if fits else self.allowed[-1]
         for _ in GEARS:
             nxt = self.map.desired(gear, n_out, pedal, math.inf, self.allowed)
             if nxt == gear:
