@@ -64,6 +64,7 @@ SHAFT_GEARS = (
     (("1", 0, -1.0), ("3", 0, 1.0), ("5", 1, -1.0), ("7", 1, 1.0)),
     (("2", 2, -1.0), ("4", 2, 1.0), ("6", 3, -1.0), ("R", 3, 1.0)),
 )
+_SPEED_FAULTS: Final = (Fault.SPEED_SHAFT1, Fault.SPEED_SHAFT2, Fault.SPEED_OUTPUT)
 _OPEN: Final = Phase.OPEN
 _PREFILL: Final = Phase.PREFILL
 _ACTIVE: Final = Phase.ACTIVE
@@ -222,19 +223,19 @@ class Tcu:
     def _rail_commands(self, inp: Mapping[str, float]) -> dict[str, float]:
         """Position control of the four rails towards the preselected gear on each shaft (interlock-aware)."""
         want = [0.0, 0.0, 0.0, 0.0]
+        x = [inp.get("x_GA1", 0.0), inp.get("x_GA2", 0.0), inp.get("x_GA3", 0.0), inp.get("x_GA4", 0.0)]
         for shaft in (0, 1):
             g = self.preselect[shaft]
             if g is None or self.vent[shaft]:
                 continue
             rail, sign = RAIL_OF[g]
-            other = rail ^ 1
-            if abs(inp.get(X_GA[other], 0.0)) > self.rail_neutral_mm:
+            if abs(x[rail ^ 1]) > self.rail_neutral_mm:
                 continue  # take the other rail of this shaft to neutral first
             want[rail] = sign * self.rail_engaged_mm
         out = {}
         hold, gain = self.rail_hold_band_mm, self.rail_gain_per_mm
         for i in range(4):
-            err = want[i] - inp.get(X_GA[i], 0.0)
+            err = want[i] - x[i]
             u = 0.0
             if abs(err) >= hold:
                 u = gain * err
@@ -338,7 +339,7 @@ class Tcu:
         """Speed sensors diagnosed as lost are replaced from the others: the output from the ESC's vehicle speed,
         a shaft in gear from the output speed times the gear's ratio."""
         confirmed = self.diag.confirmed
-        if not any(f in confirmed for f in (Fault.SPEED_SHAFT1, Fault.SPEED_SHAFT2, Fault.SPEED_OUTPUT)):
+        if not confirmed or not any(f in confirmed for f in _SPEED_FAULTS):
             return inp
         out = dict(inp)
         if Fault.SPEED_OUTPUT in confirmed:
