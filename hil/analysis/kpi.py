@@ -114,16 +114,17 @@ class PlantView:
 def driving_gear_now(out, judge: ShiftJudge = JUDGE) -> int:
     """The gear the engine drives through, from one set of plant outputs (as PlantView.driving_gear)."""
     best, best_cap = 0, -1.0
-    for k in (1, 2):
-        gear, cap = int(out.get(f"GearEngaged{k}", 0)), float(out.get(f"T_C{k}_Cap", 0.0))
-        slip = (
-            float(out[f"Slip_K{k}"])
-            if f"Slip_K{k}" in out
-            else float(out.get("n_Engine", 0.0)) - float(out.get(f"n_Shaft{k}", 0.0))
-        )
-        if gear and cap > judge.open_nm and abs(slip) <= judge.sync_band_rpm and cap >= best_cap:
+    for gear_key, cap_key, slip_key, shaft_key in _NOW_KEYS:  # (called every step of a run: no key is formatted)
+        gear, cap = int(out.get(gear_key, 0)), float(out.get(cap_key, 0.0))
+        slip = out.get(slip_key)
+        if slip is None:
+            slip = float(out.get("n_Engine", 0.0)) - float(out.get(shaft_key, 0.0))
+        if gear and cap > judge.open_nm and abs(float(slip)) <= judge.sync_band_rpm and cap >= best_cap:
             best, best_cap = gear, cap
     return best
+
+
+_NOW_KEYS = tuple((f"GearEngaged{k}", f"T_C{k}_Cap", f"Slip_K{k}", f"n_Shaft{k}") for k in (1, 2))
 
 
 def _lowpass(x: np.ndarray, t: np.ndarray, f_hz: float) -> np.ndarray:
