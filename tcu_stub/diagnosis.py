@@ -99,8 +99,6 @@ class Diagnosis:
         self.p_at_s_change = [0.0, 0.0]
         self.p_last = [0.0, 0.0]
         self.s_at_p_change = [0.0, 0.0]
-        self.s_max = [0.0, 0.0]  # the furthest each plate has been seen: the end of its travel
-        self.end_band_m = float(d.get("end_band_m", 0.00005))
         self.enabled = bool(d.get("enabled", True))
         self.confirmed: list[Fault] = []  # in the order seen; latched
         self._valve = (Fault.VALVE_K1, Fault.VALVE_K2)
@@ -168,15 +166,7 @@ class Diagnosis:
             if s_c != self.s_last[i]:
                 self.s_last[i], self.p_at_s_change[i] = s_c, p_cyl
             lost = p_cyl > p_touch + self.clamp_margin_bar and s_c < s_touch - self.open_margin_m
-            # (a rise does not count at the end of the plate's travel, the furthest it has been seen: clamped on its
-            # fully compressed lining it stops while the pressure still climbs; a fall counts once it is below the
-            # touch pressure, where the disc spring must have pushed the plate back)
-            self.s_max[i] = max(self.s_max[i], s_c)
-            rise = p_cyl - self.p_at_s_change[i]
-            at_end = s_c >= s_touch and s_c > self.s_max[i] - self.end_band_m
-            stuck = (rise > self.stuck_pressure_bar and not at_end) or (
-                -rise > self.stuck_pressure_bar and p_cyl < p_touch
-            )
+            stuck = abs(p_cyl - self.p_at_s_change[i]) > self.stuck_pressure_bar
             if self.s_lost[i].update(lost, h) or stuck:
                 self._confirm(self._position[i])
             if self.supply_seen and self.reducer[i].update(

@@ -106,32 +106,3 @@ def test_shift_map_has_hysteresis_and_a_minimum_time_in_gear(prm):
     assert sm.desired("3", n_out("3", dn_rpm - 50), pedal, 5.0) == "2"
     assert sm.desired("1", n_out("1", 100.0), pedal, 5.0) == "1"  # no gear below 1st
     assert sm.desired("7", n_out("7", up_rpm + 500), pedal, 5.0) == "7"  # none above 7th
-
-
-def _position_monitor(prm, samples):
-    """Feed the diagnosis an ACTIVE clutch K1 with (pressure bar, position m) samples; the faults it confirms."""
-    from tcu_stub.diagnosis import Diagnosis, HalfInputs
-
-    diag, c1, c2 = Diagnosis(prm), ClutchController(prm), ClutchController(prm)
-    c1.phase = Phase.ACTIVE
-    for p, s in samples:
-        c1.p_set, c1.target_nm = p, 100.0
-        k1 = HalfInputs(p_cyl=p, s_c=s, p_red=16.0, n_shaft=0.0, gear_engaged=False, n_shaft_expected=0.0)
-        k2 = HalfInputs(p_cyl=0.0, s_c=0.0001, p_red=16.0, n_shaft=0.0, gear_engaged=False, n_shaft_expected=0.0)
-        diag.update(0.01, (c1, c2), (k1, k2), 50.0, 0.0, 0.0, (False,) * 4, (0.0,) * 4)
-    return {f.name for f in diag.confirmed}
-
-
-def test_position_stuck_monitor_tells_a_clamped_plate_from_a_frozen_sensor(prm):
-    """A plate at the end of its travel (on its fully compressed lining) stops while the pressure climbs on: that
-    is no fault. A reading that stays put short of the travel the plate has shown, while the pressure rises
-    6 bar, or while it falls to below the touch pressure, is the sensor."""
-    stroke = [(2.0 + 0.5 * k, 0.0016 + 0.00007 * k) for k in range(10)]  # fills and clamps to 2.23 mm at 6.5 bar
-    clamp = [(6.5 + 1.0 * k, 0.00223) for k in range(12)]  # then 6.5 -> 17.5 bar with the plate at its end stop
-    assert "POSITION_K1" not in _position_monitor(prm, stroke + clamp)
-    frozen = [(6.5 + 1.0 * k, 0.0019) for k in range(12)]  # the reading stuck at 1.9 mm, short of the 2.23 seen
-    assert "POSITION_K1" in _position_monitor(prm, stroke + [(3.0, 0.0019)] + frozen)
-    # 17.5 bar -> 0.2 bar (6 bar below where the plate last moved, under the touch pressure), the reading unmoved
-    falls = [(17.5 - 1.5 * k, 0.00223) for k in range(12)] + [(0.2, 0.00223)]
-    assert "POSITION_K1" not in _position_monitor(prm, stroke + clamp + falls[:-1])
-    assert "POSITION_K1" in _position_monitor(prm, stroke + clamp + falls)
