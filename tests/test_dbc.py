@@ -92,7 +92,7 @@ def test_fixed_slots_pack_as_the_codec_and_cantools_do(contract):
     a, b = Codec(contract), Codec(contract)  # two codecs: the E2E counters advance alike
     for spec in contract.messages.values():
         slot = a.tx_slot(spec.name)
-        if slot is None or spec.name == "HIL_Health":
+        if spec.name == "HIL_Health":
             continue
         for n in range(60):
             vals = _random_values(spec, rng)

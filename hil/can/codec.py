@@ -100,49 +100,48 @@ class _Packer:
             for s in spec.app_signals
         )
 
-    def pack(self, values: Mapping[str, float]) -> int:
-        word = 0
-        for name, start, mask, _length, _signed, scale, offset, lo, hi in self.fields:
+    def pack(self, values: Mapping[str, float]) -> bytearray:
+        """Strictly: a value outside its signal's range is an EncodeError."""
+        for name, _start, _mask, _length, _signed, _scale, _offset, lo, hi in self.fields:
             phys = values[name]
             if not lo - 1e-9 * abs(lo) - 1e-12 <= phys <= hi + 1e-9 * abs(hi) + 1e-12:
                 raise EncodeError(f"{self.spec.name}.{name} = {phys!r} outside [{lo}, {hi}]")
-            raw = round((phys - offset) / scale)
-            word |= (raw & mask) << start
-        return word
+        return self.pack_values([values[f[0]] for f in self.fields])
 
-    def unpack(self, word: int) -> dict[str, float]:
-        out = {}
-        for name, start, mask, length, signed, scale, offset, _lo, _hi in self.fields:
-            raw = (word >> start) & mask
-            if signed and raw >> (length - 1):
-                raw -= 1 << length
-            out[name] = raw * scale + offset
-        return out
+    def pack_values(self, values: list[float]) -> bytearray:
+        """The payload of physical values given in signal order (in range), without its E2E header."""
+        j = 0
+        if self.narrow:
+            w_lo = w_hi = 0
+            for _name, start, mask, length, _signed, scale, offset, _lo, _hi in self.fields:
+                raw = _round_even((values[j] - offset) / scale) & mask
+                if start >= 32:
+                    w_hi |= raw << (start - 32)
+                elif start + length <= 32:
+                    w_lo |= raw << start
+                else:  # across the middle: its low bits in the first half, the rest in the second
+                    w_lo |= (raw << start) & 0xFFFFFFFF
+                    w_hi |= raw >> (32 - start)
+                j += 1
+            return _from_halves(w_lo, w_hi, self.length)
+        word = 0
+        for _name, start, mask, _length, _signed, scale, offset, _lo, _hi in self.fields:
+            word |= (round((values[j] - offset) / scale) & mask) << start
+            j += 1
+        return bytearray(word.to_bytes(self.length, "little"))
 
-    def unpack_checked(self, data: bytes | bytearray) -> dict[str, float] | None:
-        """The physical values of a payload, or None when one is outside its signal's range (a frame to reject)."""
-        if not self.narrow:
-            return self._unpack_checked_wide(int.from_bytes(data, "little"))
-        w_lo, w_hi = _halves(data)
+    def unpack(self, data: bytes | bytearray, check: bool = False) -> dict[str, float] | None:
+        """The physical values of a payload; with `check`, None when one is outside its signal's range."""
+        narrow = self.narrow
+        w_lo, w_hi = _halves(data) if narrow else (0, 0)
+        word = 0 if narrow else int.from_bytes(data, "little")
         out = {}
         for name, start, mask, length, signed, scale, offset, lo, hi in self.fields:
-            raw = _get_field(w_lo, w_hi, start, length, mask)
+            raw = _get_field(w_lo, w_hi, start, length, mask) if narrow else (word >> start) & mask
             if signed and raw >> (length - 1):
                 raw -= 1 << length
             v = raw * scale + offset
-            if v < lo - 1e-9 or v > hi + 1e-9:
-                return None
-            out[name] = v
-        return out
-
-    def _unpack_checked_wide(self, word: int) -> dict[str, float] | None:
-        out = {}
-        for name, start, mask, length, signed, scale, offset, lo, hi in self.fields:
-            raw = (word >> start) & mask
-            if signed and raw >> (length - 1):
-                raw -= 1 << length
-            v = raw * scale + offset
-            if v < lo - 1e-9 or v > hi + 1e-9:
+            if check and (v < lo - 1e-9 or v > hi + 1e-9):
                 return None
             out[name] = v
         return out
@@ -150,22 +149,20 @@ class _Packer:
 
 class TxSlot:
     """One sent message's signals in fixed slots: the values last sent, updated from a model's outputs with
-    clamping to the signal ranges, and packed without a dictionary in between (little-endian messages).
+    clamping to the signal ranges, and packed without a dictionary in between (a message the fast packer cannot
+    take, `packer` None, goes through `Codec.encode`).
 
     `update` holds the last value for a signal the outputs lack or give as NaN; `step_clamped` and
     `step_nan` count what the last update clamped and held."""
 
-    __slots__ = ("spec", "codec", "names", "fields", "values", "step_clamped", "step_nan", "narrow")
+    __slots__ = ("spec", "codec", "packer", "names", "limits", "values", "step_clamped", "step_nan")
 
-    def __init__(self, spec: MessageSpec, codec: Codec) -> None:
+    def __init__(self, spec: MessageSpec, packer: _Packer | None, codec: Codec) -> None:
         self.spec = spec
         self.codec = codec
-        self.narrow = _is_narrow(spec)
+        self.packer = packer
         self.names = tuple(s.name for s in spec.app_signals)
-        self.fields = tuple(
-            (s.name, s.minimum, s.maximum, s.scale, s.offset, (1 << s.length) - 1, s.start, s.length)
-            for s in spec.app_signals
-        )
+        self.limits = tuple((s.name, s.minimum, s.maximum) for s in spec.app_signals)
         self.values = [s.initial for s in spec.app_signals]
         self.step_clamped = 0
         self.step_nan = 0
@@ -175,7 +172,7 @@ class TxSlot:
         values = self.values
         clamped = held = 0
         j = 0
-        for name, lo, hi, _scale, _offset, _mask, _start, _length in self.fields:
+        for name, lo, hi in self.limits:
             v = outputs.get(name)
             if v is not None:
                 if v != v:  # NaN: hold the last sent value, and count it
@@ -197,30 +194,11 @@ class TxSlot:
 
     def pack(self) -> bytes:
         """The payload of the values held, with E2E applied (the codec's counter, shared with `Codec.encode`)."""
-        spec = self.spec
-        values = self.values
-        j = 0
-        if self.narrow:
-            w_lo = w_hi = 0
-            for _name, _lo, _hi, scale, offset, mask, start, length in self.fields:
-                raw = _round_even((values[j] - offset) / scale) & mask
-                if start >= 32:
-                    w_hi |= raw << (start - 32)
-                elif start + length <= 32:
-                    w_lo |= raw << start
-                else:  # across the middle: its low bits in the first half, the rest in the second
-                    w_lo |= (raw << start) & 0xFFFFFFFF
-                    w_hi |= raw >> (32 - start)
-                j += 1
-            data = _from_halves(w_lo, w_hi, spec.length)
-        else:
-            word = 0
-            for _name, _lo, _hi, scale, offset, mask, start, _length in self.fields:
-                word |= (round((values[j] - offset) / scale) & mask) << start
-                j += 1
-            data = bytearray(word.to_bytes(spec.length, "little"))
-        if spec.e2e_data_id is not None:
-            self.codec.protect(spec, data)
+        if self.packer is None:
+            return self.codec.encode(self.spec.name, self.as_dict())
+        data = self.packer.pack_values(self.values)
+        if self.spec.e2e_data_id is not None:
+            self.codec.protect(self.spec, data)
         return bytes(data)
 
 
@@ -247,7 +225,7 @@ class Codec:
             except Exception as exc:
                 raise EncodeError(f"{name}: {exc}") from None
         else:
-            data = bytearray(packer.pack(values).to_bytes(spec.length, "little"))
+            data = packer.pack(values)
         if spec.e2e_data_id is not None:
             self.protect(spec, data)
         return bytes(data)
@@ -260,9 +238,9 @@ class Codec:
         data[1] = (data[1] & 0xF0) | counter
         data[0] = e2e_crc(spec.e2e_data_id or 0, data)
 
-    def tx_slot(self, name: str) -> TxSlot | None:
-        """Fixed slots for a sent message (None for one the fast packer cannot take: cantools encodes it)."""
-        return TxSlot(self.contract.messages[name], self) if name in self._packers else None
+    def tx_slot(self, name: str) -> TxSlot:
+        """Fixed slots for a sent message."""
+        return TxSlot(self.contract.messages[name], self._packers.get(name), self)
 
     # -- receive ------------------------------------------------------------
     def decode(
@@ -281,7 +259,7 @@ class Codec:
                 return self._reject(spec, _E2E_REJECT[status])
         packer = self._packers.get(spec.name)
         if packer is not None:
-            checked = packer.unpack_checked(data)
+            checked = packer.unpack(data, check=True)
             if checked is None:
                 return self._reject(spec, Reject.OUT_OF_RANGE)
             values = checked
@@ -294,7 +272,9 @@ class Codec:
 
     def unpack(self, name: str, data: bytes | bytearray) -> dict[str, float]:
         """The physical values of a frame of `name`, without checks (for a caller that does its own)."""
-        return self._packers[name].unpack(int.from_bytes(data, "little"))
+        values = self._packers[name].unpack(data)
+        assert values is not None  # (unchecked: always the values)
+        return values
 
     def _reject(self, spec: MessageSpec | None, kind: Reject) -> tuple[MessageSpec | None, Reject]:
         self.rejects[kind] += 1

@@ -19,8 +19,8 @@ __all__ = ["VirtualBus", "VirtualCanHub"]
 
 
 class VirtualBus(can.BusABC):
-    """One node's connection to a `VirtualCanHub`. Besides `send`/`recv` (python-can Messages) it has
-    `send_frame`/`recv_frame` (plain tuples), the path the nodes use."""
+    """One node's connection to a `VirtualCanHub`. Besides `send`/`recv` (python-can Messages) it gives `direct()`
+    access, the path the nodes use (plain tuples)."""
 
     def __init__(self, hub: VirtualCanHub, receive_own_messages: bool = False, **kwargs) -> None:
         self.hub = hub
@@ -33,9 +33,6 @@ class VirtualBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.hub.submit(frame_of(msg), self)
 
-    def send_frame(self, frame: Frame) -> None:
-        self.hub.submit(frame, self)
-
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """BusABC.recv without its wall-clock wait loop: in simulated time nothing arrives while waiting."""
         queue = self._queue
@@ -46,17 +43,9 @@ class VirtualBus(can.BusABC):
                 return msg
         return None
 
-    def recv_frame(self) -> Frame | None:
-        """The next received frame as a tuple (no Message); with filters set, the filtered `recv` path."""
-        if self._filters is not None:
-            msg = self.recv()
-            return None if msg is None else frame_of(msg)
-        queue = self._queue
-        return queue.popleft()[1] if queue else None
-
     def direct(self) -> tuple[collections.deque, object] | None:
         """(receive queue, hub.submit) for a caller that pops (ts, frame, is_rx) itself and submits (frame, self):
-        the node's path, which needs no Python method per frame; None once filters are set (use recv_frame)."""
+        the node's path, which needs no Python method per frame; None once filters are set (then `recv`)."""
         return None if self._filters is not None else (self._queue, self.hub.submit)
 
     def _recv_internal(self, timeout: float | None):

@@ -1,7 +1,7 @@
 """The wire of the in-process CAN bus: arbitration by ID and frame timing in simulated time.
 
 Frames travel as plain tuples (`Frame`), not python-can Messages: a Message is built only for a caller of
-the `BusABC` interface (`VirtualBus.recv`), so the nodes' fast path (`send_frame`/`recv_frame`) allocates
+the `BusABC` interface (`VirtualBus.recv`), so the nodes' fast path (`VirtualBus.direct`) allocates
 nothing but the tuple. Compiled with mypyc (setup.py); the endpoints (`hil.can.virtual_bus.VirtualBus`, a
 python-can `BusABC`) stay Python classes, as mypyc cannot compile a subclass of a Python class.
 """

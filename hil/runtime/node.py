@@ -72,8 +72,8 @@ def _declared_inputs(model: object) -> tuple[str, ...] | None:
 
 def _schedule(tx: list[tuple[MessageSpec, int, int]], codec: Codec) -> list[list[tuple[MessageSpec, TxSlot | None]]]:
     """For each step of the schedule's cycle (the LCM of the periods), the messages due then, each with its
-    fixed signal slots (None: HIL_Health, or a message cantools encodes): the tick looks its list up
-    instead of testing every message."""
+    fixed signal slots (None: HIL_Health, which the node fills itself): the tick looks its list up instead of
+    testing every message."""
     cycle = math.lcm(*(period for _, period, _ in tx)) if tx else 1
     due: list[list[tuple[MessageSpec, TxSlot | None]]] = [[] for _ in range(cycle)]
     for spec, period, phase in tx:
@@ -134,7 +134,6 @@ class Node:
         for i, m in enumerate(sorted(contract.sent_by(ecus, cyclic_only=True), key=lambda m: m.frame_id)):
             period = max(1, m.cycle_ms * 1000 // dt_us)
             self._tx.append((m, period, i % period))  # stagger phases to spread bus load
-        self._tx_values: dict[str, float] = {s.name: s.initial for m, _, _ in self._tx for s in m.app_signals}
         self._due = _schedule(self._tx, self.codec)
         self._check_inputs(model)
         self.task_steps = _task_steps(model, dt_us)
@@ -145,10 +144,9 @@ class Node:
         self.bus_faults: BusFaultInjector | None = None  # frames changed on their way in and out (the plant's)
         self._delayed_rx: list[tuple[int, Frame]] = []
         self._delayed_tx: list[tuple[int, Frame]] = []
-        # the virtual bus's tuple path (no python-can Message per frame); None on any other bus
-        self._send_frame = getattr(bus, "send_frame", None)
-        self._recv_frame = getattr(bus, "recv_frame", None)
-        direct = getattr(bus, "direct", None)  # the virtual bus's queue and hub, for a caller without filters
+        # the virtual bus's queue and hub.submit: frames as tuples, no python-can Message per frame (None on any
+        # other bus, or a virtual one with filters: then the BusABC methods)
+        direct = getattr(bus, "direct", None)
         self._direct: tuple | None = direct() if direct is not None else None
         self._next_deadline_us = _NO_DEADLINE
         self.outputs: Mapping[str, float] = {}
@@ -299,7 +297,7 @@ class Node:
                 else:
                     data = slot.pack()
             else:
-                values = self._health_values() if spec.name == _HEALTH else self._held_values(spec, outputs)
+                values = self._health_values()
                 if freezes and bf is not None:
                     values = bf.freeze(spec.name, values, k * self.dt_us / 1e6)
                 data = self.codec.encode(spec.name, values)
@@ -314,30 +312,10 @@ class Node:
                 continue
             self._transmit((spec.frame_id, spec.is_extended, data, None), k * self.dt_us)
 
-    def _held_values(self, spec: MessageSpec, outputs: Mapping[str, float]) -> dict[str, float]:
-        """A message without fixed slots (encoded by cantools): its signals from the outputs, clamped, the last
-        sent value held for one that is missing or NaN."""
-        tx_values = self._tx_values
-        for s in spec.app_signals:
-            v = outputs.get(s.name)
-            if v is None:
-                continue
-            if v != v:
-                self.stats.held_nan += 1
-                continue
-            if v < s.minimum or v > s.maximum:
-                v = min(max(v, s.minimum), s.maximum)
-                self.stats.clamped += 1
-            tx_values[s.name] = v
-        return tx_values
-
     def _transmit(self, frame: Frame, t_us: int) -> None:
-        send_frame = self._send_frame
         try:
             if self._direct is not None:
                 self._direct[1](frame, self.bus)  # hub.submit: compiled to compiled, no Python method between
-            elif send_frame is not None:
-                send_frame(frame)
             else:
                 arb, ext, data, _ = frame
                 self.bus.send(
@@ -378,8 +356,6 @@ class Node:
         if self._direct is not None:
             queue = self._direct[0]
             return queue.popleft()[1] if queue else None
-        if self._recv_frame is not None:
-            return self._recv_frame()
         msg = self.bus.recv(0.0)
         return None if msg is None else frame_of(msg)
 
