@@ -59,10 +59,9 @@ INPUTS = (
 )
 S_GA = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")  # rail valve commands, as sent
 P_CYL, S_C, P_RED = ("p_Cyl1", "p_Cyl2"), ("s_C1", "s_C2"), ("p_Red1", "p_Red2")  # per half (0: K1, 1: K2)
-#: per shaft, its gears in the order their rails are looked at: (gear, rail, direction)
-SHAFT_GEARS = (
-    (("1", 0, -1.0), ("3", 0, 1.0), ("5", 1, -1.0), ("7", 1, 1.0)),
-    (("2", 2, -1.0), ("4", 2, 1.0), ("6", 3, -1.0), ("R", 3, 1.0)),
+#: per shaft (rails 0-1 odd, 2-3 even), its gears in RAIL_OF's order: (gear, rail, direction)
+SHAFT_GEARS = tuple(
+    tuple((g, rail, float(sign)) for g, (rail, sign) in RAIL_OF.items() if rail // 2 == shaft) for shaft in (0, 1)
 )
 _SPEED_FAULTS: Final = (Fault.SPEED_SHAFT1, Fault.SPEED_SHAFT2, Fault.SPEED_OUTPUT)
 _OPEN: Final = Phase.OPEN
@@ -109,10 +108,6 @@ class Reading:
         self.brake: float = inp.get("BrakePedal", 0.0) / 100.0  # 0..1
         self.v_kmh: float = inp.get("v_Vehicle", 0.0)
         self.engine_running: bool = inp.get("EngineRunning", 0.0) >= 0.5
-
-    @classmethod
-    def of(cls, inp: Mapping[str, float]) -> Reading:
-        return cls(inp)
 
 
 class Tcu:
@@ -295,7 +290,7 @@ class Tcu:
             self.fault = Fault.NONE  # plant is back: restart from its actual state
             self._restart(t, inp)
         inp = self._substitute(inp)
-        r = Reading.of(inp)
+        r = Reading(inp)
         if self._diag_count % self.diag_every == 0:  # the monitors run in a slower task of their own
             self._diagnose(t, inp, r)
         self._diag_count += 1

@@ -266,7 +266,7 @@ def _claims(st: dict, i0: int, t_next: float, view: PlantView, on: int, to: int,
     """What the controller said (its FINISH phase, its current gear) beside what the plant did."""
     t = st["t"]
     i1 = int(np.searchsorted(t, t_next))  # this shift's status frames: from its request to the next one's
-    fin = i0 + np.flatnonzero((t[i0:i1] >= t[i0]) & (st["ShiftPhase"][i0:i1].astype(int) == FINISH))
+    fin = i0 + np.flatnonzero(st["ShiftPhase"][i0:i1].astype(int) == FINISH)
     res: dict = {"claimed_finish_s": None, "findings": []}
     if len(fin):
         t_fin = float(t[fin[0]])
@@ -449,12 +449,17 @@ def sync_time_axis(contract: Contract, trace: Trace, speed: float = 1.0) -> dict
     return {"steps": int(np.sum(v["SyncState"] == 0)), "free_running_stretches": int(jump.sum())}
 
 
+def _finite_times(f: Frames) -> np.ndarray:
+    """An ID's times without the NaN of untimed lines (the screen format): a copy only when there are some."""
+    finite = np.isfinite(f.t)
+    return f.t if bool(finite.all()) else f.t[finite]
+
+
 def _merged_times(trace: Trace, chunks: int = 32):
     """All frames' finite times in order, as consecutive sorted pieces: memory for one piece, not for every frame
     of a long trace at once. Each ID's times are cut at the same edges (they are in time order, as a recorder
     writes them; a trace where an ID's are not is merged in one piece)."""
-    ts = [f.t if bool(np.isfinite(f.t).all()) else f.t[np.isfinite(f.t)] for f in trace.frames.values()]
-    ts = [t for t in ts if len(t)]  # (a copy only of an ID with NaN times, from the screen format)
+    ts = [t for t in map(_finite_times, trace.frames.values()) if len(t)]
     if not ts:
         return
     if not all(bool(np.all(t[1:] >= t[:-1])) for t in ts):
@@ -510,9 +515,7 @@ def timing_stats(contract: Contract, trace: Trace) -> dict:
         if fr is None:
             out[spec.name] = {"count": 0}
             continue
-        finite = np.isfinite(fr.t)
-        d = np.diff(fr.t if bool(finite.all()) else fr.t[finite])
-        del finite
+        d = np.diff(_finite_times(fr))
         cyc = spec.cycle_ms / 1000.0
         ent = {"count": int(len(fr.t)), "cycle_ms": spec.cycle_ms, "dlc_mismatch": int(np.sum(fr.dlc != spec.length))}
         if len(d) and not spec.event:  # event frames (the sync pair) have no cycle to be late against
@@ -537,8 +540,7 @@ def bus_load(contract: Contract, trace: Trace, bitrate: int | None = None, windo
     """Worst-case-stuffing bus load per window and its peak (summed ID by ID: no copy of every frame at once)."""
     bitrate = bitrate or contract.bitrate
     lo, hi, total_bits = math.inf, -math.inf, 0.0
-    for f in trace.frames.values():
-        t = f.t[np.isfinite(f.t)]
+    for t in map(_finite_times, trace.frames.values()):
         if len(t):
             lo, hi = min(lo, float(t.min())), max(hi, float(t.max()))
     if lo > hi:

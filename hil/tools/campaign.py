@@ -188,9 +188,8 @@ def run_case(case: dict, out: str, limit_s: float | None = DEFAULT_CASE_LIMIT_S)
     from plant.params import load_params
 
     version = code_version()
-    key = case_key(case, version)
-    row: dict = {"key": key, "code_version": version, **{k: case[k] for k in ("scenario", "variant", "fault", "seed")}}
-    row["sets"] = " ".join(case["sets"])
+    row = _row_head(case, version)
+    key = row["key"]
     work = Path(out) / "work" / key
     t0 = time.perf_counter()
     try:
@@ -240,6 +239,13 @@ def run_case(case: dict, out: str, limit_s: float | None = DEFAULT_CASE_LIMIT_S)
     return row
 
 
+def _row_head(case: dict, version: str) -> dict:
+    """What every row starts with: the case's key, the code version and the case's inputs."""
+    row: dict = {"key": case_key(case, version), "code_version": version}
+    row.update({k: case[k] for k in ("scenario", "variant", "fault", "seed")}, sets=" ".join(case["sets"]))
+    return row
+
+
 def _store(row: dict, out: Path) -> None:
     stored = out / "cases"
     stored.mkdir(parents=True, exist_ok=True)
@@ -248,8 +254,7 @@ def _store(row: dict, out: Path) -> None:
 
 def _lost_row(case: dict, version: str, exc: BaseException, out: Path) -> dict:
     """The row of a case whose worker died under it (Dask gave up on it: KilledWorker) or whose result never came."""
-    row = {"key": case_key(case, version), "code_version": version}
-    row.update({k: case[k] for k in ("scenario", "variant", "fault", "seed")}, sets=" ".join(case["sets"]))
+    row = _row_head(case, version)
     row.update(passed=False, error=f"WorkerLost: {type(exc).__name__}: {exc}", wall_s=None)
     _store(row, out)
     return row

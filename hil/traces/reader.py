@@ -186,8 +186,8 @@ class _Collector:
         self.read_bytes = 0
 
     def _capacity(self, in_block: int, block_bytes: int) -> int:
-        """Frames of an ID in the whole file, from its share of this block: 2 % over, and never less than twice
-        what this block has (growing later costs one copy of that ID)."""
+        """Frames of an ID in the whole file, from its share of what has been read: 2 % over (an unknown size, a
+        .gz: four times this block's; growing later costs one copy of that ID)."""
         if self.size_bytes is None or block_bytes <= 0:
             return max(4 * in_block, 1024)
         return int(in_block * self.size_bytes / block_bytes * 1.02) + 1024
@@ -282,7 +282,7 @@ def read_candump(path: str | Path, max_examples: int = 5, block_bytes: int = BLO
             for block in _blocks(f, block_bytes):
                 if not head:
                     head = block[:200_000]
-                tail = (tail + block)[-200_000:]
+                tail = block[-200_000:] if len(block) >= 200_000 else (tail + block)[-200_000:]
                 pending.append(pool.submit(parse_block, block))
                 if len(pending) > workers:
                     n_lines += col.add(pending.popleft().result(), n_lines)
