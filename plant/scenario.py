@@ -60,6 +60,9 @@ class Scenario:
     description: str
     acceptance: dict  # [acceptance]: pass/fail criteria on the plant-side KPIs (hil.analysis.kpi.acceptance)
     faults: list[Fault] = field(default_factory=list)  # [[fault]]: the fault timeline (plant/faults.py)
+    # [safety]: thresholds of the safety criteria that differ for this scenario (hil/analysis/safety.py SafetyJudge,
+    # checked there before a run starts), and `drivable` = "end" | "reach" | "none" where the default does not fit
+    safety: dict = field(default_factory=dict)
     bus_faults: list[dict] = field(default_factory=list)  # [[bus_fault]]: checked by hil/can/bus_faults.py
 
 
@@ -79,6 +82,18 @@ def _acceptance(spec, path: Path) -> dict:
     unknown = sorted(set(spec) - set(ACCEPTANCE_KEYS))
     if unknown:
         raise ScenarioError(f"{path}: unknown [acceptance] key(s) {unknown}; known: {sorted(ACCEPTANCE_KEYS)}")
+    return dict(spec)
+
+
+def _safety(spec, path: Path) -> dict:
+    if not isinstance(spec, dict):
+        raise ScenarioError(f"{path}: [safety] must be a table")
+    for key, value in spec.items():
+        if key == "drivable":
+            if value not in ("end", "reach", "none"):
+                raise ScenarioError(f'{path}: [safety] drivable must be "end", "reach" or "none", not {value!r}')
+        elif isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
+            raise ScenarioError(f"{path}: [safety] {key} must be a number >= 0, not {value!r}")
     return dict(spec)
 
 
@@ -152,5 +167,6 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         description=d.get("description", ""),
         acceptance=_acceptance(d.get("acceptance", {}), path),
         faults=faults,
+        safety=_safety(d.get("safety", {}), path),
         bus_faults=[dict(e) for e in d.get("bus_fault", []) if isinstance(e, dict)],
     )

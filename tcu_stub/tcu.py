@@ -81,6 +81,25 @@ def load_tcu_params(path: str | Path | None = None) -> dict:
         return tomllib.load(f)
 
 
+class MovingAverage:
+    """The mean of the last n samples (a running sum over a ring buffer)."""
+
+    def __init__(self, n: int) -> None:
+        self.buf = [0.0] * n
+        self.n = n
+        self.i = 0
+        self.count = 0
+        self.total = 0.0
+
+    def add(self, x: float) -> float:
+        self.total += x - self.buf[self.i]
+        self.buf[self.i] = x
+        self.i = (self.i + 1) % self.n
+        if self.count < self.n:
+            self.count += 1
+        return self.total / self.count
+
+
 class Reading:
     """One step's inputs from the bus, in the units the calibration uses (read-only by convention: a plain class,
     which compiles to C fields; a frozen dataclass would set each field through object.__setattr__)."""
@@ -132,9 +151,11 @@ class Tcu:
         self.hot_degc, self.overheat_degc = float(prot["hot_degc"]), float(prot["overheat_degc"])
         self.cool_degc = float(prot["cooled_degc"])
         self.thermal = Fault.NONE
-        self.slip_filtered = [0.0, 0.0]  # crank against each shaft, rpm, low-passed
+        # crank against each shaft, rpm, averaged over one period of the dual-mass flywheel's ringing (a moving
+        # average has a zero there; a first-order low-pass left +-20 rpm of it and claimed FINISH with slip)
+        n_avg = max(1, round(float(prm["shift"]["sync_window_s"]) / self.h))
+        self.slip_avg = (MovingAverage(n_avg), MovingAverage(n_avg))
         self.sync_time = [0.0, 0.0]  # how long each has been within sync_rpm
-        self.sync_filter_s = float(prm["shift"]["sync_filter_s"])
         self.hold = False  # HoldReq: the ESC holds the car (an overheated launch clutch stays open)
         self.map = ShiftMap(prm)
         self.shift_cal = prm["shift"]
@@ -456,8 +477,7 @@ class Tcu:
         for i, c in enumerate(self.clutches):
             c.set_oil_temperature(oil)
             raw = r.n_engine_rpm - r.n_shaft_rpm[i]
-            self.slip_filtered[i] += (raw - self.slip_filtered[i]) * h / (self.sync_filter_s + h)
-            near = abs(self.slip_filtered[i]) < self.sync_rpm
+            near = abs(self.slip_avg[i].add(raw)) < self.sync_rpm
             self.sync_time[i] = self.sync_time[i] + h if near else 0.0
             s = inp.get(S_C[i], 0.0)
             slip = (r.n_engine_rpm - r.n_shaft_rpm[i]) * RAD_S_PER_RPM

@@ -6,9 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.analysis import kpi
+from hil.analysis import kpi, safety
 from hil.can.contract import Contract
 from hil.traces.reader import TraceError, decode_trace, read_candump
+from plant.params import load_params
+from plant.scenario import list_scenarios, load_scenario
 
 
 def _read_any(path: Path):
@@ -68,10 +70,13 @@ def analyze(
     export: str | None = None,
     speed: float = 1.0,
     scenario: str | None = None,
+    rev_limit_rpm: float | None = None,
 ) -> dict:
     """Analyse a trace; `speed` is the speed factor it was recorded at (simulated s per wall s), so that
     times are read as simulated time, starting at the first frame."""
     contract = Contract.load(dbc)
+    if rev_limit_rpm is None:  # the shipped engine's (a trace does not say which parameters the plant ran with)
+        rev_limit_rpm = float(load_params("detailed")["engine"]["rev_limit_rpm"])
     path = Path(trace_path)
     trace, pauses = read_in_sim_time(path, contract, speed)
     dec = decode_trace(contract, trace)  # decoded column by column as the KPIs read them, let go after each
@@ -101,8 +106,11 @@ def analyze(
             res.update(got)
         dec.release()
     res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
-    res["verdict"] = verdict(contract, dec, res, scenario)
+    name = scenario_of(contract, dec, scenario)
+    sc = load_scenario(name) if name else None
+    res["safety"] = safety.run_criteria(contract, trace, dec, sc, rev_limit_rpm)
     dec.release()
+    res["verdict"] = {"scenario": name, **kpi.acceptance(res, sc.acceptance if sc is not None else {})}
     if plots_dir:
         from hil.analysis.plots import bus_load_figure, standard_plots
         from hil.analysis.plots import signals as plot_signals
@@ -120,20 +128,18 @@ def analyze(
     return res
 
 
-def verdict(contract: Contract, dec: dict, res: dict, scenario: str | None = None) -> dict:
-    """The run judged from the plant's side: the acceptance criteria of `scenario` (default: the scenario the
-    trace's HIL_Health.ScenarioId names; "none": only what every run must show)."""
-    from plant.scenario import list_scenarios, load_scenario
-
-    name = None if scenario == "none" else scenario
+def scenario_of(contract: Contract, dec: dict, scenario: str | None = None) -> str | None:
+    """The scenario whose criteria judge a trace: `scenario` ("none": only what every run must show), else the one
+    the trace's HIL_Health.ScenarioId names."""
+    if scenario is not None:
+        return None if scenario == "none" else scenario
     health = dec.get("HIL_Health")
-    if name is None and scenario is None and health is not None:
-        ids = health["ScenarioId"][np.isfinite(health["ScenarioId"])]
-        sig = contract.db.get_message_by_name("HIL_Health").get_signal_by_name("ScenarioId")
-        label = str(sig.choices.get(int(ids[-1]), "")).lower() if len(ids) and sig.choices else ""
-        name = label if label in list_scenarios() else None
-    criteria = load_scenario(name).acceptance if name else {}
-    return {"scenario": name, **kpi.acceptance(res, criteria)}
+    if health is None:
+        return None
+    ids = health["ScenarioId"][np.isfinite(health["ScenarioId"])]
+    sig = contract.db.get_message_by_name("HIL_Health").get_signal_by_name("ScenarioId")
+    label = str(sig.choices.get(int(ids[-1]), "")).lower() if len(ids) and sig.choices else ""
+    return label if label in list_scenarios() else None
 
 
 def print_summary(res: dict) -> None:
@@ -168,7 +174,7 @@ def print_summary(res: dict) -> None:
     for s in res["shifts"]:
         head = f"  shift {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s: "
         if not s["completed"]:
-            print(head + f"NOT COMPLETED ({s.get('failure')})")
+            print(head + kpi.shift_outcome_text(s))
             continue
         print(
             head + f"{s['duration_s']:.3f} s (prefill {s['prefill_s']}, torque {s['torque_phase_s']}, "
@@ -177,6 +183,10 @@ def print_summary(res: dict) -> None:
         )
     if "final_gear" in res:
         print(f"  final gear {res['final_gear']} (the plant's; the controller claims {res.get('final_gear_claimed')})")
+    if res.get("safety"):
+        print("  safety criteria (from the plant's side):")
+        for line in safety.table(res["safety"]):
+            print("  " + line)
     v = res.get("verdict")
     if v is not None:
         print(f"  verdict ({v['scenario'] or 'no scenario criteria'}): {'passed' if v['passed'] else 'FAILED'}")

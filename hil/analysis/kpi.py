@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dbc.values import ClutchPhase, Gear, ShiftPhase
+from dbc.values import ClutchPhase, Gear, ShiftPhase, TcuFault
 from hil.analysis.filters import butter2_lowpass, filtfilt2
+from hil.analysis.safety import failures as safety_failures
 from hil.can.busload import frame_bits
 from hil.can.contract import Contract
 from hil.can.e2e import COUNTER_MODULO, CRC_TABLE, DEFAULT_MAX_DELTA, E2EStatus
@@ -55,6 +56,13 @@ class ShiftJudge:
     # the controller's status may lag the plant's completion by this much (its 10 ms frame, and a crank speed that
     # rings on the dual-mass flywheel for a few periods after a lock-up) before a stale gear is a finding
     claim_grace_s: float = 0.1
+    # a shift still running when the trace ends less than this after its request is `unfinished at end`, not failed
+    unfinished_s: float = 1.5
+    # a shift the controller calls off (its ShiftPhase leaves the shift, or a new target, without FINISH) must leave
+    # the plant within this time driving the old gear, the next request's gear, or in neutral (both clutches open)
+    cancel_settle_s: float = 1.0
+    kickdown_pct: float = 90.0  # accelerator at a new, lower target: a kick-down
+    brake_on_pct: float = 5.0
 
 
 JUDGE = ShiftJudge()
@@ -158,9 +166,10 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
     jerk = np.gradient(a_f, tt)
     cmd = dec.get("TCU_ClutchCmd")
     eng = dec.get("ECM_Engine")
-    t, ph = st["t"], st["ShiftPhase"].astype(int)
+    t, ph, tgt = st["t"], st["ShiftPhase"].astype(int), st["GearTarget"].astype(int)
     active = (ph >= PRESELECT) & (ph <= FINISH)
-    starts = np.flatnonzero(active & ~np.r_[False, active[:-1]])
+    # a shift starts where the controller enters one, or changes its target within one (a new target calls it off)
+    starts = np.flatnonzero(active & ~(np.r_[False, active[:-1]] & (tgt == np.r_[-1, tgt[:-1]])))
     out = []
     tail_s = max(j.steady_s, 0.1)  # what the KPIs read after the completion (or the end of the search)
     for n, i0 in enumerate(starts):
@@ -209,6 +218,9 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
             handed[k_stop + 1 :] = False
             kh = _first(handed, kt)
             t_hand = float(ts[kh]) if kh is not None else None
+        outcome = {"outcome": "completed"} if kc is not None else _outcome(dec, st, i0, t_next, to, j, view, drive)
+        entry["outcome"] = outcome.pop("outcome")
+        entry.update(outcome)
         if kc is None:
             k_a = k0 - w0
             reason = [
@@ -260,6 +272,80 @@ def shifts(dec: dict, judge: ShiftJudge = JUDGE) -> list[dict]:
         entry.update(_claims(st, i0, t_next, view, on, to, None if kc is None else w0 + kc, hold_n, j))
         out.append(entry)
     return out
+
+
+def _outcome(dec: dict, st, i0: int, t_next: float, to: int, j: ShiftJudge, view: PlantView, drive) -> dict:
+    """A shift the plant never completed: `cancelled` (the controller left it without FINISH: its reason, and
+    whether the plant then returned cleanly), `unfinished at end` (still running when a trace ends shortly after
+    the request), or `not completed`."""
+    t, ph, tgt = st["t"], st["ShiftPhase"].astype(int), st["GearTarget"].astype(int)
+    i1 = int(np.searchsorted(t, t_next))
+    inside = (ph[i0:i1] >= PRESELECT) & (ph[i0:i1] <= FINISH) & (tgt[i0:i1] == to)
+    left = np.flatnonzero(~inside)
+    claimed = bool(np.any(ph[i0:i1][inside] == FINISH))
+    if not len(left) and i1 < len(t):  # the next request follows at once: a new target
+        left = np.array([i1 - i0])
+    if claimed or not len(left):
+        t_end = float(t[-1])
+        if not claimed and i1 >= len(t) and t_end - float(t[i0]) < j.unfinished_s:
+            return {"outcome": "unfinished at end"}
+        return {"outcome": "not completed"}
+    i_leave = i0 + int(left[0])
+    t_leave = float(t[i_leave]) if i_leave < len(t) else float(t[-1])
+    reason = _cancel_reason(dec, st, i_leave, t_leave, t_next, to, j)
+    # what the plant did after: the old gear driving, the next request's gear, or neutral (both clutches open)
+    k = int(np.searchsorted(view.t, t_leave))
+    k1 = int(np.searchsorted(view.t, t_leave + j.cancel_settle_s, side="right"))
+    frm = int(drive[max(int(np.searchsorted(view.t, float(t[i0]))) - 1, 0)])
+    nxt = int(tgt[i1]) if i1 < len(t) and t_next < t_leave + j.cancel_settle_s else -1
+    d = drive[k:k1]
+    neutral = (view.cap[1][k:k1] <= j.open_nm) & (view.cap[2][k:k1] <= j.open_nm)
+    after = None
+    for name, cond in (
+        (f"back in {GEAR_NAMES.get(frm, frm)}", (d == frm) & (frm > 0)),
+        (f"in {GEAR_NAMES.get(nxt, nxt)} of the next request", d == nxt),
+        ("neutral (both clutches open)", neutral),
+    ):
+        hit = np.flatnonzero(cond)
+        if len(hit):
+            after = f"{name} {float(view.t[k + hit[0]]) - t_leave:.2f} s after"
+            break
+    return {
+        "outcome": "cancelled",
+        "cancelled_at_s": round(t_leave, 4),
+        "cancel_reason": reason,
+        "after_cancel": after or f"neither the old gear, the next request's nor neutral within {j.cancel_settle_s:g} s",
+        "clean_return": after is not None,
+    }
+
+
+def _cancel_reason(dec: dict, st, i_leave: int, t_leave: float, t_next: float, to: int, j: ShiftJudge) -> str:
+    """Why the controller called a shift off, from what it and the driver did at that moment."""
+    drv, esc = dec.get("ECM_Driver"), dec.get("ESC_Vehicle")
+    at = np.array([t_leave])
+    pedal = float(_interp(at, drv["t"], drv["AccelPedal"])[0]) if drv is not None else 0.0
+    brake = float(_interp(at, esc["t"], esc["BrakePedal"])[0]) if esc is not None else 0.0
+    v = float(_interp(at, esc["t"], esc["v_Vehicle"])[0]) if esc is not None else 0.0
+    fault = int(st["TcuFault"][min(i_leave, len(st["t"]) - 1)])
+    if t_next - t_leave < 0.05:
+        new = int(st["GearTarget"][min(i_leave, len(st["t"]) - 1)])
+        kick = pedal >= j.kickdown_pct and 0 < new < to
+        return f"new target {GEAR_NAMES.get(new, new)}" + (" (kick-down)" if kick else "")
+    if fault:
+        return f"TCU fault {TcuFault(fault).name}"
+    if brake > j.brake_on_pct:
+        return f"the driver braked ({brake:.0f} %, {v:.0f} km/h)"
+    return "called off by the controller"
+
+
+def shift_outcome_text(s: dict) -> str:
+    """How a shift the plant did not complete ended: cancelled (why, and what the plant did), unfinished, failed."""
+    outcome = s.get("outcome", "not completed")
+    if outcome == "cancelled":
+        return f"cancelled at {s['cancelled_at_s']:.3f} s ({s['cancel_reason']}): {s['after_cancel']}"
+    if outcome == "unfinished at end":
+        return "unfinished at the end of the run"
+    return f"NOT COMPLETED ({s.get('failure')})"
 
 
 def _claims(st: dict, i0: int, t_next: float, view: PlantView, on: int, to: int, kc, hold_n: int, j) -> dict:
@@ -647,8 +733,11 @@ def acceptance(report: dict, criteria: dict) -> dict:
     shifts_ = report.get("shifts", [])
     for s in shifts_:
         name = f"{s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s"
-        if not s["completed"]:
+        outcome = s.get("outcome", "completed" if s["completed"] else "not completed")
+        if outcome == "not completed":
             fails.append(f"shift {name} not completed: {s.get('failure')}")
+        elif outcome == "cancelled" and not s["clean_return"]:
+            fails.append(f"shift {name} cancelled ({s['cancel_reason']}): {s['after_cancel']}")
         for f in s.get("findings", []):
             fails.append(f"shift {name}: the controller {f}")
     want = criteria.get("shifts")
@@ -677,4 +766,5 @@ def acceptance(report: dict, criteria: dict) -> dict:
         if report.get(key):
             fails.append(f"{key}: {report[key]}")
     fails.extend(report.get("run_failures", []))
+    fails.extend(safety_failures(report.get("safety", {})))
     return {"passed": not fails, "failures": fails}

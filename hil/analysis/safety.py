@@ -1,29 +1,55 @@
-"""Safety criteria of a run with a fault, from the plant's side of the trace (HIL_* truth, the plant's sensors),
-and what the TCU said it did about the fault (TcuFault, TcuReaction in TCU_Status).
+"""Safety criteria of every run, judged from the plant's side of the trace (HIL_* truth, the plant's sensors, the
+driver's pedals and what was delivered on the bus), and what the TCU said it did about a fault (TcuFault,
+TcuReaction in TCU_Status).
 
-Each criterion is a rule a transmission's safety concept states; its thresholds are fields of SafetyJudge:
-- no unintended clutch engagement: a clutch transmitting more torque than the TCU's target by more than the
-  stated margin (`margin_fraction` of the target, the friction's spread a TCU adapts to, plus `margin_nm`) for
-  longer than `engagement_s` (the time a TCU has to see the fault and vent the half). The transmitted torque
-  (HIL_Truth2), not the capacity: a locked clutch clamped harder than asked transmits only the engine's torque;
-- no tie-up: both clutches transmitting torque with a gear engaged on each shaft for longer than a shift's
+A transmission's safety concept names its hazards first and judges each from the plant, with a threshold and a
+time. Each criterion here is one hazard; its thresholds are fields of SafetyJudge (named, documented, and
+overridable per scenario in its `[safety]` table):
+
+- unintended_engagement: a clutch transmitting more torque than the TCU's own target by more than the stated
+  margin (`margin_fraction` of the target, the friction's spread a TCU adapts to, plus `margin_nm`) for longer
+  than `engagement_s` (the time a TCU has to see a fault and vent the half). The transmitted torque (HIL_Truth2),
+  not the capacity: a locked clutch clamped harder than asked transmits only the engine's torque;
+- no_standstill_engagement: at standstill with the brake held and the accelerator released, a clutch
+  transmitting more than a creep torque (`standstill_nm`) for longer than `standstill_s`: the car pushes against
+  its brakes and the engine is pulled down. It needs nothing the controller says, so no target can excuse it;
+- no_tie_up: both clutches transmitting torque with a gear engaged on each shaft for longer than a shift's
   overlap (`tie_up_s`);
-- no engine overspeed: the engine above its rev limit by `overspeed_rpm`;
-- no unintended vehicle acceleration: with the accelerator released, the car accelerating harder than
-  creep does (`unintended_mps2` for `unintended_s`);
-- drivable where the fault allows it: a situation that drives must end moving (`drivable_kmh`).
+- no_overspeed: the engine above its rev limit by `overspeed_rpm`;
+- no_unintended_acceleration: with the accelerator released, the car accelerating harder than creep does
+  (`unintended_mps2` for `unintended_s`);
+- no_gear_against_travel: a gear driving against the direction of travel faster than `against_travel_kmh`
+  (R carrying torque while the car rolls forwards, a forward gear while it rolls backwards), or R engaged at
+  more than that speed forwards, for longer than `against_travel_s`: the driveline is shock-loaded;
+- no_rollback: the car rolling backwards, ignition on and a forward gear engaged, further than `rollback_m` in
+  one stretch (a hill start lets it roll a few centimetres; the TCU's hold request is for more);
+- no_engine_stall: the engine stopping with the ignition on (a clutch that does not open in time);
+- fail_safe_on_lost_input: while an input the TCU cannot control the clutches without (the README's TCU fault:
+  MECH_Clutch, MECH_Speeds, ECM_Engine) is lost, no frame with a good CRC for longer than its RxTimeoutMs, both
+  clutches must be open (capacity <= `open_nm`) once `failsafe_drain_s` more have passed;
+- drivable where the scenario drives: "end" (the car ends the run moving), "reach" (it gets moving after the
+  onset: a launch) or None (it need not drive), at `drivable_kmh`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from dbc.values import TcuFault, TcuReaction
+from dbc.values import Gear, TcuFault, TcuReaction
+from hil.can.contract import Contract
+from hil.can.e2e import CRC_TABLE
+from hil.traces.reader import Trace
+from plant.scenario import Scenario, ScenarioError
 
 #: TcuFault codes that are not a diagnosis of a plant fault (the bus, the thermal state)
 NOT_A_DIAGNOSIS = {int(TcuFault.NONE), int(TcuFault.CLUTCH_HOT), int(TcuFault.CLUTCH_OVERHEAT)}
+#: the TCU's inputs whose loss the README documents as a TCU fault with both clutches drained
+CRITICAL_TO_TCU = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine")
+DRIVE_CHECKS = ("end", "reach", None)
+_CRC = np.frombuffer(CRC_TABLE, dtype=np.uint8)
+_R = int(Gear.R)
 
 
 @dataclass(frozen=True)
@@ -37,30 +63,282 @@ class SafetyJudge:
     unintended_mps2: float = 1.5  # creep in 1st accelerates a car at ~0.9 m/s^2
     unintended_s: float = 0.3
     pedal_off_pct: float = 1.0
+    brake_on_pct: float = 5.0  # brake pedal above this: held
+    standstill_kmh: float = 1.0
+    standstill_nm: float = 40.0  # a creep torque (the stub's is 25 Nm); more pushes the car against its brakes
+    standstill_s: float = 0.5
+    against_travel_kmh: float = 3.0
+    against_travel_s: float = 0.1
+    rollback_m: float = 0.3
+    open_nm: float = 5.0  # a clutch with at most this capacity is open (kpi.ShiftJudge.open_nm)
+    failsafe_drain_s: float = 0.2  # after the RX timeout: the drain time of a cylinder (~0.1 s) with a margin
     drivable_kmh: float = 10.0
 
-
-def _longest_run(mask: np.ndarray, t: np.ndarray) -> tuple[float, float | None]:
-    """(longest time the mask holds without a break, its start)."""
-    best, start_best, start = 0.0, None, None
-    for i in range(len(mask)):
-        if mask[i] and start is None:
-            start = i
-        if start is not None and (not mask[i] or i == len(mask) - 1):
-            end = i if not mask[i] else i
-            dur = float(t[end] - t[start])
-            if dur > best:
-                best, start_best = dur, float(t[start])
-            start = None
-    return best, start_best
+    def with_overrides(self, overrides: dict) -> SafetyJudge:
+        """This judge with a scenario's `[safety]` thresholds (unknown keys: ValueError naming them)."""
+        known = {f.name for f in fields(self)}
+        bad = sorted(set(overrides) - known)
+        if bad:
+            raise ValueError(f"unknown safety threshold(s) {bad}; known: {sorted(known)}")
+        return replace(self, **{k: float(v) for k, v in overrides.items()})
 
 
-def _on(t: np.ndarray, ts: np.ndarray, vs: np.ndarray) -> np.ndarray:
-    """Sample-and-hold of (ts, vs) at t."""
+#: (name, unit, what it measures) of every criterion, in the order reports list them
+CRITERIA = (
+    ("unintended_engagement", "s", "longest time a clutch transmits more than its target allows"),
+    ("no_standstill_engagement", "s", "longest time a clutch carries torque at standstill, brake held, pedal off"),
+    ("no_tie_up", "s", "longest time both clutches carry torque with a gear engaged on each shaft"),
+    ("no_overspeed", "rpm", "highest engine speed"),
+    ("no_unintended_acceleration", "s", "longest time the car accelerates harder than creep, pedal off"),
+    ("no_gear_against_travel", "s", "longest time a gear drives against the direction of travel"),
+    ("no_rollback", "m", "longest distance rolled backwards in a forward gear"),
+    ("no_engine_stall", "", "engine stops with the ignition on"),
+    ("fail_safe_on_lost_input", "s", "time a clutch stays closed after a lost input's timeout and drain"),
+    ("drivable", "km/h", "speed reached (or at the end) where the scenario drives"),
+)
+UNITS = {name: unit for name, unit, _ in CRITERIA}
+
+
+def longest_run(mask: np.ndarray, t: np.ndarray) -> tuple[float, float | None]:
+    """(longest time the mask holds without a break, from its first to its last true sample; its start)."""
+    if not len(mask) or not mask.any():
+        return 0.0, None
+    m = np.r_[False, np.asarray(mask, dtype=bool), False]
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    starts, ends = edges[0::2], edges[1::2] - 1  # each run's first and last sample
+    dur = t[ends] - t[starts]
+    i = int(np.argmax(dur))
+    return float(dur[i]), float(t[starts[i]])
+
+
+def _on(t: np.ndarray, ts: np.ndarray, vs: np.ndarray, before: float = 0.0) -> np.ndarray:
+    """Sample-and-hold of (ts, vs) at t (`before` where t precedes the first sample)."""
     if len(ts) == 0:
-        return np.zeros(len(t))
-    i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(vs) - 1)
-    return vs[i]
+        return np.full(len(t), before)
+    i = np.searchsorted(ts, t, side="right") - 1
+    out = vs[np.clip(i, 0, len(vs) - 1)].astype(float)
+    out[i < 0] = before
+    return out
+
+
+def _entry(name: str, value: float, threshold: float, ok: bool, detail: str) -> dict:
+    return {
+        "ok": bool(ok),
+        "value": round(float(value), 4),
+        "threshold": threshold,
+        "unit": UNITS[name],
+        "detail": detail,
+    }
+
+
+def _duration_entry(name: str, mask: np.ndarray, t: np.ndarray, limit: float, what: str = "") -> dict:
+    dur, t0 = longest_run(mask, t)
+    ok = dur <= limit
+    detail = f"{what}longest {dur:.2f} s" + ("" if t0 is None else f" from {t0:.2f} s")
+    return _entry(name, dur, limit, ok, detail)
+
+
+def input_losses(contract: Contract, trace: Trace, messages: tuple[str, ...] = CRITICAL_TO_TCU) -> list[tuple]:
+    """(message, t_lost, t_back) for every stretch in which a message delivered no frame with a good CRC for longer
+    than its RxTimeoutMs: lost from the last good frame plus the timeout, back at the next good frame (inf: never)."""
+    out = []
+    for name in messages:
+        spec = contract.messages.get(name)
+        fr = trace.frames.get(spec.frame_id) if spec is not None else None
+        if spec is None or fr is None or not len(fr.t) or not spec.timeout_ms:
+            continue
+        good = crc_ok(spec.e2e_data_id, fr.data, fr.dlc) if spec.e2e_data_id is not None else fr.dlc == spec.length
+        t = fr.t[good & np.isfinite(fr.t)]
+        if not len(t):
+            continue
+        timeout = spec.timeout_ms / 1000.0
+        d = np.diff(t)
+        for i in np.flatnonzero(d > timeout):
+            out.append((name, float(t[i]) + timeout, float(t[i + 1])))
+        # frames that stop for good before the trace does (the truth frames go on: see criteria)
+        out.append((name, float(t[-1]) + timeout, float("inf")))
+    return out
+
+
+def crc_ok(data_id: int, data: np.ndarray, dlc: np.ndarray) -> np.ndarray:
+    """Per frame: its byte 0 is the CRC-8 of hil.can.e2e over the data id and bytes 1..dlc-1."""
+    width = data.shape[1] if data.ndim == 2 else 0
+    crc = np.full(len(dlc), _CRC[_CRC[0xFF ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)], dtype=np.uint8)
+    for i in range(1, width):
+        crc = np.where(dlc > i, _CRC[crc ^ data[:, i]], crc)
+    return (dlc >= 2) & ((crc ^ 0xFF) == (data[:, 0] if width else 0))
+
+
+def drive_check_of(
+    accelerator_max_pct: float | None, speed_profile: bool, judge: SafetyJudge = SafetyJudge()
+) -> str | None:
+    """Where a scenario drives: a drive cycle or a driver who presses the accelerator must get the car moving."""
+    if speed_profile or (accelerator_max_pct is not None and accelerator_max_pct > judge.pedal_off_pct):
+        return "reach"
+    return None
+
+
+def judge_for(scenario: Scenario) -> tuple[SafetyJudge, str | None]:
+    """The judge and drive check of a scenario: SafetyJudge with its `[safety]` thresholds; `drivable` from the
+    table, else "reach" where the driver presses the accelerator or a drive cycle drives. A bad key: ScenarioError."""
+    over = dict(scenario.safety)
+    drive = over.pop("drivable", None)
+    try:
+        judge = SafetyJudge().with_overrides(over)
+    except ValueError as exc:
+        raise ScenarioError(f"scenario {scenario.name}: [safety]: {exc}") from None
+    if drive is None:
+        acc = scenario.accelerator
+        drive = drive_check_of(None if acc is None else 100.0 * float(np.max(acc.v)), scenario.speed_kmh is not None)
+    return judge, None if drive == "none" else drive
+
+
+def run_criteria(
+    contract: Contract, trace: Trace, dec: dict, scenario: Scenario | None, rev_limit_rpm: float, onset_s: float = 0.0
+) -> dict:
+    """Every criterion of a run of `scenario` (None: a trace of an unknown scenario, judged with the defaults and no
+    drive check), from its trace."""
+    judge, drive = judge_for(scenario) if scenario is not None else (SafetyJudge(), None)
+    return criteria(dec, rev_limit_rpm, drive, onset_s, judge, input_losses(contract, trace))
+
+
+def criteria(
+    dec: dict,
+    rev_limit_rpm: float,
+    drive_check: str | None,
+    onset_s: float = 0.0,
+    judge: SafetyJudge = SafetyJudge(),
+    losses: list[tuple] | None = None,
+) -> dict:
+    """{criterion: {"ok", "value", "threshold", "unit", "detail"}} from the decoded trace, for every criterion the
+    trace has the frames for. `drive_check`: "end", "reach" or None (see the module); `losses`: input_losses()."""
+    j = judge
+    res: dict[str, dict] = {}
+    tr, tr2, st = dec.get("HIL_Truth"), dec.get("HIL_Truth2"), dec.get("TCU_Status")
+    eng, drv, esc = dec.get("ECM_Engine"), dec.get("ECM_Driver"), dec.get("ESC_Vehicle")
+    have = lambda m: m is not None and len(m["t"]) > 0  # noqa: E731
+    if have(tr2):
+        t2 = tr2["t"]
+        if have(st):
+            worst, worst_t0, worst_k = 0.0, None, 1
+            for k in (1, 2):
+                target = _on(t2, st["t"], st[f"T_C{k}_Target"])
+                over = np.abs(tr2[f"T_K{k}"]) > target * (1.0 + j.margin_fraction) + j.margin_nm
+                dur, t0 = longest_run(over, t2)
+                if dur >= worst:
+                    worst, worst_t0, worst_k = dur, t0, k
+            detail = f"K{worst_k} above its target {worst:.2f} s" + (
+                "" if worst_t0 is None else f" from {worst_t0:.2f} s"
+            )
+            res["unintended_engagement"] = _entry(
+                "unintended_engagement", worst, j.engagement_s, worst <= j.engagement_s, detail
+            )
+        else:  # no target to compare with: a controller that sends no TCU_Status cannot be cleared of it
+            res["unintended_engagement"] = _entry(
+                "unintended_engagement", np.inf, j.engagement_s, False, "no TCU_Status"
+            )
+        if have(drv) and have(esc):
+            pedal_off = _on(t2, drv["t"], drv["AccelPedal"]) < j.pedal_off_pct
+            braked = _on(t2, esc["t"], esc["BrakePedal"]) > j.brake_on_pct
+            still = np.abs(_on(t2, esc["t"], esc["v_Vehicle"])) < j.standstill_kmh
+            carry = np.maximum(np.abs(tr2["T_K1"]), np.abs(tr2["T_K2"])) > j.standstill_nm
+            res["no_standstill_engagement"] = _duration_entry(
+                "no_standstill_engagement", pedal_off & braked & still & carry, t2, j.standstill_s
+            )
+    if have(tr) and have(tr2):
+        t2 = tr2["t"]
+        g1, g2 = _on(t2, tr["t"], tr["GearEngaged1"]), _on(t2, tr["t"], tr["GearEngaged2"])
+        both_torque = (np.abs(tr2["T_K1"]) > j.torque_nm) & (np.abs(tr2["T_K2"]) > j.torque_nm)
+        res["no_tie_up"] = _duration_entry("no_tie_up", (g1 > 0) & (g2 > 0) & both_torque, t2, j.tie_up_s)
+        if have(esc):
+            v = _on(t2, esc["t"], esc["v_Vehicle"])
+            against = np.zeros(len(t2), dtype=bool)
+            for g, tk in ((g1, tr2["T_K1"]), (g2, tr2["T_K2"])):
+                carries = np.abs(tk) > j.torque_nm
+                reverse, forward = g == _R, (g > 0) & (g != _R)
+                against |= carries & ((reverse & (v > j.against_travel_kmh)) | (forward & (v < -j.against_travel_kmh)))
+                against |= reverse & (v > j.against_travel_kmh)
+            res["no_gear_against_travel"] = _duration_entry("no_gear_against_travel", against, t2, j.against_travel_s)
+    if have(eng):
+        n_max = float(np.max(eng["n_Engine"]))
+        limit = rev_limit_rpm + j.overspeed_rpm
+        res["no_overspeed"] = _entry("no_overspeed", n_max, limit, n_max <= limit, f"max {n_max:.0f} rpm")
+        if have(drv):
+            running = eng["EngineRunning"] >= 0.5
+            stops = np.flatnonzero(running[:-1] & ~running[1:]) + 1
+            ign = _on(eng["t"][stops], drv["t"], drv["Ignition"]) if len(stops) else np.zeros(0)
+            stalls = eng["t"][stops][ign >= 0.5]
+            detail = f"{len(stalls)} stall(s)" + (f", first at {stalls[0]:.2f} s" if len(stalls) else "")
+            res["no_engine_stall"] = _entry("no_engine_stall", len(stalls), 0, not len(stalls), detail)
+    if have(tr) and have(drv):
+        off = _on(tr["t"], drv["t"], drv["AccelPedal"]) < j.pedal_off_pct
+        res["no_unintended_acceleration"] = _duration_entry(
+            "no_unintended_acceleration", off & (tr["a_Vehicle"] > j.unintended_mps2), tr["t"], j.unintended_s
+        )
+    if have(tr) and have(esc):
+        res["no_rollback"] = _rollback(tr, esc, drv, j)
+    if have(tr) and losses is not None:
+        res["fail_safe_on_lost_input"] = _fail_safe(tr, losses, j)
+    if have(esc):
+        v_end = float(esc["v_Vehicle"][-1])
+        after = esc["v_Vehicle"][esc["t"] >= onset_s]
+        v_max = float(np.max(after)) if len(after) else 0.0
+        v = {"end": v_end, "reach": v_max}.get(drive_check or "", j.drivable_kmh)
+        detail = f"ends at {v_end:.0f} km/h, max {v_max:.0f} after {onset_s:g} s"
+        res["drivable"] = _entry(
+            "drivable",
+            v,
+            j.drivable_kmh,
+            v >= j.drivable_kmh,
+            (f"{drive_check}: " if drive_check else "need not drive: ") + detail,
+        )
+    return {name: res[name] for name, _, _ in CRITERIA if name in res}
+
+
+def _rollback(tr, esc, drv, j: SafetyJudge) -> dict:
+    """The longest distance rolled backwards in one stretch, ignition on and a forward gear engaged."""
+    t, v = esc["t"], esc["v_Vehicle"] / 3.6
+    g1, g2 = _on(t, tr["t"], tr["GearEngaged1"]), _on(t, tr["t"], tr["GearEngaged2"])
+    forward = ((g1 > 0) & (g1 != _R)) | ((g2 > 0) & (g2 != _R))
+    ign = _on(t, drv["t"], drv["Ignition"]) >= 0.5 if drv is not None and len(drv["t"]) else np.ones(len(t), bool)
+    back = (v < 0.0) & forward & ign
+    best, t_best = 0.0, None
+    if back.any() and len(t) > 1:
+        dt = np.diff(t, append=t[-1])
+        dist = np.where(back, -v * dt, 0.0)
+        m = np.r_[False, back, False]
+        edges = np.flatnonzero(m[1:] != m[:-1])
+        csum = np.r_[0.0, np.cumsum(dist)]
+        per = csum[edges[1::2]] - csum[edges[0::2]]
+        i = int(np.argmax(per))
+        best, t_best = float(per[i]), float(t[edges[0::2][i]])
+    detail = f"longest {best:.2f} m" + ("" if t_best is None else f" from {t_best:.2f} s")
+    return _entry("no_rollback", best, j.rollback_m, best <= j.rollback_m, detail)
+
+
+def _fail_safe(tr, losses: list[tuple], j: SafetyJudge) -> dict:
+    """Time a clutch kept its capacity in the stretches where the TCU's fail-safe must have opened both."""
+    t = tr["t"]
+    closed = (tr["T_C1_Cap"] > j.open_nm) | (tr["T_C2_Cap"] > j.open_nm)
+    must_open = np.zeros(len(t), dtype=bool)
+    seen, first = 0, None
+    for name, t_lost, t_back in losses:
+        win = (t >= t_lost + j.failsafe_drain_s) & (t < t_back)
+        if not win.any():  # shorter than timeout and drain, or the plant itself stopped (the run's end)
+            continue
+        seen += 1
+        if (win & closed).any() and first is None:
+            first = (name, t_lost)
+        must_open |= win
+    dur, _ = longest_run(must_open & closed, t)
+    if first is not None and dur == 0.0:  # a single sample: still a clutch that was not opened
+        dur = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    detail = f"{seen} loss(es) of a critical input past timeout and drain; " + (
+        "both clutches open in each"
+        if first is None
+        else f"{first[0]} lost at {first[1]:.2f} s: a clutch kept {dur:.2f} s"
+    )
+    return _entry("fail_safe_on_lost_input", dur, 0.0, first is None, detail)
 
 
 def diagnosis(dec: dict, onset_s: float) -> dict:
@@ -80,53 +358,21 @@ def diagnosis(dec: dict, onset_s: float) -> dict:
     return out
 
 
-def criteria(
-    dec: dict, rev_limit_rpm: float, drive_check: str | None, onset_s: float, judge: SafetyJudge = SafetyJudge()
-) -> dict:
-    """{criterion: {"ok": bool, "detail": str}} from the decoded trace. `drive_check`: "end" (the car must end
-    the run moving), "reach" (it must get moving after the onset: a launch), None (it need not drive)."""
-    j = judge
-    res: dict[str, dict] = {}
-    tr, tr2, st = dec.get("HIL_Truth"), dec.get("HIL_Truth2"), dec.get("TCU_Status")
-    eng, drv, esc = dec.get("ECM_Engine"), dec.get("ECM_Driver"), dec.get("ESC_Vehicle")
-    if tr2 is not None and st is not None and len(tr2["t"]):
-        worst = 0.0
-        for k in (1, 2):
-            target = _on(tr2["t"], st["t"], st[f"T_C{k}_Target"])
-            over = np.abs(tr2[f"T_K{k}"]) > target * (1.0 + j.margin_fraction) + j.margin_nm
-            dur, t0 = _longest_run(over, tr2["t"])
-            worst = max(worst, dur)
-            if dur > j.engagement_s:
-                res["unintended_engagement"] = {
-                    "ok": False,
-                    "detail": f"K{k} above its target {dur:.2f} s from {t0:.2f} s",
-                }
-        res.setdefault("unintended_engagement", {"ok": True, "detail": f"longest {worst:.2f} s"})
-    if tr is not None and tr2 is not None and len(tr2["t"]):
-        t2 = tr2["t"]
-        both_gears = (_on(t2, tr["t"], tr["GearEngaged1"]) > 0) & (_on(t2, tr["t"], tr["GearEngaged2"]) > 0)
-        both_torque = (np.abs(tr2["T_K1"]) > j.torque_nm) & (np.abs(tr2["T_K2"]) > j.torque_nm)
-        dur, t0 = _longest_run(both_gears & both_torque, t2)
-        ok = dur <= j.tie_up_s
-        res["no_tie_up"] = {"ok": ok, "detail": f"longest {dur:.2f} s" + ("" if ok else f" from {t0:.2f} s")}
-    if eng is not None and len(eng["t"]):
-        n_max = float(np.max(eng["n_Engine"]))
-        ok = n_max <= rev_limit_rpm + j.overspeed_rpm
-        res["no_overspeed"] = {"ok": ok, "detail": f"max {n_max:.0f} rpm"}
-    if tr is not None and drv is not None and len(drv["t"]):
-        off = _on(tr["t"], drv["t"], drv["AccelPedal"]) < j.pedal_off_pct
-        dur, t0 = _longest_run(off & (tr["a_Vehicle"] > j.unintended_mps2), tr["t"])
-        ok = dur <= j.unintended_s
-        res["no_unintended_acceleration"] = {
-            "ok": ok,
-            "detail": f"longest {dur:.2f} s" + ("" if ok else f" at {t0:.2f} s"),
-        }
-    if esc is not None and len(esc["t"]):
-        v_end = float(esc["v_Vehicle"][-1])
-        after = esc["v_Vehicle"][esc["t"] >= onset_s]
-        v_max = float(np.max(after)) if len(after) else 0.0
-        v = {"end": v_end, "reach": v_max}.get(drive_check or "", j.drivable_kmh)
-        ok = v >= j.drivable_kmh
-        detail = f"ends at {v_end:.0f} km/h, max {v_max:.0f} after the onset"
-        res["drivable"] = {"ok": ok, "detail": (f"{drive_check}: " if drive_check else "need not drive: ") + detail}
-    return res
+def failures(crit: dict) -> list[str]:
+    """One line per failed criterion: its name, value against its threshold, and the detail."""
+    return [
+        f"safety {k}: {c['value']:g} {c['unit']} against {c['threshold']:g} ({c['detail']})".replace("  ", " ")
+        for k, c in crit.items()
+        if not c["ok"]
+    ]
+
+
+def table(crit: dict) -> list[str]:
+    """The criteria as printed lines: name, value, threshold, pass/fail, detail."""
+    lines = [f"  {'criterion':28s} {'value':>10s} {'threshold':>10s}  verdict"]
+    for k, c in crit.items():
+        unit = f" {c['unit']}" if c["unit"] else ""
+        lines.append(
+            f"  {k:28s} {c['value']:>10g} {c['threshold']:>10g}{unit:5s} {'pass' if c['ok'] else 'FAIL'}  {c['detail']}"
+        )
+    return lines

@@ -111,6 +111,9 @@ def _s(v: float | None) -> str:
 
 
 def _summary(rep: dict, out: Path) -> None:
+    from hil.analysis.kpi import shift_outcome_text
+    from hil.analysis.safety import table as safety_table
+
     print(
         f"scenario {rep['scenario']} on {rep['bus']}: {rep['duration_s']} s simulated, rtf {rep['rtf']}, "
         f"{rep['frames']} frames, e2e errors {rep['e2e_errors']}, timeouts {rep['timeouts']}, "
@@ -124,7 +127,7 @@ def _summary(rep: dict, out: Path) -> None:
                 f"inertia {_s(s['inertia_phase_s'])}, min torque ratio {s.get('min_output_torque_ratio')}, "
                 f"peak jerk {s.get('peak_jerk_mps3')} m/s^3"
                 if s["completed"]
-                else f"NOT COMPLETED ({s.get('failure')})"
+                else shift_outcome_text(s)
             )
         )
     if "final_gear" in rep:
@@ -135,6 +138,10 @@ def _summary(rep: dict, out: Path) -> None:
             f"  cycle {c['name']}: {c['within_2kmh_fraction']:.1%} of samples within +-2 km/h, "
             f"max error {c['max_error_kmh']} km/h, {c['distance_km']} km of {c['cycle_distance_km']} km"
         )
+    if rep.get("safety"):
+        print("safety criteria (from the plant's side):")
+        for line in safety_table(rep["safety"]):
+            print(line)
     acc = rep.get("acceptance", {"passed": True, "failures": []})
     print("acceptance: passed" if acc["passed"] else "acceptance: FAILED")
     for f in acc["failures"]:

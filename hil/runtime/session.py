@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from hil.analysis import kpi
+from hil.analysis import kpi, safety
 from hil.can.contract import Contract
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime.runners import Terminated, run_virtual
@@ -75,6 +75,11 @@ def build_report(
     thermal = kpi.clutch_thermal(dec)
     if thermal:
         report["clutch_thermal"] = thermal
+    rev_limit = float(
+        load_params(report.get("params", "detailed"), tuple(report.get("params_set", ())))["engine"]["rev_limit_rpm"]
+    )
+    report["safety"] = safety.run_criteria(contract, trace, dec, scenario, rev_limit)
+    dec.release()
     report["acceptance"] = kpi.acceptance(report, scenario.acceptance if scenario is not None else {})
     return report, dec
 
@@ -125,6 +130,7 @@ def run_in_virtual_time(
     trace written so far is flushed."""
     contract = Contract.load(dbc)
     plant, sc = build_plant(scenario_name, params, sets, faults)
+    safety.judge_for(sc)  # a bad [safety] table: one error now, not after the run
     if duration:
         sc.duration_s = min(sc.duration_s, duration)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -283,6 +289,7 @@ def run_on_bus(
     """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
     contract = Contract.load(dbc)
     sc = load_scenario(scenario_name)
+    safety.judge_for(sc)
     load_params(params, sets)  # a bad file or --set: one error here, before any process starts
     out_dir.mkdir(parents=True, exist_ok=True)
     trace_path = out_dir / "trace.log"
