@@ -120,7 +120,7 @@ def upshift_1_2() -> SyntheticTrace:
     request 1.00 s (PRESELECT), fill command 1.10 s, touch point 1.20 s (capacity 10 Nm), hand-over 1.36 s (the
     off-going clutch transmits 0: HIL_Truth2 comes every 20 ms), off-going clutch open 1.40 s, synchronised 1.50 s
     (held): prefill 0.10 s, torque phase 0.16 s, inertia phase 0.14 s, duration 0.50 s; FINISH and gear 2 claimed
-    at 1.60 s. Output torque 1000 Nm before, 600 Nm after, half the gear-step line from 1.30 to 1.40 s (torque ratio 0.5);
+    at 1.60 s. Output torque 1000 Nm before, 600 Nm after, half the gear-step line from 1.30 to 1.40 s (ratio 0.5);
     a_Vehicle = sin(2 pi t) m/s^2 (jerk known from the filter's gain); 1000 J of slip energy on K2.
     """
     tr = SyntheticTrace(2.5)
