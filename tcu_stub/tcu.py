@@ -747,7 +747,9 @@ class Tcu:
         cal = self.shift_cal
         slip = r.n_engine_rpm - r.n_shaft_rpm[b]
         boost = self._sync_boost(slip)
-        t_ref = self._reference_torque()
+        # at least what the engine itself pulls or drags: in a coast up-shift (engine torque below zero) a clutch
+        # asked for less lets the engine fall below the shaft as the boost fades, and it crosses the sync band
+        t_ref = max(self._reference_torque(), abs(r.t_engine_nm))
         if self.shift_up:
             if self.slip0 is None:
                 self.slip0 = max(slip, 1.0)
