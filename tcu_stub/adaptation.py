@@ -60,7 +60,10 @@ class KissPointLearner:
 
     def update(self, rest_m: float, s_touch_cal: float, learnt: Learnt) -> None:
         measured = rest_m - self.offset - s_touch_cal
-        step = self.gain * (measured - learnt.touch_offset_m)
+        # the first sample is taken whole: before it the calibration is all the TCU knows, and a launch on a unit
+        # whose touch point is early by more than the gain leaves would engage it harder than asked
+        gain = 1.0 if learnt.kiss_updates == 0 else self.gain
+        step = gain * (measured - learnt.touch_offset_m)
         learnt.touch_offset_m = max(-self.limit, min(self.limit, learnt.touch_offset_m + step))
         learnt.kiss_updates += 1
 
