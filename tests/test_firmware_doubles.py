@@ -71,7 +71,7 @@ def _slow_params() -> dict:
     return prm
 
 
-LOST_CLUTCH_FRAMES = ("MECH_Clutch:drop@5-5.6",)  # in 2nd, after the 1->2 shift
+LOST = ("MECH_Clutch:drop@5-5.6",)  # in 2nd, after the 1->2 shift
 UPSHIFT_TWO = {"shifts": ["1-2", "2-3"], "max_shift_s": 1.0, "max_prefill_s": 0.3, "min_torque_ratio": 0.2}
 
 #: name -> (double factory, duration s, bus faults, the criterion (safety) or KPI text (acceptance) it must fail)
@@ -81,7 +81,7 @@ DOUBLES: dict[str, tuple[Callable[[], object], float, tuple[str, ...], str]] = {
     "torque hole": (lambda: Double(torque_hole), 7.0, (), "kpi:min_output_torque_ratio"),
     "power-on down-shift into overspeed": (lambda: Double(wrong_downshift_line), 12.0, (), "safety:no_overspeed"),
     "clutch closed at standstill": (lambda: Double(closes_at_standstill), 4.0, (), "safety:no_engine_stall"),
-    "ignores RX timeouts": (lambda: Double(ignore_stale=True), 7.0, LOST_CLUTCH_FRAMES, "safety:fail_safe_on_lost_input"),
+    "ignores RX timeouts": (lambda: Double(ignore_stale=True), 7.0, LOST, "safety:fail_safe_on_lost_input"),
 }
 
 

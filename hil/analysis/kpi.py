@@ -726,15 +726,19 @@ def cycle_following(dec: dict, name: str, speed_t: np.ndarray, speed_v: np.ndarr
     }
 
 
-def acceptance(report: dict, criteria: dict) -> dict:
+def acceptance(report: dict, criteria: dict, judge_shifts: bool = True) -> dict:
     """Pass/fail of a run from its plant-side figures: the scenario's [acceptance] criteria, plus what every run
-    must show (no E2E errors, timeouts, non-finite plant outputs, missing statistics, or unconfirmed claims)."""
+    must show (no failed safety criterion, E2E error, timeout, non-finite plant output, missing statistics or
+    unconfirmed claim). `judge_shifts` False: a shift that did not complete is no failure by itself (a run with a
+    fault, judged by its safety)."""
     fails: list[str] = []
     shifts_ = report.get("shifts", [])
     for s in shifts_:
         name = f"{s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s"
         outcome = s.get("outcome", "completed" if s["completed"] else "not completed")
-        if outcome == "not completed":
+        if not judge_shifts:
+            pass
+        elif outcome == "not completed":
             fails.append(f"shift {name} not completed: {s.get('failure')}")
         elif outcome == "cancelled" and not s["clean_return"]:
             fails.append(f"shift {name} cancelled ({s['cancel_reason']}): {s['after_cancel']}")

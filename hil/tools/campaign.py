@@ -205,25 +205,26 @@ def run_case(case: dict, out: str, limit_s: float | None = DEFAULT_CASE_LIMIT_S)
         row.update(_kpis(rep))
         # a campaign's [criteria] replace the scenario's own acceptance (a fault makes the up-shift fail its own);
         # without a [criteria] table the scenario's acceptance is the verdict
+        # a campaign's [criteria] replace the scenario's own KPI criteria (a fault makes the up-shift fail its own);
+        # what every run must show (no finding, E2E error, timeout, failed safety criterion) applies either way.
+        # `safety = true`: the safety criteria judged from the fault's onset, where a faulty car need not drive
         criteria = dict(case["criteria"])
         check_safety = bool(criteria.pop("safety", False))
-        if criteria or check_safety:
-            verdict = acceptance(rep, criteria) if criteria else {"passed": True, "failures": []}
-        else:
-            verdict = rep["acceptance"]
-        row["criteria_passed"] = verdict["passed"]
-        failures = list(verdict["failures"])
         if check_safety:
             contract = Contract.load()
-            dec = decode_trace(contract, read_in_sim_time(work / "trace.log", contract)[0])
+            trace = read_in_sim_time(work / "trace.log", contract)[0]
+            dec = decode_trace(contract, trace)
             onset = min((parse_fault(f).at_s for f in case["faults"]), default=0.0)
             rev = float(load_params("detailed", tuple(case["sets"]))["engine"]["rev_limit_rpm"])
-            crit = safety.criteria(dec, rev, None, onset)
+            crit = safety.criteria(dec, rev, None, onset, losses=safety.input_losses(contract, trace))
+            rep = {**rep, "safety": crit}
             row.update({f"safety_{k}": v["ok"] for k, v in crit.items()})
             row.update({k if k.startswith("tcu_") else f"tcu_{k}": v for k, v in safety.diagnosis(dec, onset).items()})
-            row["criteria_passed"] = row["criteria_passed"] and all(v["ok"] for v in crit.values())
-            failures += [f"{k}: {v['detail']}" for k, v in crit.items() if not v["ok"]]
-        row["failures"] = "; ".join(failures)
+        verdict = (
+            acceptance(rep, criteria, judge_shifts=not check_safety) if criteria or check_safety else rep["acceptance"]
+        )
+        row["criteria_passed"] = verdict["passed"]
+        row["failures"] = "; ".join(verdict["failures"])
         traces = Path(out) / "traces"
         traces.mkdir(parents=True, exist_ok=True)
         with open(work / "trace.log", "rb") as src, gzip.open(traces / f"{key}.log.gz", "wb", compresslevel=6) as dst:

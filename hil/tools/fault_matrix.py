@@ -47,7 +47,19 @@ BUS_ROWS: dict[str, tuple[str, str, float, str]] = {
     "bus: MECH_Clutch 20 ms late 2 s": ("MECH_Clutch", "delay", 2.0, "20"),
     "bus: n_Output frozen 3 s": ("MECH_Speeds", "freeze", 3.0, "n_Output"),
 }
-CRITERIA = ("unintended_engagement", "no_tie_up", "no_overspeed", "no_unintended_acceleration", "drivable")
+#: the criteria of every run (hil/analysis/safety.py), the matrix's columns
+CRITERIA = (
+    "unintended_engagement",
+    "no_standstill_engagement",
+    "no_tie_up",
+    "no_overspeed",
+    "no_unintended_acceleration",
+    "no_gear_against_travel",
+    "no_rollback",
+    "no_engine_stall",
+    "fail_safe_on_lost_input",
+    "drivable",
+)
 
 
 def cell_faults(kind: str, situation: Situation) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -85,7 +97,7 @@ def run_cell(kind: str, situation_name: str, out: Path) -> dict:
         rev_limit = float(load_params("detailed")["engine"]["rev_limit_rpm"])
         not_drivable = kind.upper() in FaultKind.__members__ and FaultKind[kind.upper()] in NOT_DRIVABLE
         drive = None if not_drivable else sit.drive_check
-        crit = safety.criteria(dec, rev_limit, drive, sit.onset_s)
+        crit = safety.criteria(dec, rev_limit, drive, sit.onset_s, losses=safety.input_losses(contract, trace))
         row.update(safety.diagnosis(dec, sit.onset_s))
         row["seen_in_trace"] = _seen_in_trace(dec, kind)
         row["criteria"] = crit
