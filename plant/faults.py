@@ -27,28 +27,39 @@ class KindSpec:
     default: float  # the value when none is given
     unit: str
     meaning: str
+    lo: float = -math.inf  # the values that mean something for this kind (checked at parse time, every way in)
+    hi: float = math.inf
+
+
+ANY = (-math.inf, math.inf)  # a kind whose value is not used
 
 
 KINDS: dict[FaultKind, KindSpec] = {
     FaultKind.VALVE_STUCK: KindSpec(
-        CLUTCH, 0.5, "-", "clutch valve spool stuck at this position (-1 drain .. +1 fill)"
+        CLUTCH, 0.5, "-", "clutch valve spool stuck at this position (-1 drain .. +1 fill)", -1.0, 1.0
     ),
-    FaultKind.VALVE_STICKY: KindSpec(CLUTCH, 20.0, "x", "clutch valve spool friction multiplied by this"),
-    FaultKind.CYLINDER_LEAK: KindSpec(CLUTCH, 30.0, "x", "internal leakage of the clutch cylinder multiplied by this"),
+    FaultKind.VALVE_STICKY: KindSpec(CLUTCH, 20.0, "x", "clutch valve spool friction multiplied by this", 1.0, 1000.0),
+    FaultKind.CYLINDER_LEAK: KindSpec(
+        CLUTCH, 30.0, "x", "internal leakage of the clutch cylinder multiplied by this", 1.0, 10000.0
+    ),
     FaultKind.PUMP_FAILURE: KindSpec(SUPPLY, 0.0, "-", "the pump delivers nothing"),
-    FaultKind.PUMP_WEAK: KindSpec(SUPPLY, 0.3, "-", "the pump delivers this fraction of its flow"),
-    FaultKind.ACCUMULATOR_GAS_LOSS: KindSpec(SUPPLY, 0.05, "-", "this fraction of the accumulator's gas is left"),
+    FaultKind.PUMP_WEAK: KindSpec(SUPPLY, 0.3, "-", "the pump delivers this fraction of its flow", 0.0, 1.0),
+    FaultKind.ACCUMULATOR_GAS_LOSS: KindSpec(
+        SUPPLY, 0.05, "-", "this fraction of the accumulator's gas is left", 0.001, 1.0
+    ),
     FaultKind.REDUCER_STUCK_HIGH: KindSpec(CLUTCH, 0.0, "-", "the half's reducing valve stuck open: supply pressure"),
-    FaultKind.REDUCER_DRIFT: KindSpec(CLUTCH, -2.0, "bar/s", "the half's reducing valve set point drifts"),
-    FaultKind.PRESSURE_OFFSET: KindSpec(CLUTCH, 3.0, "bar", "p_Cyl sensor reads this much high"),
-    FaultKind.PRESSURE_DRIFT: KindSpec(CLUTCH, 1.0, "bar/s", "p_Cyl sensor drifts from the onset"),
+    FaultKind.REDUCER_DRIFT: KindSpec(CLUTCH, -2.0, "bar/s", "the half's reducing valve set point drifts", -50.0, 50.0),
+    FaultKind.PRESSURE_OFFSET: KindSpec(CLUTCH, 3.0, "bar", "p_Cyl sensor reads this much high", -50.0, 50.0),
+    FaultKind.PRESSURE_DRIFT: KindSpec(CLUTCH, 1.0, "bar/s", "p_Cyl sensor drifts from the onset", -50.0, 50.0),
     FaultKind.PRESSURE_STUCK: KindSpec(CLUTCH, 0.0, "-", "p_Cyl sensor holds its reading at the onset"),
-    FaultKind.PRESSURE_NOISE: KindSpec(CLUTCH, 2.0, "bar", "p_Cyl sensor noise of this standard deviation"),
+    FaultKind.PRESSURE_NOISE: KindSpec(CLUTCH, 2.0, "bar", "p_Cyl sensor noise of this standard deviation", 0.0, 50.0),
     FaultKind.PRESSURE_OUT_OF_RANGE: KindSpec(CLUTCH, 0.0, "-", "p_Cyl sensor reads its full scale (open circuit)"),
     FaultKind.POSITION_STUCK: KindSpec(CLUTCH, 0.0, "-", "s_C sensor holds its reading at the onset"),
     FaultKind.POSITION_LOST: KindSpec(CLUTCH, 0.0, "-", "s_C sensor reads 0 (signal lost)"),
     FaultKind.SPEED_DROPOUT: KindSpec(SPEED, 0.0, "-", "speed sensor (shaft 1, shaft 2, output) reads 0"),
-    FaultKind.CLUTCH_JUDDER: KindSpec(CLUTCH, -0.004, "1/(rad/s)", "negative friction gradient below the judder band"),
+    FaultKind.CLUTCH_JUDDER: KindSpec(
+        CLUTCH, -0.004, "1/(rad/s)", "negative friction gradient below the judder band", -0.1, 0.0
+    ),
     FaultKind.ACTUATOR_JAM: KindSpec(RAIL, 0.0, "-", "gear actuator rail jammed where it is"),
     FaultKind.SYNC_FAILURE: KindSpec(RAIL, 0.0, "-", "the rail's synchronisers give no torque (the sleeve blocks)"),
 }
@@ -97,6 +108,8 @@ def make_fault(
     v = spec.default if value is None else float(value)
     if not math.isfinite(v):
         raise FaultError(f"{kind.name.lower()}: value {value!r} is not a number")
+    if not spec.lo <= v <= spec.hi:
+        raise FaultError(f"{kind.name.lower()}: value {v:g} {spec.unit} out of range [{spec.lo:g}, {spec.hi:g}]")
     return Fault(kind, target, float(at_s), v, float(until_s))
 
 
@@ -142,7 +155,10 @@ def from_table(entry: object, where: str) -> Fault:
 
 def table_text() -> str:
     """The library as a table (`hil faults --list`)."""
-    rows = [f"{'kind':24} {'targets':10} {'default':>8} {'unit':10} meaning"]
+    rows = [f"{'kind':24} {'targets':10} {'default':>8} {'range':>16} {'unit':10} meaning"]
     for k, s in KINDS.items():
-        rows.append(f"{k.name.lower():24} {','.join(map(str, s.targets)):10} {s.default:>8g} {s.unit:10} {s.meaning}")
+        rng = f"{s.lo:g}..{s.hi:g}" if math.isfinite(s.lo) else "(not used)"
+        rows.append(
+            f"{k.name.lower():24} {','.join(map(str, s.targets)):10} {s.default:>8g} {rng:>16} {s.unit:10} {s.meaning}"
+        )
     return "\n".join(rows)

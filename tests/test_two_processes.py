@@ -1,6 +1,7 @@
 """`hil plant` and `hil tcu` as two real processes on a python-can bus (udp_multicast in a private
 network namespace, so it works where the kernel has no vcan and never leaves this machine)."""
 
+import functools
 import json
 import os
 import shutil
@@ -19,9 +20,24 @@ QUICK = Path(__file__).parent / "data" / "quick_upshift.toml"  # launch and 1->2
 SPEED = 1.0
 RT = f"--max-lag-ms 5 --cpus {max(os.sched_getaffinity(0))}"
 
-needs_netns = pytest.mark.skipif(
-    os.geteuid() != 0 or shutil.which("unshare") is None, reason="needs root and unshare for a private netns"
+NETNS_MISSING = (
+    "needs root and unshare for a private netns" if os.geteuid() != 0 or shutil.which("unshare") is None else None
 )
+
+
+def needs_netns(test):
+    """Skipped where a private network namespace cannot be made; failed instead where CI says it must be possible
+    (HIL_EXPECT_NETNS=1), so that the two-process tests never pass there by not running."""
+
+    @functools.wraps(test)
+    def run(*args, **kwargs):
+        if NETNS_MISSING:
+            if os.environ.get("HIL_EXPECT_NETNS") == "1":
+                pytest.fail(f"HIL_EXPECT_NETNS=1 but {NETNS_MISSING}")
+            pytest.skip(NETNS_MISSING)
+        return test(*args, **kwargs)
+
+    return run
 
 
 def in_netns(cmd: str, timeout: float = 180) -> subprocess.CompletedProcess:
