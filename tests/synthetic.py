@@ -102,9 +102,7 @@ class SyntheticTrace:
             t = np.arange(0, int(round(self.duration_s / cyc)) + 1) * cyc
             for t0, t1 in self.gaps.get(spec.name, []):
                 t = t[(t < t0 - 1e-9) | (t >= t1 - 1e-9)]
-            cols = {
-                s.name: np.clip(self._values(s.name, t, s.initial), s.minimum, s.maximum) for s in spec.app_signals
-            }
+            cols = {s.name: np.clip(self._values(s.name, t, s.initial), s.minimum, s.maximum) for s in spec.app_signals}
             for i, ti in enumerate(t):
                 data = codec.encode(spec.name, {k: float(v[i]) for k, v in cols.items()})
                 lines.append((round(float(ti), 6), spec.frame_id, f"{spec.frame_id:03X}#{data.hex().upper()}"))

@@ -181,3 +181,43 @@ def test_a_campaign_on_separate_scheduler_and_worker_processes(tmp_path):
                     p.wait(timeout=20)
                 except subprocess.TimeoutExpired:
                     p.kill()
+
+
+def test_safety_true_still_applies_what_every_run_must_show(tmp_path, monkeypatch):
+    """A case judged by `[criteria] safety = true` fails on a timeout (a check of every run) and on a failed safety
+    criterion, but not on a shift its fault kept from completing. The run is replaced by a synthetic trace."""
+    import sys
+    from pathlib import Path
+
+    import hil.runtime.session as session
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from synthetic import SyntheticTrace, steps
+
+    def fake_run(scenario, work, timeouts=0, tie_up=False, **kwargs):
+        work.mkdir(parents=True, exist_ok=True)
+        tr = SyntheticTrace(2.0)
+        if tie_up:
+            tr["T_K2"] = steps(0.0, (0.5, 60.0))
+        tr.write(work / "trace.log")
+        shift = {"from_gear": "1", "to_gear": "2", "t_request_s": 1.0, "completed": False, "outcome": "not completed"}
+        return {
+            "duration_s": 2.0,
+            "shifts": [{**shift, "failure": "gear 2 never engaged", "findings": []}],
+            "e2e_errors": 0,
+            "timeouts": timeouts,
+            "acceptance": {"passed": False, "failures": []},
+        }
+
+    case = {**expand(load_campaign(_write(tmp_path)))[0], "criteria": {"safety": True}}
+    for kwargs, passed, why in (
+        ({}, True, ""),
+        ({"timeouts": 2}, False, "timeouts: 2"),
+        ({"tie_up": True}, False, "safety no_tie_up"),
+    ):
+        monkeypatch.setattr(
+            session, "run_in_virtual_time", lambda sc, work, kw=kwargs, **k: fake_run(sc, work, **kw, **k)
+        )
+        row = run_case(case, str(tmp_path / str(len(kwargs)) / why.replace(" ", "_")))
+        assert row["error"] == "" and row["passed"] is passed, row
+        assert why in row["failures"]

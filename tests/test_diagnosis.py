@@ -21,7 +21,9 @@ CAL = PRM["diagnosis"]
 S_TOUCH = float(PRM["clutch_characteristic"]["touch_point_m"])
 P_TOUCH = float(PRM["clutch_characteristic"]["touch_pressure_bar"])
 #: a healthy half in gear: clutch open and drained, 16 bar reduced, shaft at its gear's speed
-HEALTHY = HalfInputs(p_cyl=0.0, s_c=S_TOUCH - 0.0005, p_red=16.0, n_shaft=2000.0, gear_engaged=True, n_shaft_expected=2000.0)
+HEALTHY = HalfInputs(
+    p_cyl=0.0, s_c=S_TOUCH - 0.0005, p_red=16.0, n_shaft=2000.0, gear_engaged=True, n_shaft_expected=2000.0
+)
 
 
 class Case:
@@ -75,7 +77,9 @@ def _run(case: Case, seconds: float, healthy_first: bool = True) -> tuple[Diagno
         c0.p_set, c0.target_nm = (case.p_set, case.target) if sig else (0.0, 0.0)
         half = case.half if sig else HEALTHY
         car = case.car if sig else Case(None, 0.0).car
-        d.update(H, clutches, (half, HEALTHY), car["p_supply"], car["v_kmh"], car["n_output"], car["rails"], car["rail_mm"])
+        d.update(
+            H, clutches, (half, HEALTHY), car["p_supply"], car["v_kmh"], car["n_output"], car["rails"], car["rail_mm"]
+        )
         if sig and t_hit is None and case.fault in d.confirmed:
             t_hit = (k - n_pre + 1) * H
     return d, t_hit

@@ -68,9 +68,9 @@ def test_a_moved_edge_moves_its_kpi(tmp_path, edge, signal, value, kpi, expected
 
 def test_a_deeper_hole_gives_a_lower_torque_ratio(tmp_path):
     tr = upshift_1_2()
-    tr["T_Output"] = lambda t: np.where(
-        (t >= 1.3 - 1e-9) & (t < 1.4 - 1e-9), 0.1, 1.0
-    ) * np.interp(t, [1.0, 1.5], [1000.0, 600.0])
+    tr["T_Output"] = lambda t: (
+        np.where((t >= 1.3 - 1e-9) & (t < 1.4 - 1e-9), 0.1, 1.0) * np.interp(t, [1.0, 1.5], [1000.0, 600.0])
+    )
     assert _shift(tr, tmp_path)["min_output_torque_ratio"] == pytest.approx(0.1, abs=2e-3)
 
 

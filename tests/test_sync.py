@@ -218,3 +218,61 @@ def test_forged_sync_frames_are_rejected_and_counted(contract):
     assert part.node.codec.rejects[Reject.WRONGSEQUENCE] == 1  # not step k+1: refused
     assert master.node.stats.sync_steps == part.node.stats.sync_steps == 400
     assert master.node.stats.timeouts == 0
+
+
+class _Peer:
+    """A participant's HIL_SyncAck frames, written by hand (its own alive counter), for the master's protocol."""
+
+    def __init__(self, who: int, incarnation: int) -> None:
+        from hil.can.codec import Codec
+
+        self.codec = Codec(Contract.load())
+        self.who, self.inc = who, incarnation
+
+    def ack(self, state: int, step: int = 0) -> can.Message:
+        values = {"SyncAckState": state, "SyncAckStep": step, "SyncParticipant": self.who, "SyncIncarnation": self.inc}
+        return can.Message(arbitration_id=0x3F1, is_extended_id=False, data=self.codec.encode("HIL_SyncAck", values))
+
+
+def _master(contract) -> tuple[SyncMaster, can.BusABC]:
+    bus = can.Bus(interface="virtual", channel=_channel())
+    return SyncMaster(_plant_node(contract, bus, "idle"), bus, 1000, SyncOptions(peers=2), RealtimeOptions()), bus
+
+
+def _all_done(m: SyncMaster) -> bool:
+    return m.acked >= m.peers.keys()
+
+
+def test_sync_edge_cases_join_repeat_leave_stale_incarnation_wrong_step_two_participants(contract):
+    from dbc.values import SyncAckState
+
+    done, join, leave = int(SyncAckState.DONE), int(SyncAckState.JOIN), int(SyncAckState.LEAVE)
+    m, bus = _master(contract)
+    a, b = _Peer(1, 7), _Peer(2, 9)
+    m._on_ack(a.ack(join), None)
+    m._on_ack(a.ack(join), None)  # a repeated JOIN of the same incarnation: taken once
+    assert m.peers == {1: 7} and m.node.stats.sync_joins == 1
+    m._on_ack(b.ack(join), None)
+    assert m.peers == {1: 7, 2: 9} and m.node.stats.sync_joins == 2  # two participants
+    # step 5: the master waits for both; one DONE is not enough, a DONE for another step does not count
+    m.acked = set()
+    m._on_ack(a.ack(done, 5), 5)
+    assert not _all_done(m)
+    m._on_ack(b.ack(done, 4), 5)
+    assert not _all_done(m) and m.node.codec.rejects[Reject.WRONGSEQUENCE] == 1
+    m._on_ack(b.ack(done, 5), 5)
+    assert _all_done(m)
+    # participant 1 restarts (a new incarnation): its JOIN replaces the old one, whose answers are then refused
+    a2 = _Peer(1, 8)
+    m._on_ack(a2.ack(join), 6)
+    assert m.peers[1] == 8 and m.node.stats.sync_joins == 3
+    m.acked = set()
+    m._on_ack(a.ack(done, 7), 7)
+    assert m.node.codec.rejects[Reject.UNKNOWN_ID] == 1 and 1 not in m.acked
+    # LEAVE: participant 2 is no longer waited for
+    m._on_ack(b.ack(leave, 7), 7)
+    assert m.peers == {1: 8}
+    m._on_ack(a2.ack(done, 7), 7)
+    assert _all_done(m)
+    m.port.shutdown()
+    bus.shutdown()
