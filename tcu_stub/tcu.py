@@ -157,6 +157,7 @@ class Tcu:
         self.slip_avg = (MovingAverage(n_avg), MovingAverage(n_avg))
         self.sync_time = [0.0, 0.0]  # how long each has been within sync_rpm
         self.hold = False  # HoldReq: the ESC holds the car (an overheated launch clutch stays open)
+        self.hill_hold = False  # a launch that rolled back: held until the clutch can hold the car (latched)
         self.map = ShiftMap(prm)
         self.shift_cal = prm["shift"]
         self.launch_cal = prm["launch"]
@@ -213,6 +214,7 @@ class Tcu:
         self.launch_relaunch_below_rpm = float(self.launch_cal["relaunch_below_rpm"])
         self.launch_resume_min_rpm = float(self.launch_cal["resume_min_rpm"])
         self.launch_rollback_kmh = float(self.launch_cal["rollback_kmh"])
+        self.hold_release_nm = float(self.launch_cal["hold_release_nm"])
         self.launch_speed_gain_nm_per_rpm = float(self.launch_cal["speed_gain_nm_per_rpm"])
         self.lug_down_below_rpm = float(self.shift_cal["lug_down_below_rpm"])
         self.min_reference_torque_nm = float(self.shift_cal["min_reference_torque_nm"])
@@ -280,6 +282,7 @@ class Tcu:
     def _lock(self, shaft: int, targets: list[float], t_in: float) -> None:
         """The slipping clutch on `shaft` has caught the shaft speed (launch or resume): closed, driving on."""
         self.launching = self.resuming = False
+        self.hill_hold = False
         self.closed[shaft] = True
         self.phase = ShiftPhase.NONE
         self.t_gear = 0.0
@@ -467,6 +470,7 @@ class Tcu:
         low = {s: next((x for x in self.allowed if shaft_of(x) == s and x != "R"), None) for s in (0, 1)}
         self.preselect = [None if self.vent[0] else low[0], None if self.vent[1] else low[1]]
         self.stopped = True
+        self.hill_hold = False
 
     # -- what the TCU learns and estimates from the bus (tcu_stub/adaptation.py) --------------
     def _observe(self, inp: Mapping[str, float], r: Reading) -> None:
@@ -638,8 +642,15 @@ class Tcu:
         n_target = cal["target_rpm_base"] + cal["target_rpm_slope"] * r.pedal
         if self.thermal is Fault.CLUTCH_HOT:  # warning: pull away at the base engine speed (less slip power)
             n_target = cal["target_rpm_base"]
-            # a hot, fading clutch that lets the car roll back on a hill: the ESC holds it (HoldReq)
-            self.hold = r.v_kmh < -self.launch_rollback_kmh
+        # hill-start assist: a launch that rolls back (a steep grade, a hot and fading clutch) asks the ESC to hold
+        # the car until the clutch (by its own capacity estimate) can hold it, then lets it go; if it rolls back
+        # again, it holds again. A flickering request (only while rolling faster than the threshold) let the car
+        # roll back over a metre in small steps
+        if r.v_kmh < -self.launch_rollback_kmh:
+            self.hill_hold = True
+        elif self.hill_hold and c.capacity_at(inp.get(S_C[a], 0.0)) >= self.hold_release_nm:
+            self.hill_hold = False
+        self.hold = self.hill_hold
         if r.pedal < self.pedal_on:
             targets[a] = cal["creep_torque_nm"]
         else:

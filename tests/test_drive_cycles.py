@@ -25,3 +25,30 @@ def test_whole_nedc_stays_in_the_2kmh_band(tmp_path):
     assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0
     status = _decoded(tmp_path)["TCU_Status"]
     assert not status["TcuFault"].any() and not status["TcuReaction"].any()  # 20 min without a false diagnosis
+
+
+SHORT = ("upshift", "launch", "kickdown", "hillstart", "hillstarts", "idle", "cruise5", "coastdown")
+
+
+def test_every_shipped_scenario_is_covered_here():
+    from plant.scenario import list_scenarios
+
+    assert sorted((*SHORT, "nedc", "wltc")) == list_scenarios()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", SHORT)
+def test_every_shipped_scenario_passes_its_acceptance_with_the_stub(tmp_path, scenario):
+    """Its own [acceptance], every safety criterion, no finding, cancelled shifts returning cleanly."""
+    rep = run_in_virtual_time(scenario, tmp_path, plots=False)
+    assert rep["acceptance"]["passed"], rep["acceptance"]["failures"]
+    assert all(c["ok"] for c in rep["safety"].values())
+
+
+@pytest.mark.slow
+@pytest.mark.long
+@pytest.mark.parametrize("cycle", ("nedc", "wltc"))
+def test_the_drive_cycles_pass_their_acceptance_with_the_stub(tmp_path, cycle):
+    rep = run_in_virtual_time(cycle, tmp_path, plots=False)
+    assert rep["acceptance"]["passed"], rep["acceptance"]["failures"]
+    assert rep["cycle"]["within_2kmh_fraction"] == 1.0
