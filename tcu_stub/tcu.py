@@ -753,6 +753,7 @@ class Tcu:
                 self._finish(t)
             else:  # handed over but not synchronised (a coast down-shift): pull the engine to the shaft
                 targets[b] = max(targets[b], abs(r.t_engine_nm) + self._sync_boost(slip))
+                self._clamp_near_sync(b, r, targets)
 
     def _inertia_phase(self, t: float, r: Reading, a: int, b: int, targets: list[float]) -> None:
         cal = self.shift_cal
@@ -782,6 +783,7 @@ class Tcu:
             targets[b] = t_ref + boost + reserve + cal["inertia_integral_nm_per_rpm_s"] * self.slip_integral
             frac = cal["intervention_fraction"]
             self.intervention = (True, (frac + (1.0 - frac) * land) * t_ref)
+            self._clamp_near_sync(b, r, targets)
             if self._synchronised(b):  # both signs: an engine dragged below the shaft is not synchronised
                 self._finish(t)
         elif self._power_on():
@@ -791,8 +793,16 @@ class Tcu:
                 self._enter(ShiftPhase.TORQUE, t)
         else:
             targets[b] = abs(r.t_engine_nm) + boost
+            self._clamp_near_sync(b, r, targets)
             if self._synchronised(b):
                 self._finish(t)
+
+    def _clamp_near_sync(self, b: int, r: Reading, targets: list[float]) -> None:
+        """Once the slip is in the sync band, the on-coming clutch is clamped as FINISH would clamp it: asked for
+        only the engine's torque plus a fading boost, it let the engine slip again (a torque rise, the flywheel's
+        ringing) between the plant's synchronisation and the claim."""
+        if self.sync_time[b] > 0.0:
+            targets[b] = max(targets[b], self._closed_target(max(r.t_engine_nm, self.t_before)))
 
     def _finish(self, t: float) -> None:
         b = shaft_of(self.target)
