@@ -16,17 +16,20 @@ H = 0.001
 PRM = load_tcu_params()
 
 
-def test_the_kiss_point_moves_part_of_the_way_per_fill_and_converges():
+def test_the_kiss_point_is_taken_whole_first_then_moves_part_of_the_way_per_fill():
     ad = PRM["adaptation"]
     learner, learnt = KissPointLearner(ad), Learnt()
     s_cal, true_offset = 1.4e-3, 0.5e-3
     rest = s_cal + true_offset + ad["kiss_rest_offset_m"]  # where a fill of the shifted clutch comes to rest
     learner.update(rest, s_cal, learnt)
-    assert learnt.touch_offset_m == pytest.approx(ad["kiss_gain"] * true_offset)
+    assert learnt.touch_offset_m == pytest.approx(true_offset)  # the first sample: all the TCU knows
+    moved = true_offset + 0.1e-3  # the touch point moves (heat, wear): each later fill takes part of the error
+    learner.update(s_cal + moved + ad["kiss_rest_offset_m"], s_cal, learnt)
+    assert learnt.touch_offset_m == pytest.approx(true_offset + ad["kiss_gain"] * 0.1e-3)
     for _ in range(3):
-        learner.update(rest, s_cal, learnt)
-    assert learnt.touch_offset_m == pytest.approx(true_offset, rel=(1 - ad["kiss_gain"]) ** 4 + 1e-9)
-    assert learnt.kiss_updates == 4
+        learner.update(s_cal + moved + ad["kiss_rest_offset_m"], s_cal, learnt)
+    assert learnt.touch_offset_m == pytest.approx(moved, abs=0.1e-3 * (1 - ad["kiss_gain"]) ** 4 + 1e-12)
+    assert learnt.kiss_updates == 5
     learner.update(s_cal + 5e-3, s_cal, learnt)  # an absurd sample is clipped to the limit
     assert learnt.touch_offset_m <= ad["kiss_limit_m"]
 
