@@ -187,6 +187,7 @@ class Tcu:
         self.off_shaft = 0
         self.slip0: float | None = None
         self.slip_integral = 0.0  # rpm s over the inertia phase
+        self.caught = False  # the crank has reached the on-coming shaft in this inertia phase
         self.s_on = (0.0, 0.0)  # plate positions received this step
         self.shift_up = True
         self.diag = Diagnosis(prm)
@@ -767,7 +768,11 @@ class Tcu:
                 self.slip0 = max(slip, 1.0)
                 self.slip_integral = 0.0
                 self.inertia_friction.reset()
-            if self.adapt_on and self.learnt[b].kiss_updates >= 2:
+                self.caught = False
+            # the impulse balance holds only while the clutch slips: from the first time the crank reaches the
+            # shaft the clutch may be locked (capacity above what it carries) while the sync check still averages
+            self.caught = self.caught or slip <= self.sync_rpm
+            if self.adapt_on and self.learnt[b].kiss_updates >= 2 and not self.caught:
                 s_on = self.s_on[b]
                 self.inertia_friction.sample(
                     self.h, r.t_engine_nm, r.n_engine_rpm * RAD_S_PER_RPM, self.clutches[b].characteristic_at(s_on)
