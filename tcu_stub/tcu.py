@@ -226,6 +226,10 @@ class Tcu:
         self.rail_engaged_threshold_mm = float(self.rail_cal["engaged_threshold_mm"])
         self.rail_moving_command = float(self.diag_cal["rail_moving_command"])
         self.rail_neutral_mm = float(self.rail_cal["neutral_mm"])
+        self.rail_neutral_stop_mm = float(self.rail_cal["neutral_stop_mm"])
+        self.rail_neutral_slow_from_mm = float(self.rail_cal["neutral_slow_from_mm"])
+        self.rail_neutral_fast = float(self.rail_cal["neutral_fast_command"])
+        self.rail_neutral_slow = float(self.rail_cal["neutral_slow_command"])
         self.sync_hold_s = float(self.shift_cal["sync_hold_s"])
         self.sync_rpm = float(self.shift_cal["sync_rpm"])
         self.torque_limit_nm = float(self.diag_cal["torque_limit_nm"])
@@ -252,15 +256,33 @@ class Tcu:
                 continue  # take the other rail of this shaft to neutral first
             want[rail] = sign * self.rail_engaged_mm
         out = {}
-        hold, gain = self.rail_hold_band_mm, self.rail_gain_per_mm
         for i in range(4):
-            err = want[i] - x[i]
-            u = 0.0
-            if abs(err) >= hold:
-                u = gain * err
-                u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
-            out[S_GA[i]] = u
+            out[S_GA[i]] = self._rail_command(want[i], x[i])
         return out
+
+    def _rail_command(self, want_mm: float, x_mm: float) -> float:
+        """One rail's valve command, correct for a position frame of any age up to its timeout.
+
+        x_GA comes every 20 ms and may be a cycle old at the read: a rail at full speed covers the whole travel
+        in that time, so a two-sided position loop hunts (a bench's drifting phase flipped S_GA 300-1000 times a
+        run and drained the supply). Instead the commands are one-sided:
+        - into a gear: towards its end stop only, never back (the end stop and the detent hold it there), and
+          nothing once within the hold band of it;
+        - to neutral: towards the centre only, at a speed whose travel over a stale frame stays inside the
+          neutral band near it, and nothing once inside the stop band: never across the centre.
+        """
+        if want_mm != 0.0:
+            sign = 1.0 if want_mm > 0.0 else -1.0
+            left = sign * (want_mm - x_mm)  # travel still to go towards the end stop
+            if left <= self.rail_hold_band_mm:
+                return 0.0
+            u = self.rail_gain_per_mm * left
+            return sign * (1.0 if u > 1.0 else u)
+        d = abs(x_mm)
+        if d <= self.rail_neutral_stop_mm:
+            return 0.0
+        u = self.rail_neutral_fast if d > self.rail_neutral_slow_from_mm else self.rail_neutral_slow
+        return -u if x_mm > 0.0 else u
 
     def _closed_target(self, t_in: float) -> float:
         return self.closed_margin * max(t_in, 0.0) + self.closed_offset_nm

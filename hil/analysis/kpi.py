@@ -420,6 +420,17 @@ def clutch_thermal(dec: dict) -> dict:
     return res
 
 
+RAIL_COMMANDS = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")
+
+
+def _reversals(cmd: np.ndarray) -> int:
+    """How often a command changed sign (zeros between skipped): a position loop that hunts reverses its rail
+    hundreds of times a run, each reversal a stroke of oil from the supply."""
+    s = np.sign(cmd)
+    s = s[s != 0]
+    return int(np.sum(s[1:] != s[:-1]))
+
+
 def run_summary(dec: dict) -> dict:
     """Top-level figures of the up-shift acceptance: final gear, pressures, capacity tracking."""
     res: dict = {}
@@ -448,6 +459,9 @@ def run_summary(dec: dict) -> dict:
             for k in (1, 2)
         }
     res.update(engine_stalls(dec))
+    gc = dec.get("TCU_GearCmd")
+    if gc is not None and len(gc["t"]):
+        res["rail_command_reversals"] = {name: _reversals(gc[name]) for name in RAIL_COMMANDS if name in gc}
     cl = dec.get("MECH_Clutch")
     if cl is not None and len(cl["t"]):
         res["cylinder_pressure_bar"] = {f"K{k}": round(float(cl[f"p_Cyl{k}"].max()), 3) for k in (1, 2)}

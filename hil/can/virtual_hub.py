@@ -76,6 +76,12 @@ class VirtualCanHub:
         self._endpoints: list[VirtualBus] = []
         self.taps: list[Tap] = []
         self.frames_delivered = 0
+        # a bench's timing (hil.can.jitter.BusJitter): each delivery to a receiver delayed by jitter.delay_ns(...);
+        # the taps (the trace) still see the frame when it was on the wire
+        self.jitter: object | None = None
+        self._delayed: list[tuple[int, int, VirtualBus, float, Frame]] = []  # (due ns, sequence, receiver, ...)
+        self._last_due: dict[tuple[int, int], int] = {}  # (receiver index, ID) -> its last frame's due time
+        self._dseq = 0
 
     def attach(self, endpoint: VirtualBus) -> None:
         self._endpoints.append(endpoint)
@@ -135,11 +141,20 @@ class VirtualCanHub:
                 heapq.heappush(ready, (frame[0], seq, frame, sender))
             _, _, frame, sender = heapq.heappop(ready)
             self._inflight = (start + self._duration_ns(frame), frame, sender)
+        delayed = self._delayed
+        while delayed and delayed[0][0] <= to_ns:
+            due, _, ep, _, frame = heapq.heappop(delayed)
+            ep._queue.append((due / 1e9, frame, True))
         self.now_ns = to_ns
 
     def _deliver(self, frame: Frame, sender: VirtualBus, end_ns: int) -> None:
         self.frames_delivered += 1
         ts = end_ns / 1e9
+        if self.jitter is not None:
+            self._deliver_late(frame, sender, end_ns)
+            for tap in self.taps:
+                tap(ts, frame)
+            return
         for ep in self._endpoints:
             if ep is sender:
                 if ep.receive_own_messages:
@@ -148,3 +163,18 @@ class VirtualCanHub:
             ep._queue.append((ts, frame, True))
         for tap in self.taps:
             tap(ts, frame)
+
+    def _deliver_late(self, frame: Frame, sender: VirtualBus, end_ns: int) -> None:
+        """Each receiver gets the frame after the jitter's delay, never before an earlier frame of its ID."""
+        jitter = self.jitter
+        for i, ep in enumerate(self._endpoints):
+            if ep is sender:
+                if ep.receive_own_messages:
+                    ep._queue.append((end_ns / 1e9, frame, False))
+                continue
+            due = end_ns + int(jitter.delay_ns(frame[0], ep, sender, end_ns))  # type: ignore[attr-defined]
+            key = (i, frame[0])
+            due = max(due, self._last_due.get(key, 0))
+            self._last_due[key] = due
+            self._dseq += 1
+            heapq.heappush(self._delayed, (due, self._dseq, ep, end_ns / 1e9, frame))

@@ -43,6 +43,13 @@ def register(sub) -> None:
     r.add_argument("--duration", type=float, default=None, help="cut the scenario to this many simulated seconds")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument(
+        "--jitter",
+        default=None,
+        metavar="SEED[,latency=X][,drift=PPM][,phase=0|1]",
+        help="virtual bus only: a bench's timing from a seed (each frame 0-1 cycle late at its receiver, the TCU's "
+        "read phase drifting +-200 ppm), reproducible bit for bit",
+    )
+    r.add_argument(
         "--sync",
         action="store_true",
         help="synchronised time: on a real bus, the TCU process steps in lockstep with the plant; on --bus "
@@ -60,6 +67,18 @@ def main(args: argparse.Namespace) -> int:
 
     iface, chan = resolve(args.bus)
     out = Path(args.out)
+    jitter = None
+    if args.jitter is not None:
+        from hil.can.jitter import parse_jitter
+
+        if iface != "virtual":
+            print("hil run: --jitter is for --bus virtual (a real bus has its own timing)", file=sys.stderr)
+            return 2
+        try:
+            jitter = parse_jitter(args.jitter)
+        except ValueError as exc:
+            print(f"hil run: {exc}", file=sys.stderr)
+            return 2
     if iface == "virtual":
         print(
             f"hil run: bus virtual (in-process, simulated time){' [auto: no vcan0]' if args.bus == 'auto' else ''}",
@@ -78,6 +97,7 @@ def main(args: argparse.Namespace) -> int:
             tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
             faults=tuple(args.fault),
             bus_faults=tuple(args.bus_fault),
+            jitter=jitter,
         )
     else:
         mode = "synchronised time" if args.sync else f"speed {args.speed}"

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from hil.analysis import kpi, safety
 from hil.can.contract import Contract
+from hil.can.jitter import BusJitter, JitterSpec
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime.runners import Terminated, run_virtual
 from hil.runtime.stats import E2E_KINDS, ProcessStats
@@ -123,6 +124,7 @@ def run_in_virtual_time(
     faults: tuple[str, ...] = (),
     bus_faults: tuple[str, ...] = (),
     wall_limit_s: float | None = None,
+    jitter: JitterSpec | None = None,
 ) -> dict:
     """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
     two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus.
@@ -144,6 +146,11 @@ def run_in_virtual_time(
     with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
         pn = plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id, bus_faults=bus_faults_of(sc, bus_faults))
         tn = tcu_node(contract, tcu_bus, dt_us, tcu, tcu_adapt)
+        bench = None
+        if jitter is not None and not sync:
+            task_s = float(getattr(tn.model, "task_period_s", dt_us / 1e6))
+            bench = BusJitter(jitter, contract, tcu_bus, int(round(task_s * 1e9)))
+            hub.jitter = bench
         end = RunEnd(sc, dt_us)
         n_max = int(round(sc.duration_s * 1e6 / dt_us))
         tty = progress and sys.stderr.isatty()
@@ -194,6 +201,7 @@ def run_in_virtual_time(
         "faults_injected": [{"t_s": round(t, 4), "event": ev, "fault": f} for t, ev, f in plant.fault_log],
         "bus_fault_frames": pn.bus_faults.changed if pn.bus_faults is not None else 0,
         "interrupted": interrupted,
+        "jitter": jitter.describe(bench) if jitter is not None else None,
     }
     if pn.bus_faults is not None:
         pn.bus_faults.write_log(out_dir / "bus_faults.csv")
