@@ -280,3 +280,12 @@ def test_every_criterion_passes_on_the_reference_and_is_in_the_verdict(tmp_path)
     rep = _analyze(tr, tmp_path, "tie")
     assert not rep["verdict"]["passed"]
     assert any(f.startswith("safety no_tie_up: 0.58 s against 0.4") for f in rep["verdict"]["failures"]), rep["verdict"]
+
+
+def test_a_claim_is_checked_against_the_plant_still_in_the_new_gear(tmp_path):
+    """The controller never claims 2nd, but the plant has left it (K2 opened at 1.60 s, before the check at 1.65):
+    no finding: what the controller then did is the next shift's or the criteria's."""
+    tr = upshift_1_2()
+    tr["GearCurrent"] = 1
+    tr["T_C2_Cap"] = steps(0.0, (1.2, 10.0), (1.3, 150.0), (1.5, 250.0), (1.6, 0.0))
+    assert _shift(tr, tmp_path)["findings"] == []

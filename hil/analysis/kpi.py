@@ -370,7 +370,11 @@ def _claims(st: dict, i0: int, t_next: float, view: PlantView, on: int, to: int,
         i = int(np.searchsorted(t, t_check))
         if i < len(t) and t[i] < t_next:
             claimed = int(st["GearCurrent"][i])
-            if claimed != to:
+            # against what the plant then does: still in the new gear (engaged, its clutch closed); a plant that
+            # has left it since (the controller opened the clutch to stop) is the next shift's or the criteria's
+            k = min(int(np.searchsorted(view.t, float(t[i]))), len(view.t) - 1)
+            still_in = int(view.gear[on][k]) == to and float(view.cap[on][k]) > j.open_nm
+            if claimed != to and still_in:
                 res["findings"].append(
                     f"claimed gear {GEAR_NAMES.get(claimed, claimed)} while the plant has {GEAR_NAMES.get(to)} engaged"
                 )

@@ -11,7 +11,7 @@ from __future__ import annotations
 import collections
 import heapq
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import can
 
@@ -56,6 +56,12 @@ def message_of(ts: float, frame: Frame, channel: str, is_rx: bool) -> can.Messag
     )
 
 
+class DeliveryDelay(Protocol):
+    """What delays a delivery (hil.can.jitter.BusJitter): ns for a frame of `frame_id` to `receiver`."""
+
+    def delay_ns(self, frame_id: int, receiver: object, sender: object, t_ns: int) -> int: ...
+
+
 class VirtualCanHub:
     """The wire. `lockstep=True` is the bus of synchronised time (hil.runtime.sync): no arbitration and no
     transmission time; a frame sent in step k is delivered at the start of step k+1, in the order sent,
@@ -78,7 +84,7 @@ class VirtualCanHub:
         self.frames_delivered = 0
         # a bench's timing (hil.can.jitter.BusJitter): each delivery to a receiver delayed by jitter.delay_ns(...);
         # the taps (the trace) still see the frame when it was on the wire
-        self.jitter: object | None = None
+        self.jitter: DeliveryDelay | None = None
         self._delayed: list[tuple[int, int, VirtualBus, float, Frame]] = []  # (due ns, sequence, receiver, ...)
         self._last_due: dict[tuple[int, int], int] = {}  # (receiver index, ID) -> its last frame's due time
         self._dseq = 0
@@ -150,8 +156,9 @@ class VirtualCanHub:
     def _deliver(self, frame: Frame, sender: VirtualBus, end_ns: int) -> None:
         self.frames_delivered += 1
         ts = end_ns / 1e9
-        if self.jitter is not None:
-            self._deliver_late(frame, sender, end_ns)
+        jitter = self.jitter
+        if jitter is not None:
+            self._deliver_late(jitter, frame, sender, end_ns)
             for tap in self.taps:
                 tap(ts, frame)
             return
@@ -164,15 +171,14 @@ class VirtualCanHub:
         for tap in self.taps:
             tap(ts, frame)
 
-    def _deliver_late(self, frame: Frame, sender: VirtualBus, end_ns: int) -> None:
+    def _deliver_late(self, jitter: DeliveryDelay, frame: Frame, sender: VirtualBus, end_ns: int) -> None:
         """Each receiver gets the frame after the jitter's delay, never before an earlier frame of its ID."""
-        jitter = self.jitter
         for i, ep in enumerate(self._endpoints):
             if ep is sender:
                 if ep.receive_own_messages:
                     ep._queue.append((end_ns / 1e9, frame, False))
                 continue
-            due = end_ns + int(jitter.delay_ns(frame[0], ep, sender, end_ns))  # type: ignore[attr-defined]
+            due = end_ns + jitter.delay_ns(frame[0], ep, sender, end_ns)
             key = (i, frame[0])
             due = max(due, self._last_due.get(key, 0))
             self._last_due[key] = due
