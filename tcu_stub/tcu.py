@@ -181,6 +181,7 @@ class Tcu:
         self.launching = False
         self.resuming = False  # re-engaging a gear at speed (after a fault, or started while rolling)
         self.closed = [False, False]
+        self.releasing: str | None = None  # a gear whose clutch a stop is opening (tcu._gear_current)
         self.targets = [0.0, 0.0]
         self.intervention = (False, NO_TORQUE_LIMIT_NM)
         self.stopped = True
@@ -293,6 +294,8 @@ class Tcu:
 
     def _open_both(self, t: float, force: bool) -> None:
         """Both clutches open (drained at once if `force`, else through emptying); no launch, resume or shift."""
+        if not force and self.closed[shaft_of(self.gear)]:
+            self.releasing = self.gear  # GearCurrent says it until its clutch has emptied (the plant still has it)
         for c in self.clutches:
             if force:
                 c.force_open(t)
@@ -843,6 +846,17 @@ class Tcu:
         self.t_gear = 0.0
         self._enter(ShiftPhase.FINISH, t)
 
+    def _gear_current(self) -> int:
+        """The gear whose clutch carries: the current gear's if closed, else a released gear's while its clutch is
+        still emptying (a stop opens it: the plant drives through it until then), else neutral."""
+        if self.closed[shaft_of(self.gear)]:
+            return GEAR_CODE[self.gear]
+        r = self.releasing
+        if r is not None and self.clutches[shaft_of(r)].phase is _EMPTYING:
+            return GEAR_CODE[r]
+        self.releasing = None
+        return 0
+
     def _outputs(self, inp: Mapping[str, float], cmds: list[float], rails: dict[str, float]) -> dict[str, float]:
         iv, limit = self.intervention
         k1, k2 = self.clutches
@@ -858,7 +872,7 @@ class Tcu:
             "TrqLimitReq": min(max(limit, 0.0), NO_TORQUE_LIMIT_NM),
             "DitherAmp": self.dither_amplitude if self.fault is Fault.NONE else 0.0,
             "DitherFreq": self.dither_frequency_hz,
-            "GearCurrent": GEAR_CODE[self.gear] if self.closed[shaft_of(self.gear)] else 0,
+            "GearCurrent": self._gear_current(),
             "GearTarget": GEAR_CODE[self.target],
             "PhaseK1": int(k1.phase),
             "PhaseK2": int(k2.phase),

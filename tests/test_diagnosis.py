@@ -125,7 +125,7 @@ def test_a_healthy_half_gives_no_diagnosis():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario, duration", [("upshift", None), ("launch", None), ("cruise5", 30.0)])
+@pytest.mark.parametrize("scenario, duration", [("cruise5", 30.0)])  # up-shift, launch: tests/test_jitter.py
 def test_the_stub_diagnoses_nothing_on_a_nominal_drive(tmp_path, scenario, duration):
     rep = run_in_virtual_time(scenario, tmp_path, plots=False, duration=duration)
     from hil.can.contract import Contract

@@ -27,13 +27,18 @@ def test_whole_nedc_stays_in_the_2kmh_band(tmp_path):
     assert not status["TcuFault"].any() and not status["TcuReaction"].any()  # 20 min without a false diagnosis
 
 
-SHORT = ("upshift", "launch", "kickdown", "hillstart", "hillstarts", "idle", "cruise5", "coastdown")
+SHORT = ("hillstart", "hillstarts", "idle", "cruise5", "coastdown")
+UNDER_JITTER = (
+    "upshift",
+    "launch",
+    "kickdown",
+)  # tests/test_jitter.py: their acceptance for 20 seeds of a bench's timing
 
 
 def test_every_shipped_scenario_is_covered_here():
     from plant.scenario import list_scenarios
 
-    assert sorted((*SHORT, "nedc", "wltc")) == list_scenarios()
+    assert sorted((*SHORT, *UNDER_JITTER, "nedc", "wltc")) == list_scenarios()
 
 
 @pytest.mark.slow

@@ -64,15 +64,21 @@ def test_the_rail_loop_does_not_hunt_on_a_position_a_cycle_old():
         assert (abs(x) <= 1.0) if want == 0.0 else (abs(x - want) <= 0.5), (want, start, x)
 
 
+def _diagnosed(trace) -> bool:
+    from hil.analysis.safety import diagnosis
+    from hil.can.contract import Contract
+    from hil.traces.reader import decode_trace, read_candump
+
+    return diagnosis(decode_trace(Contract.load(), read_candump(trace)), 0.0)["detected"]
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("scenario", ["upshift", "launch", "kickdown"])
-def test_the_closed_loop_passes_under_a_benchs_timing_for_20_seeds(tmp_path, scenario):
-    worst: list[tuple[float, int]] = []
-    for seed in SEEDS:
-        rep = run_in_virtual_time(scenario, tmp_path / str(seed), plots=False, jitter=JitterSpec(seed))
-        assert rep["acceptance"]["passed"], (seed, rep["acceptance"]["failures"])
-        rev = sum(rep["rail_command_reversals"].values())
-        assert rev <= MAX_REVERSALS, (seed, rep["rail_command_reversals"])
-        done = [s["duration_s"] for s in rep["shifts"] if s["completed"]]
-        worst.append((max(done, default=0.0), seed))
-    print(f"{scenario}: worst shift {max(worst)[0]:.3f} s (seed {max(worst)[1]})")
+def test_the_closed_loop_passes_under_a_benchs_timing_for_20_seeds(tmp_path, scenario, seed):
+    """Its whole acceptance (every safety criterion, no finding), no rail hunting, and no false diagnosis: the
+    monitors stay silent on a nominal drive whatever the phase (tests/test_diagnosis.py fires each of them)."""
+    rep = run_in_virtual_time(scenario, tmp_path, plots=False, jitter=JitterSpec(seed))
+    assert rep["acceptance"]["passed"], rep["acceptance"]["failures"]
+    assert sum(rep["rail_command_reversals"].values()) <= MAX_REVERSALS, rep["rail_command_reversals"]
+    assert not _diagnosed(tmp_path / "trace.log")
