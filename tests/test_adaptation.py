@@ -107,6 +107,8 @@ def test_ten_hill_starts_fade_the_clutch_unless_the_protection_acts(tmp_path):
     assert not len(over) or np.interp(st["t"][over[0]], th["t"], th["T_Plate1"]) < limit
     assert dec_on["ESC_Vehicle"]["v_Vehicle"].min() > -5.0  # held by the ESC, not rolled back
     assert rep_on["engine_stalls"] == 0 and (tmp_path / "on" / "clutch_thermal.png").stat().st_size > 10_000
+    # the shipped scenario with the shipped stub: its whole acceptance, every safety criterion (roll-back too)
+    assert rep_on["acceptance"]["passed"], rep_on["acceptance"]["failures"]
 
 
 def test_friction_from_an_inertia_phase_by_its_impulse_balance():

@@ -27,7 +27,8 @@ def test_whole_nedc_stays_in_the_2kmh_band(tmp_path):
     assert not status["TcuFault"].any() and not status["TcuReaction"].any()  # 20 min without a false diagnosis
 
 
-SHORT = ("hillstart", "hillstarts", "idle", "cruise5", "coastdown")
+SHORT = ("hillstart", "idle", "cruise5", "coastdown")
+ELSEWHERE = ("hillstarts",)  # tests/test_adaptation.py: its acceptance with the thermal protection on
 UNDER_JITTER = (
     "upshift",
     "launch",
@@ -38,7 +39,7 @@ UNDER_JITTER = (
 def test_every_shipped_scenario_is_covered_here():
     from plant.scenario import list_scenarios
 
-    assert sorted((*SHORT, *UNDER_JITTER, "nedc", "wltc")) == list_scenarios()
+    assert sorted((*SHORT, *UNDER_JITTER, *ELSEWHERE, "nedc", "wltc")) == list_scenarios()
 
 
 @pytest.mark.slow

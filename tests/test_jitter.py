@@ -73,6 +73,7 @@ def _diagnosed(trace) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.jitter
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("scenario", ["upshift", "launch", "kickdown"])
 def test_the_closed_loop_passes_under_a_benchs_timing_for_20_seeds(tmp_path, scenario, seed):
