@@ -71,6 +71,32 @@ def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
 
 
 @needs_netns
+@pytest.mark.realtime
+def test_the_free_running_upshift_at_speed_1_unpinned_passes_or_names_its_stall(tmp_path):
+    """The product's main mode as a user runs it: two processes, each on its own clock (unpinned, speed 1), the
+    whole up-shift. It passes its whole acceptance (six shifts, 7th), or, on a host too busy for the 10 ms margin,
+    its report says which timeout and how late each process was: never a silent wrong verdict. The rail commands
+    do not hunt whatever the load (they reversed 122-1661 times a run before the rail loop was made one-sided)."""
+    out = tmp_path / "free"
+    r = in_netns(
+        f"{sys.executable} -P -m hil.cli run upshift --bus udp_multicast:{GROUP} --speed 1 --out {out} --no-plots",
+        timeout=300,
+    )
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]
+    assert sum(rep["rail_command_reversals"].values()) <= 30, rep["rail_command_reversals"]
+    assert all(s["t_request_s"] < 100.0 for s in rep["shifts"])  # seconds from the start, not the epoch
+    if rep["acceptance"]["passed"]:
+        assert [s["to_gear"] for s in rep["shifts"] if s["completed"]] == ["2", "3", "4", "5", "6", "7"]
+        assert rep["final_gear"] == "7" and r.returncode == 0
+    else:
+        assert r.returncode == 1
+        assert rep["timeouts"] > 0, rep["acceptance"]["failures"]  # the only way load may fail it ...
+        named = [f for f in rep["acceptance"]["failures"] if f.startswith("timeouts:")]
+        assert named and "worst lateness" in named[0] and "first timeout" in named[0]  # ... and it is named
+
+
+@needs_netns
 def test_sync_two_processes_over_udp_multicast_equal_virtual_time(tmp_path):
     """`hil run --sync` on a real multi-process bus: the recorded frames equal the lockstep in-process run's
     byte for byte (timestamps and the sync pair aside), and so do the KPIs, however busy the machine is."""

@@ -37,11 +37,15 @@ def _read_any(path: Path):
     return read_candump(path)
 
 
+WALL_CLOCK_S = 1e6  # a trace whose first frame is later than this (11 days) carries wall-clock (epoch) times
+
+
 def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
     """Read a trace with its times as simulated time: (trace, bus pauses).
 
     A trace of a synchronised run (`--sync`) is put on the plant's step times (kpi.sync_time_axis). A trace
-    recorded at `speed` != 1 is rescaled from its first frame. In a trace of this emulator (it
+    recorded at `speed` != 1, or with wall-clock times (candump -l of a real bus), is read from its first frame, so
+    that shifts are reported in seconds from the start of the run. In a trace of this emulator (it
     has HIL_Health frames), bus-wide silences longer than the shortest RX timeout are closed (see
     kpi.remove_bus_pauses) so that a paused emulator does not read as timeouts; other traces keep their
     time axis.
@@ -50,8 +54,8 @@ def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
     sync = kpi.sync_time_axis(contract, trace, speed)
     if sync is not None:  # a synchronised run: its own step counter is the time axis, with no pauses
         return trace, {"count": 0, "total_s": 0.0, "sync": sync}
-    if speed != 1.0:
-        t0 = min((float(np.nanmin(f.t)) for f in trace.frames.values() if len(f.t)), default=0.0)
+    t0 = min((float(np.nanmin(f.t)) for f in trace.frames.values() if len(f.t)), default=0.0)
+    if speed != 1.0 or t0 > WALL_CLOCK_S:  # a recording of a real bus: its times from its first frame
         for f in trace.frames.values():
             f.t = (f.t - t0) * speed
     timeouts = [m.timeout_ms for m in contract.messages.values() if m.timeout_ms]

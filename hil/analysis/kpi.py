@@ -744,6 +744,22 @@ def cycle_following(dec: dict, name: str, speed_t: np.ndarray, speed_v: np.ndarr
     }
 
 
+def _stall_note(report: dict) -> str:
+    """What broke the timing margin in a run of two processes: the first timeout, each process's worst lateness
+    and its stalls (from their statistics), so that a failure on a loaded host names its cause."""
+    parts = []
+    for role in ("plant", "tcu"):
+        st = report.get(f"{role}_stats") or {}
+        if not st:
+            continue
+        first = st.get("timeout_events") or []
+        head = f"{role}: worst lateness {st.get('worst_lateness_us', 0) / 1000:.1f} ms, stalls {st.get('stalls', 0)}"
+        if first:
+            head += f", first timeout {first[0][1]} at {first[0][0]:.3f} s"
+        parts.append(head)
+    return f" ({'; '.join(parts)})" if parts else ""
+
+
 def acceptance(report: dict, criteria: dict, judge_shifts: bool = True) -> dict:
     """Pass/fail of a run from its plant-side figures: the scenario's [acceptance] criteria, plus what every run
     must show (no failed safety criterion, E2E error, timeout, non-finite plant output, missing statistics or
@@ -786,7 +802,7 @@ def acceptance(report: dict, criteria: dict, judge_shifts: bool = True) -> dict:
         fails.append(f"final gear {report.get('final_gear')} (the plant's), wanted {criteria['final_gear']}")
     for key in ("e2e_errors", "timeouts", "plant_nonfinite", "held_nan"):
         if report.get(key):
-            fails.append(f"{key}: {report[key]}")
+            fails.append(f"{key}: {report[key]}" + (_stall_note(report) if key == "timeouts" else ""))
     fails.extend(report.get("run_failures", []))
     fails.extend(safety_failures(report.get("safety", {})))
     return {"passed": not fails, "failures": fails}
