@@ -25,6 +25,13 @@ def register(sub) -> None:
         action="store_true",
         help="realtime: the plant without a controller (idle, the cheapest step) instead of the up-shift closed loop",
     )
+    b.add_argument(
+        "--bus",
+        default=None,
+        metavar="INTERFACE:CHANNEL",
+        help="realtime: the free-running two-process up-shift on this bus (socketcan:vcan0, or udp_multicast:GROUP "
+        "inside `unshare -n`) beside a bare sleep loop: lateness, utilisation, the TCU's input age",
+    )
     b.add_argument("--frames", type=int, default=1_000_000, help="analyze: frames in the generated trace")
     b.add_argument("--out", default="out/bench")
     b.set_defaults(func=main)
@@ -41,8 +48,12 @@ def main(args: argparse.Namespace) -> int:
         res = run(args.frames, Path(args.out))
     elif args.what == "realtime":
         from hil.tools.bench_realtime import run as run_rt
+        from hil.tools.bench_realtime import two_process
 
-        res = run_rt(args.seconds, spin_us=args.spin_us, with_tcu=not args.plant_only)
+        if args.bus:
+            res = two_process(args.bus, out=str(Path(args.out) / "realtime"))
+        else:
+            res = run_rt(args.seconds, spin_us=args.spin_us, with_tcu=not args.plant_only)
     else:
         from hil.tools.bench import run_bench
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -53,6 +54,8 @@ class NodeStats:
     late_events: list[tuple[float, float, float]] = field(default_factory=list)  # (monotonic s, sim s, late ms)
 
 
+#: input age bins (cycle times of the message): below 0.5, 0.5-1, 1-1.5, 1.5-2, 2-3, above 3
+AGE_EDGES = (0.5, 1.0, 1.5, 2.0, 3.0)
 _HEALTH = "HIL_Health"
 #: (FaultFlags mask, message): the bit set while that message is timed out (FaultFlags' value table)
 _TIMEOUT_FLAGS = tuple(
@@ -150,6 +153,11 @@ class Node:
         self._direct: tuple | None = direct() if direct is not None else None
         self._next_deadline_us = _NO_DEADLINE
         self.outputs: Mapping[str, float] = {}
+        # the age of chosen inputs at the model's step (probe_input_ages): id -> [cycle s, counts per AGE_BINS]
+        self._age_probe: dict[int, tuple[float, list[int]]] = {}
+        self._age_stamp: dict[int, float] = {}
+        self._age_wall = False  # receive stamps on the wall clock (a real bus), else simulated seconds
+        self._age_speed = 1.0
 
     # -- the contract between the model and the DBC -------------------------
     def _check_inputs(self, model: object) -> None:
@@ -359,12 +367,64 @@ class Node:
         msg = self.bus.recv(0.0)
         return None if msg is None else frame_of(msg)
 
+    # -- input age at the model's step ---------------------------------------------
+    def probe_input_ages(self, names: tuple[str, ...], wall_clock: bool, speed: float = 1.0) -> None:
+        """Count how old each named message's last frame is when the model steps, in its cycle times: 0-1 is a
+        phase-locked or well-behaved bench, more a stalled sender or a late read (input_ages())."""
+        for m in self.rx.values():
+            if m.name in names and m.cycle_ms:
+                self._age_probe[m.frame_id] = (m.cycle_ms / 1000.0, [0] * (len(AGE_EDGES) + 1))
+        self._age_wall, self._age_speed = wall_clock, speed
+
+    def input_ages(self) -> dict[str, dict]:
+        """{message: {"edges_cycles": [...], "counts": [...]}}: counts[i] below edges[i] (the last: above all)."""
+        out = {}
+        for fid, (_, counts) in self._age_probe.items():
+            out[self.rx[fid].name] = {"edges_cycles": list(AGE_EDGES), "counts": list(counts)}
+        return out
+
+    def _receive_probed(self, t_us: int, bf: BusFaultInjector | None) -> None:
+        """The receive loop with the receive stamp of each probed frame kept (the unprobed loop stays lean)."""
+        probe, stamp = self._age_probe, self._age_stamp
+        direct = self._direct
+        while True:
+            if direct is not None:
+                queue = direct[0]
+                if not queue:
+                    break
+                ts, frame, _ = queue.popleft()
+            else:
+                msg = self.bus.recv(0.0)
+                if msg is None:
+                    break
+                ts, frame = float(msg.timestamp), frame_of(msg)
+            if frame[0] in probe:
+                stamp[frame[0]] = ts
+            if bf is None:
+                self._on_frame(frame, t_us)
+            else:
+                self._receive_with_faults(frame, t_us, bf)
+
+    def _count_ages(self, t_us: int) -> None:
+        now = time.time() if self._age_wall else t_us / 1e6
+        for fid, (cycle_s, counts) in self._age_probe.items():
+            ts = self._age_stamp.get(fid)
+            if ts is None:
+                continue
+            age = (now - ts) * self._age_speed / cycle_s
+            i = 0
+            while i < len(AGE_EDGES) and age >= AGE_EDGES[i]:
+                i += 1
+            counts[i] += 1
+
     # -- the tick -----------------------------------------------------------
     def tick(self, k: int) -> None:
         t_us = k * self.dt_us
         bf = self.bus_faults
         direct = self._direct
-        if direct is not None and bf is None:
+        if self._age_probe:
+            self._receive_probed(t_us, bf)
+        elif direct is not None and bf is None:
             queue = direct[0]
             while queue:
                 self._on_frame(queue.popleft()[1], t_us)
@@ -381,6 +441,8 @@ class Node:
         if bf is not None:
             self._release_delayed(t_us)
         if k % self.task_steps == 0:
+            if self._age_probe:
+                self._count_ages(t_us)
             self._check_timeouts(t_us)
             self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale)
             if not self._outputs_checked:

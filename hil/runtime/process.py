@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import array
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -9,10 +10,17 @@ from pathlib import Path
 from hil.can.buses import BusError, kernel_rx_drops, open_bus
 from hil.can.contract import Contract
 from hil.runtime.node import Node
-from hil.runtime.runners import RealtimeOptions, Terminated, apply_realtime_options, install_sigterm, run_realtime
+from hil.runtime.runners import (
+    LatenessLog,
+    RealtimeOptions,
+    Terminated,
+    apply_realtime_options,
+    install_sigterm,
+    run_realtime,
+)
 from hil.runtime.stats import ProcessStats
 from hil.runtime.sync import SyncMaster, SyncOptions, SyncParticipant
-from hil.runtime.wiring import build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
+from hil.runtime.wiring import AGED_INPUTS, build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
 
 
 @dataclass
@@ -56,10 +64,13 @@ def _make_node(cfg: ProcessConfig, contract: Contract, bus) -> tuple[Node, objec
     return tcu_node(contract, bus, cfg.dt_us, adapt_path=cfg.adapt_path), None
 
 
-def _run(cfg: ProcessConfig, node: Node, bus, stop) -> None:
+def _run(cfg: ProcessConfig, node: Node, bus, stop, timing: dict) -> None:
     n_steps = int(cfg.duration_s * 1e6 / cfg.dt_us) if cfg.duration_s else None
     if not cfg.sync:
-        run_realtime(node, n_steps, cfg.dt_us, cfg.realtime, on_step=stop)
+        if cfg.role == "tcu":
+            node.probe_input_ages(AGED_INPUTS, wall_clock=True, speed=cfg.realtime.speed)
+        log = timing["log"] = LatenessLog(samples=array.array("f"))  # type: ignore[arg-type]
+        run_realtime(node, n_steps, cfg.dt_us, cfg.realtime, on_step=stop, keep_samples=True, log=log)
     elif cfg.role == "plant":
         master = SyncMaster(node, bus, cfg.dt_us, cfg.sync_options, cfg.realtime)
         master.await_peers()
@@ -81,8 +92,9 @@ def run_node_process(cfg: ProcessConfig) -> int:
     _log(cfg.role, f"on {bus.channel_info}, step {cfg.dt_us} us, {mode}")
     with bus:
         node, stop = _make_node(cfg, contract, bus)
+        timing: dict = {}
         try:
-            _run(cfg, node, bus, stop)
+            _run(cfg, node, bus, stop, timing)
         except (KeyboardInterrupt, Terminated):
             pass
         finally:
@@ -96,5 +108,8 @@ def run_node_process(cfg: ProcessConfig) -> int:
                 for t, what in node.fault_commands.log[-20:]:
                     _log(cfg.role, f"HIL_FaultCmd at {t:.3f} s: {what}")
             if cfg.stats_json:
-                ProcessStats.of(cfg.role, node, cfg.dt_us, drops).write(cfg.stats_json)
+                log = timing.get("log")
+                period_us = cfg.dt_us / cfg.realtime.speed
+                summary = log.summary(period_us) if log is not None else {}
+                ProcessStats.of(cfg.role, node, cfg.dt_us, drops, summary).write(cfg.stats_json)
     return 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import array
 import contextlib
 import ctypes
 import ctypes.util
@@ -10,7 +11,7 @@ import os
 import signal
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hil.can.virtual_bus import VirtualCanHub
 from hil.runtime.node import Node
@@ -133,11 +134,25 @@ def apply_realtime_options(opts: RealtimeOptions) -> list[str]:
 
 @dataclass
 class LatenessLog:
-    """Lateness of each step's start against its absolute deadline, in microseconds."""
+    """Lateness of each step's start against its absolute deadline, and (kept with keep_samples) each step's own
+    execution time, in microseconds."""
 
     samples: list[float]
     overruns: int = 0
     stalls: int = 0
+    exec_us: array.array = field(default_factory=lambda: array.array("f"))
+
+    def summary(self, period_us: float) -> dict:
+        """p50/p99/max of lateness and execution time, and the p99 execution time against the period."""
+        out: dict = {"steps": len(self.samples)}
+        for name, xs in (("lateness_us", self.samples), ("exec_us", self.exec_us)):
+            if len(xs):
+                v = sorted(xs)
+                pick = lambda q, v=v: round(float(v[min(len(v) - 1, int(q * len(v)))]), 1)  # noqa: E731
+                out[name] = {"p50": pick(0.5), "p99": pick(0.99), "max": round(float(v[-1]), 1)}
+        if "exec_us" in out:
+            out["p99_utilisation"] = round(out["exec_us"]["p99"] / period_us, 4)
+        return out
 
 
 class Schedule:
@@ -150,13 +165,15 @@ class Schedule:
     catch up at different rates and time each other out.
     """
 
-    def __init__(self, node: Node, dt_us: int, opts: RealtimeOptions, k0: int = 0) -> None:
+    def __init__(
+        self, node: Node, dt_us: int, opts: RealtimeOptions, k0: int = 0, log: LatenessLog | None = None
+    ) -> None:
         self.node = node
         self.dt_us = dt_us
         self.period_ns = round(dt_us * 1000 / opts.speed)
         self.spin_ns = opts.spin_us * 1000
         self.max_lag_ns = round(opts.max_lag_ms * 1e6)
-        self.log = LatenessLog(samples=[])
+        self.log = log if log is not None else LatenessLog(samples=array.array("f"))  # type: ignore[arg-type]
         self.t0 = time.perf_counter_ns() + self.period_ns - k0 * self.period_ns
 
     def wait(self, k: int) -> float:
@@ -193,20 +210,27 @@ def run_realtime(
     on_step: Callable[[int], bool] | None = None,
     keep_samples: bool = False,
     k0: int = 0,
+    log: LatenessLog | None = None,
 ) -> LatenessLog:
     """Run one node against absolute wall-clock deadlines t0 + k * dt / speed (see `Schedule`), from step k0.
 
-    `on_step(k)` is called after each step with the number of steps done and may stop the loop (True).
+    `on_step(k)` is called after each step with the number of steps done and may stop the loop (True). `log`:
+    where the samples go (kept by the caller, so that a run ended by a signal still has them).
     """
     opts = opts or RealtimeOptions()
     with gc_paused(not opts.keep_gc):
-        sched = Schedule(node, dt_us, opts, k0)
+        sched = Schedule(node, dt_us, opts, k0, log)
         k = k0
+        clock = time.perf_counter_ns
         while n_steps is None or k < n_steps:
             late_us = sched.wait(k)
             if keep_samples:
                 sched.log.samples.append(late_us)
-            node.tick(k)
+                t0 = clock()
+                node.tick(k)
+                sched.log.exec_us.append((clock() - t0) / 1000.0)
+            else:
+                node.tick(k)
             k += 1
             if on_step is not None and on_step(k):
                 break

@@ -18,7 +18,7 @@ from hil.can.jitter import BusJitter, JitterSpec
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime.runners import Terminated, run_virtual
 from hil.runtime.stats import E2E_KINDS, ProcessStats
-from hil.runtime.wiring import build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
+from hil.runtime.wiring import AGED_INPUTS, build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
 from hil.traces.reader import decode_trace, read_candump
 from hil.traces.writer import CandumpWriter
 from plant.params import load_params
@@ -146,6 +146,7 @@ def run_in_virtual_time(
     with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
         pn = plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id, bus_faults=bus_faults_of(sc, bus_faults))
         tn = tcu_node(contract, tcu_bus, dt_us, tcu, tcu_adapt)
+        tn.probe_input_ages(AGED_INPUTS, wall_clock=False)
         bench = None
         if jitter is not None and not sync:
             task_s = float(getattr(tn.model, "task_period_s", dt_us / 1e6))
@@ -202,6 +203,7 @@ def run_in_virtual_time(
         "bus_fault_frames": pn.bus_faults.changed if pn.bus_faults is not None else 0,
         "interrupted": interrupted,
         "jitter": jitter.describe(bench) if jitter is not None else None,
+        "tcu_input_ages": tn.input_ages(),
     }
     if pn.bus_faults is not None:
         pn.bus_faults.write_log(out_dir / "bus_faults.csv")
@@ -273,6 +275,7 @@ def _process_figures(stats: ProcessStats | None, tstats: ProcessStats | None) ->
         ],
         "plant_nonfinite": pl.plant_nonfinite,
         "held_nan": pl.held_nan + tc.held_nan,
+        "tcu_input_ages": tc.input_ages,
     }
 
 

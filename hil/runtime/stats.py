@@ -42,11 +42,17 @@ class ProcessStats:
     plant_nonfinite: int = 0
     kernel_rx_drops: int | None = None
     last_outputs: dict = field(default_factory=dict)
+    timing: dict = field(default_factory=dict)  # free-running: lateness and execution time p50/p99/max, utilisation
+    input_ages: dict = field(default_factory=dict)  # the TCU's: its inputs' age at its step, in cycle times
 
     @classmethod
-    def of(cls, role: str, node: Node, dt_us: int, kernel_drops: int | None) -> ProcessStats:
+    def of(
+        cls, role: str, node: Node, dt_us: int, kernel_drops: int | None, timing: dict | None = None
+    ) -> ProcessStats:
         st = node.stats
         return cls(
+            timing=timing or {},
+            input_ages=node.input_ages(),
             role=role,
             steps=st.steps,
             sim_s=st.steps * dt_us / 1e6,

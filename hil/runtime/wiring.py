@@ -16,6 +16,9 @@ from hil.can.contract import PLANT_ECUS, TCU_ECUS, Contract
 from hil.runtime.fault_commands import FaultCommands
 from hil.runtime.node import Model, Node
 
+#: the TCU's inputs whose age at its step is counted (Node.probe_input_ages): the report's tcu_input_ages
+AGED_INPUTS = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine", "MECH_GearAct")
+
 
 def plant_node(
     contract: Contract,

@@ -124,3 +124,58 @@ def run(
         "step_execution": _utilisation(ex, dt_us),
         "step_execution_in_shifts": _utilisation(ex[sh], dt_us),
     }
+
+
+BARE_LOOP = """
+import json, sys, time
+sys.path.pop(0)
+from hil.runtime.node import NodeStats
+from hil.runtime.runners import RealtimeOptions, run_realtime
+class Idle:
+    def __init__(self):
+        self.stats = NodeStats()
+    def tick(self, k):
+        pass
+log = run_realtime(Idle(), int(float(sys.argv[1]) * 1000), 1000, RealtimeOptions(), keep_samples=True)
+print(json.dumps(log.summary(1000.0)))
+"""
+
+
+def two_process(bus: str, seconds: float | None = None, out: str = "out/bench/realtime") -> dict:
+    """The free-running two-process up-shift on `bus` (INTERFACE:CHANNEL) at speed 1, as a user runs it, beside a
+    bare 1 ms sleep loop in a third process over the same wall time: each process's lateness (p50/p99) and step
+    execution time against the period (utilisation), and the age of the TCU's inputs at its step in cycle
+    times (0-1: as fresh as a bench gives them; more: a late read or a stalled sender)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from hil.runtime.session import run_on_bus
+
+    iface, _, chan = bus.partition(":")
+    est = seconds or 50.0  # the up-shift runs ~43 s
+    bare = subprocess.Popen([sys.executable, "-P", "-c", BARE_LOOP, str(est)], stdout=subprocess.PIPE, text=True)
+    rep = run_on_bus("upshift", Path(out), iface, chan, 1.0, plots=False, duration=seconds)
+    bare_res = json.loads(bare.communicate(timeout=est + 30)[0] or "{}")
+    res: dict = {"bus": bus, "sim_s": rep["duration_s"], "acceptance": rep["acceptance"]["passed"]}
+    res["bare_sleep_loop"] = bare_res
+    for role in ("plant", "tcu"):
+        res[role] = rep.get(f"{role}_stats", {}).get("timing", {})
+        p99 = res[role].get("lateness_us", {}).get("p99")
+        b99 = bare_res.get("lateness_us", {}).get("p99")
+        res[role]["p99_lateness_ratio_to_bare"] = round(p99 / b99, 2) if p99 and b99 else None
+    ages = rep.get("tcu_input_ages", {})
+    res["tcu_input_age_cycles"] = {
+        name: _age_shares(a["edges_cycles"], a["counts"]) for name, a in ages.items() if sum(a["counts"])
+    }
+    res["overruns"], res["stalls"], res["timeouts"] = rep["overruns"], rep["stalls"], rep["timeouts"]
+    res["rail_command_reversals"] = sum(rep.get("rail_command_reversals", {}).values())
+    return res
+
+
+def _age_shares(edges: list[float], counts: list[int]) -> dict:
+    """{"0-0.5": share, ..., ">3": share} of the steps."""
+    total = float(sum(counts))
+    labels = [f"{lo:g}-{hi:g}" for lo, hi in zip([0.0, *edges[:-1]], edges)] + [f">{edges[-1]:g}"]
+    return {lab: round(c / total, 4) for lab, c in zip(labels, counts)}
