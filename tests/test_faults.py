@@ -37,6 +37,11 @@ def test_fault_texts_parse_and_bad_ones_say_what_is_wrong():
         ("valve_stuck:1@5-4", "not a time window"),
         ("valve_stuck:1", "expected KIND:TARGET@T"),
         ("valve_stuck:1@x", "expected KIND:TARGET@T"),
+        ("valve_sticky:1@0-0.005=0", r"value 0 x out of range \[1, 1000\]"),  # was a ZeroDivisionError in the plant
+        ("valve_stuck:1@5=2", r"out of range \[-1, 1\]"),
+        ("pump_weak:0@5=1.5", "out of range"),
+        ("accumulator_gas_loss:0@5=0", "out of range"),
+        ("pressure_noise:1@5=-1", "out of range"),
     ):
         with pytest.raises(FaultError, match=words):
             parse_fault(text)
@@ -187,7 +192,9 @@ def test_fault_commands_with_the_option_set_clear_and_check_their_frames(contrac
     _send(hub, tester, node, bytes(bad), 2)
     _send(hub, tester, node, enc(FaultAction=1, FaultKind=int(FaultKind.ACTUATOR_JAM), FaultTarget=9), 3)  # no rail 9
     assert node.fault_commands.rejected == 2
-    _send(hub, tester, node, enc(FaultAction=0, FaultKind=int(FaultKind.VALVE_STUCK)), 4)
+    _send(hub, tester, node, enc(FaultAction=1, FaultKind=int(FaultKind.VALVE_STICKY), FaultValue=0.0), 4)  # range
+    assert node.fault_commands.rejected == 3 and "out of range" in node.fault_commands.log[-1][1]
+    _send(hub, tester, node, enc(FaultAction=0, FaultKind=int(FaultKind.VALVE_STUCK)), 5)
     assert plant.active == [] and not plant.clutches[0].valve.spool.jammed
     assert node.fault_commands.accepted == 2
     pb.shutdown()
