@@ -30,6 +30,7 @@ from plant.params import ParameterError
 def _user_errors() -> dict[type, str | None]:
     """Errors the user can cause, with a hint each; the heavier modules are imported only when one is raised."""
     from hil.can.bus_faults import BusFaultError
+    from hil.runtime.external_tcu import TcuCommandError
     from hil.tools.campaign import CampaignError
     from hil.traces.reader import TraceError
     from plant.faults import FaultError
@@ -44,6 +45,7 @@ def _user_errors() -> dict[type, str | None]:
         BusFaultError: "see `hil run --help` (--bus-fault)",
         CampaignError: "see campaigns/*.toml for examples",
         TraceError: "give a candump -l log (.log, .gz) or an ASC/BLF/TRC file",
+        TcuCommandError: "e.g. --tcu-cmd 'my_tcu {interface} {channel} {sync}' (README: Bring your own firmware)",
         SyncError: None,
         FileNotFoundError: None,
         can.CanError: None,

@@ -4,6 +4,7 @@ network namespace, so it works where the kernel has no vcan and never leaves thi
 import functools
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -200,3 +201,65 @@ def test_fault_commands_and_bus_faults_between_real_processes(tmp_path, allowed)
         assert page["FaultCmdRejected"].max() >= 3 and page["FaultCmdAccepted"].max() == 0
         assert not page["FaultsActive"].any()
         assert "--allow-fault-commands" in rep["stderr"].get("plant", "")
+
+
+STUB_CMD = "{py} -P -m hil.cli tcu -i {{interface}} -c {{channel}} {{sync}}"
+BAD_CRC = """
+import sys, time, can
+bus = can.Bus(interface=sys.argv[1], channel=sys.argv[2])
+while True:  # TCU_ClutchCmd frames whose CRC byte never matches
+    bus.send(can.Message(arbitration_id=0x100, data=bytes([0, 1, 0, 0, 0, 0]), is_extended_id=False))
+    time.sleep(0.002)
+"""
+
+
+def _run_cmd(
+    tmp_path, cmd: str, extra: str = "", scenario: str = str(QUICK)
+) -> tuple[subprocess.CompletedProcess, dict]:
+    out = tmp_path / "cmd"
+    r = in_netns(
+        f"{sys.executable} -P -m hil.cli run {scenario} --bus udp_multicast:{GROUP} --out {out} --no-plots {extra} "
+        f"--tcu-cmd {shlex.quote(cmd)}"
+    )
+    return r, json.loads((out / "report.json").read_text())
+
+
+@needs_netns
+def test_tcu_cmd_runs_the_python_stub_in_synchronised_time_as_hil_run_does(tmp_path):
+    """`--tcu-cmd` with the stub as any external TCU (the bus and sync mode from the placeholders): in synchronised
+    time its frames equal the lockstep in-process run's byte for byte, and the verdict is the same."""
+    from hil.runtime.session import run_in_virtual_time
+
+    r, rep = _run_cmd(tmp_path, STUB_CMD.format(py=sys.executable), "--sync")
+    assert r.returncode == 0 and rep["acceptance"]["passed"], (r.stderr[-2000:], rep["acceptance"])
+    assert rep["tcu_cmd"]["good_frames"] > 1000 and rep["tcu_cmd"]["end"] in ("exited with 0", "stopped by SIGTERM")
+    ref = run_in_virtual_time(QUICK, tmp_path / "virtual", plots=False, sync=True)
+
+    def frames(path):
+        lines = (path / "trace.log").read_text().splitlines()
+        return [ln.split()[2].upper() for ln in lines if not ln.split()[2].upper().startswith(("3F0#", "3F1#"))]
+
+    assert frames(tmp_path / "cmd") == frames(tmp_path / "virtual")
+    assert rep["shifts"] == ref["shifts"]
+
+
+@needs_netns
+@pytest.mark.parametrize(
+    "name, cmd, reason",
+    [
+        ("exits at once", "true", "the TCU command exited with 0 before the scenario ended"),
+        ("never sends", "sleep 120", "the TCU command sent no frame within"),
+        ("sends bad CRCs", "BAD_CRC", "none with a good E2E CRC"),
+    ],
+)
+def test_a_broken_tcu_cmd_gets_a_failing_verdict_with_its_reason_quickly(tmp_path, name, cmd, reason):
+    """Judged on the up-shift (60 s): the run stops as soon as it is clear (10 s without a good frame at most)."""
+    if cmd == "BAD_CRC":
+        script = tmp_path / "bad_crc.py"
+        script.write_text(BAD_CRC)
+        cmd = f"{sys.executable} -P {script} {{interface}} {{channel}}"
+    r, rep = _run_cmd(tmp_path, cmd, scenario="upshift")
+    assert r.returncode == 1 and not rep["acceptance"]["passed"]
+    assert any(reason in f for f in rep["acceptance"]["failures"]), rep["acceptance"]["failures"]
+    assert rep["wall_s"] < 30.0 and rep["duration_s"] < 30.0, (rep["wall_s"], rep["duration_s"])
+    assert rep["tcu_cmd"]["end"]  # stopped (or gone) before the report was written

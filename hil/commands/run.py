@@ -43,6 +43,20 @@ def register(sub) -> None:
     r.add_argument("--duration", type=float, default=None, help="cut the scenario to this many simulated seconds")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument(
+        "--tcu-cmd",
+        default=None,
+        metavar="CMD",
+        help="real bus only: run this TCU instead of the stub, e.g. 'my_tcu --bus {interface}:{channel} {sync}' "
+        "(placeholders and HIL_* environment: README 'Bring your own firmware'); stopped at the end, judged",
+    )
+    r.add_argument(
+        "--tcu-start-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="--tcu-cmd: wall seconds for its first frame with a good E2E CRC before the run fails (default 10)",
+    )
+    r.add_argument(
         "--jitter",
         default=None,
         metavar="SEED[,latency=X][,drift=PPM][,phase=0|1]",
@@ -67,6 +81,9 @@ def main(args: argparse.Namespace) -> int:
 
     iface, chan = resolve(args.bus)
     out = Path(args.out)
+    if args.tcu_cmd is not None and iface == "virtual":
+        print("hil run: --tcu-cmd needs a real bus (--bus socketcan:vcan0, --bus udp_multicast:GROUP)", file=sys.stderr)
+        return 2
     jitter = None
     if args.jitter is not None:
         from hil.can.jitter import parse_jitter
@@ -101,7 +118,8 @@ def main(args: argparse.Namespace) -> int:
         )
     else:
         mode = "synchronised time" if args.sync else f"speed {args.speed}"
-        print(f"hil run: bus {iface}:{chan}, two processes, {mode}", file=sys.stderr)
+        who = f"the TCU command {args.tcu_cmd!r}" if args.tcu_cmd else "hil tcu"
+        print(f"hil run: bus {iface}:{chan}, the plant and {who}, {mode}", file=sys.stderr)
         rep = run_on_bus(
             args.scenario,
             out,
@@ -119,6 +137,8 @@ def main(args: argparse.Namespace) -> int:
             faults=tuple(args.fault),
             bus_faults=tuple(args.bus_fault),
             allow_fault_commands=args.allow_fault_commands,
+            tcu_cmd=args.tcu_cmd,
+            tcu_start_timeout_s=args.tcu_start_timeout,
         )
     _summary(rep, out)
     if rep.get("interrupted"):

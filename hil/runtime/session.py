@@ -16,6 +16,7 @@ from hil.analysis import kpi, safety
 from hil.can.contract import Contract
 from hil.can.jitter import BusJitter, JitterSpec
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+from hil.runtime import external_tcu
 from hil.runtime.runners import Terminated, run_virtual
 from hil.runtime.stats import E2E_KINDS, ProcessStats
 from hil.runtime.wiring import AGED_INPUTS, build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
@@ -70,7 +71,7 @@ def build_report(
     report.update(kpi.run_summary(dec))
     dec.release()
     load = kpi.bus_load(contract, trace)
-    load.pop("series")
+    load.pop("series", None)  # (an empty trace has none)
     report["bus_load"] = load
     report["health"] = kpi.health(dec)
     thermal = kpi.clutch_thermal(dec)
@@ -215,11 +216,13 @@ class WallTimeout(Exception):
 
 
 class _Recorder:
-    """Records every frame on the bus into a candump trace, from a thread, until closed."""
+    """Records every frame on the bus into a candump trace, from a thread, until closed; `watch(id, data)` sees
+    each frame too (an external TCU's first good frame)."""
 
-    def __init__(self, interface: str, channel: str, trace_path: Path) -> None:
+    def __init__(self, interface: str, channel: str, trace_path: Path, watch: Callable | None = None) -> None:
         from hil.can.buses import open_bus
 
+        self.watch = watch
         self.writer = CandumpWriter(trace_path, channel=channel)
         self.bus = open_bus(interface, channel)
         self._stop = threading.Event()
@@ -231,6 +234,8 @@ class _Recorder:
             msg = self.bus.recv(0.05)
             if msg is not None:
                 self.writer.write(msg.timestamp or time.time(), msg)
+                if self.watch is not None:
+                    self.watch(msg.arbitration_id, bytes(msg.data))
 
     def close(self) -> None:
         time.sleep(0.1)  # the last frames in flight
@@ -257,8 +262,9 @@ def _stop_all(procs: list[subprocess.Popen]) -> None:
             p.wait()
 
 
-def _process_figures(stats: ProcessStats | None, tstats: ProcessStats | None) -> dict:
-    """The report's figures from both processes' statistics (a missing file counts as zeros and a failure)."""
+def _process_figures(stats: ProcessStats | None, tstats: ProcessStats | None, external_tcu: bool = False) -> dict:
+    """The report's figures from both processes' statistics (a missing file counts as zeros and a failure; an
+    external TCU (--tcu-cmd) writes none)."""
     pl, tc = stats or ProcessStats("plant"), tstats or ProcessStats("tcu")
     both = (pl, tc)
     return {
@@ -271,7 +277,9 @@ def _process_figures(stats: ProcessStats | None, tstats: ProcessStats | None) ->
         "plant_stats": asdict(stats) if stats else {},
         "tcu_stats": asdict(tstats) if tstats else {},
         "run_failures": [
-            f"the {role} process wrote no statistics" for role, st in (("plant", stats), ("tcu", tstats)) if not st
+            f"the {role} process wrote no statistics"
+            for role, st in (("plant", stats), ("tcu", tstats))
+            if not st and not (role == "tcu" and external_tcu)
         ],
         "plant_nonfinite": pl.plant_nonfinite,
         "held_nan": pl.held_nan + tc.held_nan,
@@ -296,9 +304,17 @@ def run_on_bus(
     faults: tuple[str, ...] = (),
     bus_faults: tuple[str, ...] = (),
     allow_fault_commands: bool = False,
+    tcu_cmd: str | None = None,
+    tcu_start_timeout_s: float = external_tcu.DEFAULT_START_TIMEOUT_S,
 ) -> dict:
-    """Start `hil plant` and `hil tcu` as processes on a real bus, record it, stop them cleanly."""
+    """Start `hil plant` and `hil tcu` (or `tcu_cmd`: any TCU, hil.runtime.external_tcu) as processes on a real
+    bus, record it, stop them cleanly."""
     contract = Contract.load(dbc)
+    argv = env = None
+    if tcu_cmd is not None:
+        dbc_path = str(contract.path)
+        argv = external_tcu.command_line(tcu_cmd, interface, channel, sync, speed, dbc_path)
+        env = external_tcu.environment(interface, channel, sync, speed, dbc_path)
     sc = load_scenario(scenario_name)
     safety.judge_for(sc)
     load_params(params, sets)  # a bad file or --set: one error here, before any process starts
@@ -314,20 +330,36 @@ def run_on_bus(
     plant_args += ["--allow-fault-commands"] if allow_fault_commands else []
     plant_args += ["--bus-fault-log", str(out_dir / "bus_faults.csv")] if bus_faults or sc.bus_faults else []
     t_start = time.time()
-    recorder = _Recorder(interface, channel, trace_path)
+    watch = external_tcu.TcuWatch(contract) if argv is not None else None
+    recorder = _Recorder(interface, channel, trace_path, watch)
     procs: list[subprocess.Popen] = []
     interrupted = None
+    early: list[str] = []
+    tcu_end = None
     wall0 = time.perf_counter()
     try:
         adapt = ["--adapt", str(tcu_adapt)] if tcu_adapt else []
-        procs.append(_spawn(["tcu", *common, *adapt, "--stats-json", str(out_dir / "tcu_stats.json")]))
+        if argv is not None and env is not None:
+            procs.append(external_tcu.start(argv, env, out_dir / "tcu_cmd.log"))
+        else:
+            procs.append(_spawn(["tcu", *common, *adapt, "--stats-json", str(out_dir / "tcu_stats.json")]))
         procs.append(_spawn(["plant", *common, *plant_args, "--stats-json", str(out_dir / "plant_stats.json")]))
-        while procs[1].poll() is None and procs[0].poll() is None:
+        started = time.monotonic()
+        while procs[1].poll() is None and (watch is not None or procs[0].poll() is None):
             time.sleep(0.1)
+            if watch is not None:
+                why = external_tcu.early_end(procs[0], watch, started, tcu_start_timeout_s)
+                if why is not None:
+                    early.append(why)
+                    break
+        if watch is not None:
+            tcu_end = external_tcu.stop(procs[0])
+            if not early and watch.good == 0:  # the scenario ended first: the same verdict as an early end
+                early.append(external_tcu.silence(watch, time.monotonic() - started))
         # the TCU ended first (after the sync master's END, or it died): the plant ends by itself soon after; a
         # SIGTERM while it is already exiting would only turn its exit code into -15
         try:
-            procs[1].wait(timeout=PLANT_GRACE_S)
+            procs[1].wait(timeout=0.0 if early else PLANT_GRACE_S)
         except subprocess.TimeoutExpired:
             pass
     except (KeyboardInterrupt, Terminated) as exc:
@@ -338,7 +370,13 @@ def run_on_bus(
     wall = time.perf_counter() - wall0
     stats = ProcessStats.read(out_dir / "plant_stats.json", "plant")
     tstats = ProcessStats.read(out_dir / "tcu_stats.json", "tcu")
-    errors = {p.args[4] if len(p.args) > 4 else "?": (p.stderr.read() if p.stderr else "")[-2000:] for p in procs}
+    errors = {
+        p.args[4] if len(p.args) > 4 and p.stderr else "tcu_cmd": (p.stderr.read() if p.stderr else "")[-2000:]
+        for p in procs
+    }
+    if argv is not None:
+        log = out_dir / "tcu_cmd.log"
+        errors["tcu_cmd"] = log.read_text(errors="replace")[-2000:] if log.exists() else ""
     sim_s = stats.sim_s if stats else None
     base = {
         "scenario": sc.name,
@@ -350,7 +388,7 @@ def run_on_bus(
         "duration_s": sim_s,
         "wall_s": round(wall, 3),
         "rtf": round(sim_s / wall, 3) if sim_s and wall > 0 else None,
-        **_process_figures(stats, tstats),
+        **_process_figures(stats, tstats, external_tcu=argv is not None),
         "exit_codes": {
             "tcu": procs[0].returncode if procs else None,
             "plant": procs[1].returncode if len(procs) > 1 else None,
@@ -359,4 +397,7 @@ def run_on_bus(
         "interrupted": interrupted,
         "t_start_epoch": t_start,
     }
+    if argv is not None:
+        base["tcu_cmd"] = {"argv": argv, "end": tcu_end, "frames": watch.frames, "good_frames": watch.good}
+        base["run_failures"] = base["run_failures"] + early
     return write_report(contract, trace_path, base, sc, out_dir, plots, speed)
