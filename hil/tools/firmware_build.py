@@ -1,0 +1,131 @@
+"""Building the C side of the contract at first use: the code `cantools generate_c_source` makes from the DBC
+(generated here, at build time, never edited or committed), the firmware's E2E module (firmware/e2e/), and a test
+harness that packs and unpacks every message by frame id, so that tests compare them with cantools and
+hil/can/e2e.py through ctypes.
+
+Built with `gcc -std=c11 -Wall -Wextra -Werror` into a cache directory keyed by the sources' hash
+(`$HIL_FIRMWARE_CACHE`, else ~/.cache/dct-hil/firmware): the first call compiles, later ones load. Without a C
+compiler: NoCompiler, one line.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+from hil.can.contract import DEFAULT_DBC, Contract
+
+FIRMWARE_DIR = Path(__file__).resolve().parents[2] / "firmware"
+CFLAGS = ("-std=c11", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC")
+
+
+class NoCompiler(RuntimeError):
+    """No C compiler on this machine (the C firmware needs gcc or cc)."""
+
+
+def compiler() -> str:
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        raise NoCompiler("the C firmware needs a C compiler (gcc or cc; apt-get install gcc), and none was found")
+    return cc
+
+
+def _snake(name: str) -> str:
+    from cantools.database.can.c_source import camel_to_snake_case
+
+    return camel_to_snake_case(name)
+
+
+def _ctype(sig) -> str:
+    return f"{'int' if sig.is_signed else 'uint'}{max(8, 1 << (sig.length - 1).bit_length())}_t"
+
+
+def harness_source(contract: Contract, db_name: str = "dct") -> str:
+    """C: harness_pack(frame_id, raw[], out[8]) and harness_unpack(frame_id, in[], len, raw[]), the raw values in
+    the order of the message's signals in the DBC (multiplexed: every signal, the selector picks the page)."""
+    lines = ["#include <stdint.h>", "#include <string.h>", f'#include "{db_name}.h"', ""]
+    pack_cases, unpack_cases = [], []
+    for m in contract.db.messages:
+        msg = _snake(m.name)
+        struct = f"struct {db_name}_{msg}_t"
+        sets = "\n".join(f"    s.{_snake(sig.name)} = ({_ctype(sig)})raw[{i}];" for i, sig in enumerate(m.signals))
+        gets = "\n".join(f"    raw[{i}] = (int64_t)s.{_snake(sig.name)};" for i, sig in enumerate(m.signals))
+        lines += [
+            f"static int pack_{msg}(const int64_t *raw, uint8_t *out) {{",
+            f"    {struct} s;",
+            "    memset(&s, 0, sizeof(s));",
+            sets,
+            f"    return {db_name}_{msg}_pack(out, &s, 8);",
+            "}",
+            f"static int unpack_{msg}(const uint8_t *in, size_t len, int64_t *raw) {{",
+            f"    {struct} s;",
+            f"    int rc = {db_name}_{msg}_unpack(&s, in, len);",
+            gets,
+            "    return rc;",
+            "}",
+            "",
+        ]
+        pack_cases.append(f"    case {m.frame_id}u: return pack_{msg}(raw, out);")
+        unpack_cases.append(f"    case {m.frame_id}u: return unpack_{msg}(in, len, raw);")
+    lines += [
+        "int harness_pack(uint32_t frame_id, const int64_t *raw, uint8_t *out);",
+        "int harness_unpack(uint32_t frame_id, const uint8_t *in, size_t len, int64_t *raw);",
+        "int harness_pack(uint32_t frame_id, const int64_t *raw, uint8_t *out) {",
+        "    switch (frame_id) {",
+        *pack_cases,
+        "    default: return -1;",
+        "    }",
+        "}",
+        "int harness_unpack(uint32_t frame_id, const uint8_t *in, size_t len, int64_t *raw) {",
+        "    switch (frame_id) {",
+        *unpack_cases,
+        "    default: return -1;",
+        "    }",
+        "}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def generate(contract: Contract, out_dir: Path, db_name: str = "dct") -> list[Path]:
+    """The generated C of the DBC (cantools) into out_dir: [header, source]."""
+    from cantools.database.can.c_source import generate as generate_c
+
+    header, source, _, _ = generate_c(contract.db, db_name, f"{db_name}.h", f"{db_name}.c", f"{db_name}_fuzzer.c")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / f"{db_name}.h").write_text(header)
+    (out_dir / f"{db_name}.c").write_text(source)
+    return [out_dir / f"{db_name}.h", out_dir / f"{db_name}.c"]
+
+
+def cache_dir() -> Path:
+    base = os.environ.get("HIL_FIRMWARE_CACHE")
+    return Path(base) if base else Path.home() / ".cache" / "dct-hil" / "firmware"
+
+
+def build_test_library(dbc: str | Path | None = None) -> Path:
+    """libhil_fw_test.so: the generated code, the E2E module and the harness; built once per source hash."""
+    contract = Contract.load(dbc)
+    cc = compiler()
+    sources = sorted((FIRMWARE_DIR / "e2e").glob("*.[ch]"))
+    digest = hashlib.sha256(Path(dbc or DEFAULT_DBC).read_bytes())
+    for p in sources:
+        digest.update(p.read_bytes())
+    digest.update(harness_source(contract).encode())
+    out = cache_dir() / f"test-{digest.hexdigest()[:16]}"
+    lib = out / "libhil_fw_test.so"
+    if lib.exists():
+        return lib
+    gen = out / "gen"
+    generate(contract, gen)
+    (gen / "harness.c").write_text(harness_source(contract))
+    c_files = [str(p) for p in sources if p.suffix == ".c"] + [str(gen / "dct.c"), str(gen / "harness.c")]
+    cmd = [cc, *CFLAGS, "-shared", f"-I{FIRMWARE_DIR / 'e2e'}", f"-I{gen}", *c_files, "-o", str(lib) + ".tmp"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"building the firmware test library failed:\n{' '.join(cmd)}\n{res.stderr[-4000:]}")
+    os.replace(str(lib) + ".tmp", lib)
+    return lib
