@@ -465,6 +465,11 @@ class Tcu:
             else:
                 self._restart(t, inp)
         self.allowed = tuple(allowed)
+        forward = [g for g in allowed if g != "R"]
+        if self.launch_gear not in allowed and forward:
+            # its rail refused (a jam, a failed synchroniser): pull away, and slip at low speed, in the lowest gear
+            # left, or the car coasting to a stop in 2nd drags the engine down until it stalls
+            self.launch_gear = forward[0]
         self.reaction = self._reaction(failed)
 
     def _reaction(self, failed: int | None) -> TcuReaction:
