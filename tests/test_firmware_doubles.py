@@ -25,6 +25,7 @@ class Double:
         self.inner = Tcu(params=params, h=0.001)
         self.mutate = mutate
         self.ignore_stale = ignore_stale
+        self.tie_until, self.tie_clutch = -1.0, 1  # tie_up's state
 
     def step(self, t: float, inputs: Mapping[str, float], stale: frozenset[str]) -> Mapping[str, float]:
         out = dict(self.inner.step(t, inputs, frozenset() if self.ignore_stale else stale))
@@ -38,9 +39,14 @@ def _off_going(out: dict) -> int:
 
 
 def tie_up(d: Double, t: float, inp: Mapping[str, float], out: dict) -> None:
-    """Keeps filling the off-going clutch while the on-coming one takes the torque."""
-    if TORQUE <= out["ShiftPhase"] <= FINISH:
-        out[f"S_CCV{_off_going(out)}"] = 1.0
+    """From the torque phase of a shift on, keeps filling the off-going clutch for a second while the on-coming one
+    takes the torque, and never vents a half (the stub underneath sees the clutch it opened engage and reacts:
+    this firmware's bug is in its sequencing and in its monitor alike)."""
+    if TORQUE <= out["ShiftPhase"] <= FINISH and t >= d.tie_until:
+        d.tie_until, d.tie_clutch = t + 1.0, _off_going(out)
+    if t < d.tie_until:
+        out[f"S_CCV{d.tie_clutch}"] = 1.0
+    out["SafetyValve1"] = out["SafetyValve2"] = 0.0
 
 
 def torque_hole(d: Double, t: float, inp: Mapping[str, float], out: dict) -> None:

@@ -261,5 +261,6 @@ def test_a_broken_tcu_cmd_gets_a_failing_verdict_with_its_reason_quickly(tmp_pat
     r, rep = _run_cmd(tmp_path, cmd, scenario="upshift")
     assert r.returncode == 1 and not rep["acceptance"]["passed"]
     assert any(reason in f for f in rep["acceptance"]["failures"]), rep["acceptance"]["failures"]
-    assert rep["wall_s"] < 30.0 and rep["duration_s"] < 30.0, (rep["wall_s"], rep["duration_s"])
+    # (a plant stopped while it starts writes no statistics: no simulated duration then)
+    assert rep["wall_s"] < 30.0 and (rep["duration_s"] or 0.0) < 30.0, (rep["wall_s"], rep["duration_s"])
     assert rep["tcu_cmd"]["end"]  # stopped (or gone) before the report was written

@@ -32,6 +32,7 @@ from hil.can.contract import TCU_ECUS, Contract
 from hil.can.e2e import e2e_crc
 
 STOP_GRACE_S = 5.0  # wall s between SIGTERM and SIGKILL
+PLANT_END_GRACE_S = 2.0  # wall s for the plant to end after its TCU exited, before the exit counts as early
 DEFAULT_START_TIMEOUT_S = 10.0  # wall s for the command's first good frame (a Python TCU starts in ~1-2 s)
 
 
@@ -110,10 +111,17 @@ class TcuWatch:
             self.good += 1
 
 
-def early_end(proc: subprocess.Popen, watch: TcuWatch, started: float, start_timeout_s: float) -> str | None:
-    """Why the run must end now (the TCU is gone, or silent, or sends only garbage), or None."""
+def early_end(
+    proc: subprocess.Popen, plant: subprocess.Popen, watch: TcuWatch, started: float, start_timeout_s: float
+) -> str | None:
+    """Why the run must end now (the TCU is gone, or silent, or sends only garbage), or None. A TCU that exits
+    while the plant ends too (after the sync master's END) has not failed: the plant gets `grace_s` to end."""
     if proc.poll() is not None:
-        return f"the TCU command exited with {proc.returncode} before the scenario ended"
+        try:
+            plant.wait(timeout=PLANT_END_GRACE_S)
+            return None  # the plant ended as well: the scenario's end
+        except subprocess.TimeoutExpired:
+            return f"the TCU command exited with {proc.returncode} before the scenario ended"
     if time.monotonic() - started > start_timeout_s and watch.good == 0:
         return silence(watch, start_timeout_s)
     return None

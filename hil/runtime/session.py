@@ -348,10 +348,12 @@ def run_on_bus(
         while procs[1].poll() is None and (watch is not None or procs[0].poll() is None):
             time.sleep(0.1)
             if watch is not None:
-                why = external_tcu.early_end(procs[0], watch, started, tcu_start_timeout_s)
+                why = external_tcu.early_end(procs[0], procs[1], watch, started, tcu_start_timeout_s)
                 if why is not None:
                     early.append(why)
                     break
+                if procs[0].poll() is not None:
+                    break  # it ended with the plant
         if watch is not None:
             tcu_end = external_tcu.stop(procs[0])
             if not early and watch.good == 0:  # the scenario ended first: the same verdict as an early end
