@@ -289,3 +289,25 @@ def test_a_claim_is_checked_against_the_plant_still_in_the_new_gear(tmp_path):
     tr["GearCurrent"] = 1
     tr["T_C2_Cap"] = steps(0.0, (1.2, 10.0), (1.3, 150.0), (1.5, 250.0), (1.6, 0.0))
     assert _shift(tr, tmp_path)["findings"] == []
+
+
+def test_a_scenarios_safety_table_overrides_thresholds_and_a_bad_key_is_one_error(tmp_path):
+    from hil.analysis.safety import judge_for
+    from plant.scenario import ScenarioError, load_scenario
+
+    base = "duration_s = 5.0\n[driver]\naccelerator = [[0.0, 30.0]]\n"
+    good = tmp_path / "good.toml"
+    good.write_text(base + '[safety]\ntie_up_s = 0.5\ndrivable = "end"\n')
+    judge, drive = judge_for(load_scenario(good))
+    assert judge.tie_up_s == 0.5 and judge.engagement_s == J.engagement_s and drive == "end"
+    plain = tmp_path / "plain.toml"
+    plain.write_text(base)
+    assert judge_for(load_scenario(plain)) == (J, "reach")  # the driver presses the accelerator: it must drive
+    bad = tmp_path / "bad.toml"
+    bad.write_text(base + "[safety]\ntie_up_z = 0.5\n")
+    with pytest.raises(ScenarioError, match=r"unknown safety threshold\(s\) \['tie_up_z'\]"):
+        judge_for(load_scenario(bad))
+    worse = tmp_path / "worse.toml"
+    worse.write_text(base + '[safety]\ndrivable = "sometimes"\n')
+    with pytest.raises(ScenarioError, match="drivable must be"):
+        load_scenario(worse)
