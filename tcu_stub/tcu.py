@@ -775,10 +775,13 @@ class Tcu:
                 self.clutches[a].request_open(t)
                 self._enter(ShiftPhase.INERTIA, t)
             return
-        # a down-shift hands over the torque the engine gives now: a driver who presses on during the flare (WLTC,
-        # 5->4: 19 Nm at the request, 68 Nm at the hand-over) made a ramp to the request's torque re-slip the clutch
-        t_ref = max(t_ref, r.t_engine_nm)
-        t_hold = max(t_hold, self._closed_target(r.t_engine_nm))
+        if self._power_on():
+            # a power-on down-shift (synchronised by the flare before this phase) hands over the torque the engine
+            # gives now: a driver who pressed on during the flare (WLTC 5->4: 19 Nm at the request, 68 Nm at the
+            # hand-over) made a ramp to the request's torque re-slip the clutch. A coast down-shift still has to pull
+            # the engine up: clamping it to a rising torque yanked it and rang the crank for longer than a claim may lag
+            t_ref = max(t_ref, r.t_engine_nm)
+            t_hold = max(t_hold, self._closed_target(r.t_engine_nm))
         targets[b] = alpha * t_hold + (1 - alpha) * t_ref
         targets[a] = (1.0 - alpha) * t_ref
         if alpha >= 1.0:
