@@ -73,7 +73,7 @@ def closes_at_standstill(d: Double, t: float, inp: Mapping[str, float], out: dic
 
 def _slow_params() -> dict:
     prm = load_tcu_params()
-    prm["shift"] = {**prm["shift"], "torque_phase_s": 0.9, "handover_wait_s": 0.3, "inertia_target_s": 1.0}
+    prm["shift"] = {**prm["shift"], "torque_phase_s": 1.6, "handover_wait_s": 0.3, "inertia_target_s": 1.0}
     return prm
 
 
@@ -83,7 +83,7 @@ UPSHIFT_TWO = {"shifts": ["1-2", "2-3"], "max_shift_s": 1.0, "max_prefill_s": 0.
 #: name -> (double factory, duration s, bus faults, the criterion (safety) or KPI text (acceptance) it must fail)
 DOUBLES: dict[str, tuple[Callable[[], object], float, tuple[str, ...], str]] = {
     "tie-up": (lambda: Double(tie_up), 7.0, (), "safety:no_tie_up"),
-    "slow shift": (lambda: Double(params=_slow_params()), 8.0, (), "kpi:duration_s"),
+    "slow shift": (lambda: Double(params=_slow_params()), 11.0, (), "kpi:duration_s"),
     "torque hole": (lambda: Double(torque_hole), 7.0, (), "kpi:min_output_torque_ratio"),
     "power-on down-shift into overspeed": (lambda: Double(wrong_downshift_line), 12.0, (), "safety:no_overspeed"),
     "clutch closed at standstill": (lambda: Double(closes_at_standstill), 4.0, (), "safety:no_engine_stall"),
