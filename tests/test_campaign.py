@@ -221,3 +221,17 @@ def test_safety_true_still_applies_what_every_run_must_show(tmp_path, monkeypatc
         row = run_case(case, str(tmp_path / str(len(kwargs)) / why.replace(" ", "_")))
         assert row["error"] == "" and row["passed"] is passed, row
         assert why in row["failures"]
+
+
+def test_seeds_as_a_benchs_timing(tmp_path):
+    """`jitter = true`: each seed is also a bench's timing; two seeds give two different, passing runs."""
+    import hashlib
+
+    text = SMALL.replace('faults = ["none", "valve_stuck:2@5=0.5"]', 'faults = ["none"]\nseeds = [1, 2]\njitter = true')
+    cases = [c for c in expand(load_campaign(_write(tmp_path, text))) if c["variant"] == "nominal"]
+    assert [(c["seed"], c.get("jitter")) for c in cases] == [(1, True), (2, True)]
+    rows = [run_case(c, str(tmp_path / str(c["seed"]))) for c in cases]
+    assert all(r["error"] == "" for r in rows), rows
+    digests = {hashlib.md5((tmp_path / str(c["seed"]) / "traces" / f"{r['key']}.log.gz").read_bytes()).hexdigest()
+               for c, r in zip(cases, rows)}  # fmt: skip
+    assert len(digests) == 2

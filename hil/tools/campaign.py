@@ -11,6 +11,7 @@ A campaign file:
     scenarios = ["upshift"]
     duration_s = 20.0                        # optional: cut every scenario
     seeds = [0]                              # sensors.seed per case (noise is off unless a variant turns it on)
+    jitter = true                            # optional: each seed is also a bench's timing (hil/can/jitter.py)
     timeout_s = 600                          # optional: wall seconds per case, then it is stopped (its row says so)
     faults = ["none", "valve_stuck:2@5=0.5"] # --fault texts; "none" for no fault
     [variants]
@@ -99,7 +100,7 @@ def load_campaign(path: str | Path) -> dict:
         spec = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise CampaignError(f"{path}: {exc}") from None
-    known = {"name", "scenarios", "duration_s", "seeds", "faults", "variants", "criteria", "timeout_s"}
+    known = {"name", "scenarios", "duration_s", "seeds", "faults", "variants", "criteria", "timeout_s", "jitter"}
     unknown = sorted(set(spec) - known)
     if unknown or not spec.get("scenarios"):
         raise CampaignError(f"{path}: needs 'scenarios'; unknown keys {unknown}")
@@ -135,6 +136,8 @@ def expand(spec: dict) -> list[dict]:
                 "criteria": spec.get("criteria", {}),
             }
         )
+        if spec.get("jitter"):  # (only then in the case: the keys of stored campaigns without it stay the same)
+            cases[-1]["jitter"] = True
     for c in {(c["scenario"], tuple(c["sets"]), tuple(c["faults"])): c for c in cases}.values():
         try:
             build_plant(c["scenario"], "detailed", tuple(c["sets"]), tuple(c["faults"]))
@@ -182,6 +185,7 @@ def run_case(case: dict, out: str, limit_s: float | None = DEFAULT_CASE_LIMIT_S)
     from hil.analysis.analyze import read_in_sim_time
     from hil.analysis.kpi import acceptance
     from hil.can.contract import Contract
+    from hil.can.jitter import JitterSpec
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import decode_trace
     from plant.faults import parse_fault
@@ -201,6 +205,7 @@ def run_case(case: dict, out: str, limit_s: float | None = DEFAULT_CASE_LIMIT_S)
             sets=tuple(case["sets"]),
             faults=tuple(case["faults"]),
             wall_limit_s=limit_s,
+            jitter=JitterSpec(int(case["seed"])) if case.get("jitter") else None,
         )
         row.update(_kpis(rep))
         # a campaign's [criteria] replace the scenario's own acceptance (a fault makes the up-shift fail its own);
