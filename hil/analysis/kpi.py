@@ -13,17 +13,17 @@ import numpy as np
 
 from dbc.values import ClutchPhase, Gear, ShiftPhase, TcuFault
 from hil.analysis.filters import butter2_lowpass, filtfilt2
+from hil.analysis.safety import crc_ok, stall_times
 from hil.analysis.safety import failures as safety_failures
 from hil.can.busload import frame_bits
 from hil.can.contract import Contract
-from hil.can.e2e import COUNTER_MODULO, CRC_TABLE, DEFAULT_MAX_DELTA, E2EStatus
+from hil.can.e2e import COUNTER_MODULO, DEFAULT_MAX_DELTA, E2EStatus
 from hil.traces.reader import Frames, Trace, decode_frames
 
 SHIFT_NONE, PRESELECT, PREFILL, TORQUE, INERTIA, FINISH, LAUNCH = (int(p) for p in ShiftPhase)
 #: gear code -> the name reports use ("N", "1".."7", "R")
 GEAR_NAMES = {int(g): g.name.removeprefix("G") for g in Gear if g is not Gear.INVALID}
 E_SLIP_WRAP = 1 << 20
-_CRC_TABLE = np.frombuffer(CRC_TABLE, dtype=np.uint8)
 MIN_DRIVE_TORQUE_NM = 50.0  # output torque before a shift below which min_output_torque_ratio is not defined
 
 
@@ -386,10 +386,7 @@ def engine_stalls(dec: dict) -> dict:
     eng, drv = dec.get("ECM_Engine"), dec.get("ECM_Driver")
     if eng is None or drv is None or len(eng["t"]) < 2 or not len(drv["t"]):
         return {}
-    running = eng["EngineRunning"] >= 0.5
-    stops = np.flatnonzero(running[:-1] & ~running[1:]) + 1
-    ignition = np.interp(eng["t"][stops], drv["t"], drv["Ignition"]) if len(stops) else np.zeros(0)
-    return {"engine_stalls": int(np.sum(ignition >= 0.5))}
+    return {"engine_stalls": len(stall_times(eng, drv))}
 
 
 def clutch_thermal(dec: dict) -> dict:
@@ -490,10 +487,7 @@ def e2e_classify(data_id: int, data: np.ndarray, dlc: np.ndarray, max_delta: int
     (the first is accepted as it comes, a resynchronisation; a bad CRC leaves the counter chain alone)."""
     n = len(dlc)
     width = data.shape[1] if data.ndim == 2 else 0
-    crc = np.full(n, _CRC_TABLE[_CRC_TABLE[0xFF ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)], dtype=np.uint8)
-    for i in range(1, width):
-        crc = np.where(dlc > i, _CRC_TABLE[crc ^ data[:, i]], crc)
-    good = (dlc >= 2) & ((crc ^ 0xFF) == (data[:, 0] if width else 0))
+    good = crc_ok(data_id, data, dlc)
     counter = (data[good, 1] & 0x0F).astype(np.int16) if width > 1 else np.zeros(0, np.int16)
     delta = (counter[1:] - counter[:-1]) % COUNTER_MODULO
     repeated, wrong = int(np.sum(delta == 0)), int(np.sum(delta > max_delta))
@@ -770,11 +764,9 @@ def acceptance(report: dict, criteria: dict, judge_shifts: bool = True) -> dict:
     for s in shifts_:
         name = f"{s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s"
         outcome = s.get("outcome", "completed" if s["completed"] else "not completed")
-        if not judge_shifts:
-            pass
-        elif outcome == "not completed":
+        if judge_shifts and outcome == "not completed":
             fails.append(f"shift {name} not completed: {s.get('failure')}")
-        elif outcome == "cancelled" and not s["clean_return"]:
+        elif judge_shifts and outcome == "cancelled" and not s["clean_return"]:
             fails.append(f"shift {name} cancelled ({s['cancel_reason']}): {s['after_cancel']}")
         for f in s.get("findings", []):
             fails.append(f"shift {name}: the controller {f}")

@@ -99,13 +99,27 @@ CRITERIA = (
 UNITS = {name: unit for name, unit, _ in CRITERIA}
 
 
+def runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first, last) sample index of each run of True in the mask."""
+    m = np.r_[False, np.asarray(mask, dtype=bool), False]
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    return edges[0::2], edges[1::2] - 1
+
+
+def stall_times(eng, drv) -> np.ndarray:
+    """Times the engine stopped (EngineRunning 1 -> 0) with the ignition on."""
+    running = eng["EngineRunning"] >= 0.5
+    stops = np.flatnonzero(running[:-1] & ~running[1:]) + 1
+    if not len(stops) or not len(drv["t"]):
+        return np.zeros(0)
+    return eng["t"][stops][_on(eng["t"][stops], drv["t"], drv["Ignition"]) >= 0.5]
+
+
 def longest_run(mask: np.ndarray, t: np.ndarray) -> tuple[float, float | None]:
     """(longest time the mask holds without a break, from its first to its last true sample; its start)."""
     if not len(mask) or not mask.any():
         return 0.0, None
-    m = np.r_[False, np.asarray(mask, dtype=bool), False]
-    edges = np.flatnonzero(m[1:] != m[:-1])
-    starts, ends = edges[0::2], edges[1::2] - 1  # each run's first and last sample
+    starts, ends = runs(mask)
     dur = t[ends] - t[starts]
     i = int(np.argmax(dur))
     return float(dur[i]), float(t[starts[i]])
@@ -264,10 +278,7 @@ def criteria(
         limit = rev_limit_rpm + j.overspeed_rpm
         res["no_overspeed"] = _entry("no_overspeed", n_max, limit, n_max <= limit, f"max {n_max:.0f} rpm")
         if have(drv):
-            running = eng["EngineRunning"] >= 0.5
-            stops = np.flatnonzero(running[:-1] & ~running[1:]) + 1
-            ign = _on(eng["t"][stops], drv["t"], drv["Ignition"]) if len(stops) else np.zeros(0)
-            stalls = eng["t"][stops][ign >= 0.5]
+            stalls = stall_times(eng, drv)
             detail = f"{len(stalls)} stall(s)" + (f", first at {stalls[0]:.2f} s" if len(stalls) else "")
             res["no_engine_stall"] = _entry("no_engine_stall", len(stalls), 0, not len(stalls), detail)
     if have(tr) and have(drv):
@@ -305,13 +316,11 @@ def _rollback(tr, esc, drv, j: SafetyJudge) -> dict:
     best, t_best = 0.0, None
     if back.any() and len(t) > 1:
         dt = np.diff(t, append=t[-1])
-        dist = np.where(back, -v * dt, 0.0)
-        m = np.r_[False, back, False]
-        edges = np.flatnonzero(m[1:] != m[:-1])
-        csum = np.r_[0.0, np.cumsum(dist)]
-        per = csum[edges[1::2]] - csum[edges[0::2]]
+        csum = np.r_[0.0, np.cumsum(np.where(back, -v * dt, 0.0))]
+        starts, ends = runs(back)
+        per = csum[ends + 1] - csum[starts]
         i = int(np.argmax(per))
-        best, t_best = float(per[i]), float(t[edges[0::2][i]])
+        best, t_best = float(per[i]), float(t[starts[i]])
     detail = f"longest {best:.2f} m" + ("" if t_best is None else f" from {t_best:.2f} s")
     return _entry("no_rollback", best, j.rollback_m, best <= j.rollback_m, detail)
 
