@@ -62,13 +62,15 @@ def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     assert len(plant["timeout_events"]) == min(plant["timeouts"], 50)
     during = [t for t, _ in tcu["timeout_events"] if t <= tcu["last_rx_s"]]
     assert rep["timeouts"] == plant["timeouts"] + len(during)
-    first = rep["shifts"][0]
-    assert (first["from_gear"], first["to_gear"]) == ("1", "2"), rep["shifts"]
     if rep["timeouts"] == 0:  # no stall beyond the margin: the run must then be clean
-        assert first["completed"] and rep["acceptance"]["passed"], rep["acceptance"]
+        first = rep["shifts"][0]
+        assert (first["from_gear"], first["to_gear"], first["completed"]) == ("1", "2", True), rep["shifts"]
+        assert rep["acceptance"]["passed"], rep["acceptance"]
         assert r.returncode == 0, r.stderr
-    else:  # a stall beyond the margin is a timeout, reported as a failed run, never hidden
+    else:  # a stall beyond the margin is a timeout (the TCU then drains both clutches, and may never shift in the
+        # 3.5 s): reported as a failed run that names it, never hidden
         assert r.returncode == 1 and not rep["acceptance"]["passed"]
+        assert any(f.startswith("timeouts:") for f in rep["acceptance"]["failures"]), rep["acceptance"]["failures"]
 
 
 @needs_netns

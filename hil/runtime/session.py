@@ -17,6 +17,8 @@ from hil.can.contract import Contract
 from hil.can.jitter import BusJitter, JitterSpec
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime import external_tcu
+from hil.runtime.firmware_node import FirmwareNode
+from hil.runtime.node import Node
 from hil.runtime.runners import Terminated, run_virtual
 from hil.runtime.stats import E2E_KINDS, ProcessStats
 from hil.runtime.wiring import AGED_INPUTS, build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
@@ -126,8 +128,10 @@ def run_in_virtual_time(
     bus_faults: tuple[str, ...] = (),
     wall_limit_s: float | None = None,
     jitter: JitterSpec | None = None,
+    tcu_lib: Path | None = None,
 ) -> dict:
-    """Both nodes on one in-process bus. `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
+    """Both nodes on one in-process bus. `tcu_lib`: the TCU is a vECU library (firmware/hal/vecu_abi.h) that packs
+    and checks its own frames, instead of a Python model behind a Node. `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
     two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus.
     `wall_limit_s`: stop with WallTimeout once the run has taken this long (a campaign's limit per case); the
     trace written so far is flushed."""
@@ -146,11 +150,16 @@ def run_in_virtual_time(
     interrupted = None
     with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
         pn = plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id, bus_faults=bus_faults_of(sc, bus_faults))
-        tn = tcu_node(contract, tcu_bus, dt_us, tcu, tcu_adapt)
-        tn.probe_input_ages(AGED_INPUTS, wall_clock=False)
+        tn: Node | FirmwareNode
+        if tcu_lib is not None:
+            tn = FirmwareNode("tcu", tcu_lib, tcu_bus, dt_us)
+            task_s = tn.task_period_s
+        else:
+            tn = tcu_node(contract, tcu_bus, dt_us, tcu, tcu_adapt)
+            tn.probe_input_ages(AGED_INPUTS, wall_clock=False)
+            task_s = float(getattr(tn.model, "task_period_s", dt_us / 1e6))
         bench = None
         if jitter is not None and not sync:
-            task_s = float(getattr(tn.model, "task_period_s", dt_us / 1e6))
             bench = BusJitter(jitter, contract, tcu_bus, int(round(task_s * 1e9)))
             hub.jitter = bench
         end = RunEnd(sc, dt_us)
@@ -179,7 +188,8 @@ def run_in_virtual_time(
         finally:
             hub.advance(hub.now_ns + 1_000_000_000)  # the frames still on the wire reach the trace
             writer.close()
-            save_adaptation(tn)
+            if isinstance(tn, Node):
+                save_adaptation(tn)
             if tty:
                 sys.stderr.write("\n")
         wall = time.perf_counter() - wall0
@@ -193,22 +203,39 @@ def run_in_virtual_time(
         "duration_s": round(sim, 4),
         "wall_s": round(wall, 3),
         "rtf": round(sim / wall, 3) if wall > 0 else None,
-        "e2e_errors": sum(n.codec.rejects[k] for n in (pn, tn) for k in E2E_KINDS),
-        "timeouts": pn.stats.timeouts + tn.stats.timeouts,
-        "overruns": pn.stats.overruns + tn.stats.overruns,
-        "rejects": {"plant": pn.rejects, "tcu": tn.rejects},
+        **_tcu_figures(pn, tn),
         "plant_clamped_commands": plant.clamped,
         "plant_nonfinite": plant.nonfinite,
-        "held_nan": pn.stats.held_nan + tn.stats.held_nan,
+        "held_nan": pn.stats.held_nan + (tn.stats.held_nan if isinstance(tn, Node) else 0),
         "faults_injected": [{"t_s": round(t, 4), "event": ev, "fault": f} for t, ev, f in plant.fault_log],
         "bus_fault_frames": pn.bus_faults.changed if pn.bus_faults is not None else 0,
         "interrupted": interrupted,
         "jitter": jitter.describe(bench) if jitter is not None else None,
-        "tcu_input_ages": tn.input_ages(),
+        "tcu_input_ages": tn.input_ages() if isinstance(tn, Node) else {},
     }
     if pn.bus_faults is not None:
         pn.bus_faults.write_log(out_dir / "bus_faults.csv")
     return write_report(contract, trace_path, base, sc, out_dir, plots)
+
+
+def _tcu_figures(pn: Node, tn: Node | FirmwareNode) -> dict:
+    """E2E errors, timeouts and rejections of both ends: a vECU library counts its own (vecu_lib_stats)."""
+    plant_e2e = sum(pn.codec.rejects[k] for k in E2E_KINDS)
+    if isinstance(tn, Node):
+        return {
+            "e2e_errors": plant_e2e + sum(tn.codec.rejects[k] for k in E2E_KINDS),
+            "timeouts": pn.stats.timeouts + tn.stats.timeouts,
+            "overruns": pn.stats.overruns + tn.stats.overruns,
+            "rejects": {"plant": pn.rejects, "tcu": tn.rejects},
+        }
+    fw = tn.firmware_stats()
+    return {
+        "e2e_errors": plant_e2e + sum(int(fw.get(k, 0)) for k in ("rej_crc", "rej_sequence", "rej_repeated")),
+        "timeouts": pn.stats.timeouts + int(fw.get("timeouts", 0)),
+        "overruns": pn.stats.overruns,
+        "rejects": {"plant": pn.rejects, "tcu": fw},
+        "tcu_firmware": {"library": str(tn.path), "stats": fw},
+    }
 
 
 class WallTimeout(Exception):

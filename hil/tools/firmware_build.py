@@ -1,7 +1,9 @@
-"""Building the C side of the contract at first use: the code `cantools generate_c_source` makes from the DBC
-(generated here, at build time, never edited or committed), the firmware's E2E module (firmware/e2e/), and a test
-harness that packs and unpacks every message by frame id, so that tests compare them with cantools and
-hil/can/e2e.py through ctypes.
+"""Building the C side of the contract at first use: the code `cantools generate_c_source` makes from the DBC and
+the COM configuration (E2E data ids, RX timeouts) read from the DBC's attributes, both generated here, at build
+time, never edited or committed; the firmware's E2E module (firmware/e2e/); the C reference TCU (firmware/tcu/)
+linked with each HAL (firmware/hal/): `dct_tcu` on SocketCAN and `libdct_tcu.so` in-process; and a test harness
+that packs and unpacks every message by frame id, so that tests compare them with cantools and hil/can/e2e.py
+through ctypes.
 
 Built with `gcc -std=c11 -Wall -Wextra -Werror` into a cache directory keyed by the sources' hash
 (`$HIL_FIRMWARE_CACHE`, else ~/.cache/dct-hil/firmware): the first call compiles, later ones load. Without a C
@@ -14,12 +16,23 @@ import hashlib
 import os
 import shutil
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 
 from hil.can.contract import DEFAULT_DBC, Contract
 
 FIRMWARE_DIR = Path(__file__).resolve().parents[2] / "firmware"
 CFLAGS = ("-std=c11", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC")
+#: what a firmware build consists of: its sources by directory (the application objects are the same in each HAL)
+APP_DIRS = ("e2e", "tcu", "hal")
+
+
+@dataclass(frozen=True)
+class Firmware:
+    """The built C reference TCU: the SocketCAN binary and the in-process library (the same application)."""
+
+    binary: Path
+    library: Path
 
 
 class NoCompiler(RuntimeError):
@@ -101,6 +114,69 @@ def generate(contract: Contract, out_dir: Path, db_name: str = "dct") -> list[Pa
     return [out_dir / f"{db_name}.h", out_dir / f"{db_name}.c"]
 
 
+def com_config_source(contract: Contract, db_name: str = "dct") -> str:
+    """C: for each message, its E2E data id and RX timeout from the DBC's E2EDataId and RxTimeoutMs attributes
+    (cantools' generated code has the frame ids, lengths and cycle times, not these)."""
+    lines = [
+        "/* Generated from the DBC at build time (hil/tools/firmware_build.py): do not edit. */",
+        f"#ifndef {db_name.upper()}_COM_CFG_H",
+        f"#define {db_name.upper()}_COM_CFG_H",
+        "",
+    ]
+    for m in contract.messages.values():
+        prefix = f"{db_name.upper()}_{_snake(m.name).upper()}"
+        if m.e2e_data_id is not None:
+            lines.append(f"#define {prefix}_E2E_DATA_ID {m.e2e_data_id}u")
+        if m.timeout_ms:
+            lines.append(f"#define {prefix}_RX_TIMEOUT_MS {m.timeout_ms}u")
+    return "\n".join([*lines, "", "#endif", ""])
+
+
+def _run_cc(cmd: list[str], what: str) -> None:
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"building {what} failed:\n{' '.join(cmd)}\n{res.stderr[-4000:]}")
+
+
+def build_firmware(dbc: str | Path | None = None) -> Firmware:
+    """The C reference TCU against the contract: generated code, E2E, the application and each HAL, compiled
+    once per source hash into the cache; later calls return the cached build."""
+    contract = Contract.load(dbc)
+    cc = compiler()
+    sources = sorted(p for d in APP_DIRS for p in (FIRMWARE_DIR / d).glob("*.[ch]"))
+    digest = hashlib.sha256(Path(dbc or DEFAULT_DBC).read_bytes())
+    digest.update(" ".join(CFLAGS).encode())
+    for p in sources:
+        digest.update(p.name.encode() + p.read_bytes())
+    out = cache_dir() / f"tcu-{digest.hexdigest()[:16]}"
+    fw = Firmware(out / "dct_tcu", out / "libdct_tcu.so")
+    if fw.binary.exists() and fw.library.exists():
+        return fw
+    gen = out / "gen"
+    generate(contract, gen)
+    (gen / "dct_com_cfg.h").write_text(com_config_source(contract))
+    includes = [f"-I{gen}", *(f"-I{FIRMWARE_DIR / d}" for d in APP_DIRS)]
+    app = [str(gen / "dct.c"), *(str(p) for p in sources if p.suffix == ".c" and p.parent.name in ("e2e", "tcu"))]
+    hal = FIRMWARE_DIR / "hal"
+    tmp = out / f"build-{os.getpid()}"
+    tmp.mkdir(parents=True, exist_ok=True)
+    _run_cc([cc, *CFLAGS, "-shared", *includes, *app, str(hal / "vecu_inprocess.c"), "-o", str(tmp / "lib.so"), "-lm"],
+            "the in-process C TCU")
+    _run_cc([cc, *CFLAGS, *includes, *app, str(hal / "vecu_socketcan.c"), "-o", str(tmp / "bin"), "-lm"],
+            "the SocketCAN C TCU")
+    os.replace(tmp / "lib.so", fw.library)
+    os.replace(tmp / "bin", fw.binary)
+    tmp.rmdir()
+    return fw
+
+
+def main() -> None:
+    """`python -m hil.tools.firmware_build`: build (or find) the C TCU and print where it is."""
+    fw = build_firmware()
+    print(fw.binary)
+    print(fw.library)
+
+
 def cache_dir() -> Path:
     base = os.environ.get("HIL_FIRMWARE_CACHE")
     return Path(base) if base else Path.home() / ".cache" / "dct-hil" / "firmware"
@@ -129,3 +205,7 @@ def build_test_library(dbc: str | Path | None = None) -> Path:
         raise RuntimeError(f"building the firmware test library failed:\n{' '.join(cmd)}\n{res.stderr[-4000:]}")
     os.replace(str(lib) + ".tmp", lib)
     return lib
+
+
+if __name__ == "__main__":
+    main()
