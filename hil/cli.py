@@ -31,6 +31,7 @@ def _user_errors() -> dict[type, str | None]:
     """Errors the user can cause, with a hint each; the heavier modules are imported only when one is raised."""
     from hil.can.bus_faults import BusFaultError
     from hil.runtime.external_tcu import TcuCommandError
+    from hil.runtime.firmware_node import FirmwareError
     from hil.tools.campaign import CampaignError
     from hil.traces.reader import TraceError
     from plant.faults import FaultError
@@ -47,6 +48,7 @@ def _user_errors() -> dict[type, str | None]:
         TraceError: "give a candump -l log (.log, .gz) or an ASC/BLF/TRC file",
         TcuCommandError: "e.g. --tcu-cmd 'my_tcu {interface} {channel} {sync}' (README: Bring your own firmware)",
         SyncError: None,
+        FirmwareError: "build a library on firmware/hal/vecu_abi.h, or use --tcu c",
         FileNotFoundError: None,
         can.CanError: None,
         subprocess.CalledProcessError: None,

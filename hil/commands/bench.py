@@ -12,10 +12,11 @@ def register(sub) -> None:
     b.add_argument(
         "what",
         nargs="?",
-        choices=["loop", "analyze", "realtime", "campaign"],
+        choices=["loop", "analyze", "realtime", "campaign", "tcu"],
         default="loop",
         help="loop: closed-loop speed; analyze: 1M-frame trace vs python-can+cantools; realtime: lateness vs bare "
-        "loop; campaign: a small campaign on 1 and on 2 Dask workers (speed-up, overhead per case)",
+        "loop; campaign: a small campaign on 1 and on 2 Dask workers (speed-up, overhead per case); tcu: the C "
+        "reference TCU's cost per step in-process against the Python stub's, same run",
     )
     b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds of the up-shift run")
     b.add_argument("--seconds", type=float, default=60.0, help="realtime: wall seconds per loop")
@@ -38,7 +39,11 @@ def register(sub) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.what == "campaign":
+    if args.what == "tcu":
+        from hil.tools.bench_tcu import run as run_tcu_bench
+
+        res = run_tcu_bench(min(args.duration, 20.0))
+    elif args.what == "campaign":
         from hil.tools.bench_campaign import run as run_campaign_bench
 
         res = run_campaign_bench(Path(args.out) / "campaign")

@@ -50,6 +50,19 @@ def register(sub) -> None:
         "(placeholders and HIL_* environment: README 'Bring your own firmware'); stopped at the end, judged",
     )
     r.add_argument(
+        "--tcu",
+        choices=("stub", "c"),
+        default="stub",
+        help="the TCU: the Python stub (default) or the C reference TCU (firmware/, built at first use with gcc): "
+        "in-process on --bus virtual, the SocketCAN binary on --bus socketcan:CHANNEL",
+    )
+    r.add_argument(
+        "--tcu-lib",
+        default=None,
+        metavar="LIB.so",
+        help="virtual bus only: any vECU library exporting the C ABI of firmware/hal/vecu_abi.h as the TCU",
+    )
+    r.add_argument(
         "--tcu-start-timeout",
         type=float,
         default=10.0,
@@ -84,6 +97,10 @@ def main(args: argparse.Namespace) -> int:
     if args.tcu_cmd is not None and iface == "virtual":
         print("hil run: --tcu-cmd needs a real bus (--bus socketcan:vcan0, --bus udp_multicast:GROUP)", file=sys.stderr)
         return 2
+    tcu_lib, tcu_cmd, why = _firmware_choice(args, iface)
+    if why:
+        print(f"hil run: {why}", file=sys.stderr)
+        return 2
     jitter = None
     if args.jitter is not None:
         from hil.can.jitter import parse_jitter
@@ -115,10 +132,11 @@ def main(args: argparse.Namespace) -> int:
             faults=tuple(args.fault),
             bus_faults=tuple(args.bus_fault),
             jitter=jitter,
+            tcu_lib=tcu_lib,
         )
     else:
         mode = "synchronised time" if args.sync else f"speed {args.speed}"
-        who = f"the TCU command {args.tcu_cmd!r}" if args.tcu_cmd else "hil tcu"
+        who = f"the TCU command {tcu_cmd!r}" if tcu_cmd else "hil tcu"
         print(f"hil run: bus {iface}:{chan}, the plant and {who}, {mode}", file=sys.stderr)
         rep = run_on_bus(
             args.scenario,
@@ -137,13 +155,45 @@ def main(args: argparse.Namespace) -> int:
             faults=tuple(args.fault),
             bus_faults=tuple(args.bus_fault),
             allow_fault_commands=args.allow_fault_commands,
-            tcu_cmd=args.tcu_cmd,
+            tcu_cmd=tcu_cmd,
             tcu_start_timeout_s=args.tcu_start_timeout,
         )
     _summary(rep, out)
     if rep.get("interrupted"):
         return {"KeyboardInterrupt": 130}.get(rep["interrupted"], 143)
     return 0 if rep["acceptance"]["passed"] else 1
+
+
+def _firmware_choice(args: argparse.Namespace, iface: str) -> tuple[Path | None, str | None, str | None]:
+    """(in-process library, TCU command, error) for --tcu, --tcu-lib and --tcu-cmd on this bus."""
+    if args.tcu_lib is not None:
+        if iface != "virtual" or args.tcu != "stub" or args.tcu_cmd:
+            return None, None, "--tcu-lib is the TCU in-process: only with --bus virtual, without --tcu c or --tcu-cmd"
+        return Path(args.tcu_lib), None, None
+    if args.tcu != "c":
+        return None, args.tcu_cmd, None
+    if args.tcu_cmd:
+        return None, None, "--tcu c and --tcu-cmd both name the TCU: give one"
+    if iface not in ("virtual", "socketcan"):
+        return (
+            None,
+            None,
+            (
+                f"the C TCU's HAL is SocketCAN (or in-process on --bus virtual), not {iface}; "
+                "run a python-can TCU there with --tcu-cmd"
+            ),
+        )
+    from hil.tools.firmware_build import NoCompiler, build_firmware
+
+    try:
+        fw = build_firmware(args.dbc)
+    except NoCompiler as exc:
+        return None, None, f"--tcu c: {exc}"
+    except RuntimeError as exc:
+        return None, None, f"--tcu c: {exc}"  # the compiler's command and its errors
+    if iface == "virtual":
+        return fw.library, None, None
+    return None, f"{shlex.quote(str(fw.binary))} --can {{channel}} --speed {{speed}} {{sync}}", None
 
 
 def _s(v: float | None) -> str:

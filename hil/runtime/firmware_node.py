@@ -18,6 +18,7 @@ from hil.can.virtual_bus import VirtualBus
 from hil.runtime.node import NodeStats
 
 ABI_VERSION = 1
+REQUIRED = ("vecu_lib_abi", "vecu_lib_task_period_us", "vecu_lib_init", "vecu_lib_rx", "vecu_lib_step", "vecu_lib_tx")
 _MAX_DLC = 8
 
 
@@ -30,14 +31,9 @@ def load_library(path: str | Path) -> ctypes.CDLL:
         lib = ctypes.CDLL(str(path))
     except OSError as exc:
         raise FirmwareError(f"cannot load the firmware library {path}: {exc}") from None
-    missing = [
-        name
-        for name in ("vecu_lib_abi", "vecu_lib_task_period_us", "vecu_lib_init", "vecu_lib_rx", "vecu_lib_step")
-        + ("vecu_lib_tx",)
-        if not hasattr(lib, name)
-    ]
+    missing = ", ".join(name for name in REQUIRED if not hasattr(lib, name))
     if missing:
-        raise FirmwareError(f"{path} does not export the vECU ABI (firmware/hal/vecu_abi.h): missing {', '.join(missing)}")
+        raise FirmwareError(f"{path} does not export the vECU ABI (firmware/hal/vecu_abi.h): missing {missing}")
     lib.vecu_lib_abi.restype = ctypes.c_uint32
     lib.vecu_lib_task_period_us.restype = ctypes.c_uint32
     lib.vecu_lib_rx.argtypes = (ctypes.c_uint64, ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8)

@@ -131,7 +131,8 @@ def run_in_virtual_time(
     tcu_lib: Path | None = None,
 ) -> dict:
     """Both nodes on one in-process bus. `tcu_lib`: the TCU is a vECU library (firmware/hal/vecu_abi.h) that packs
-    and checks its own frames, instead of a Python model behind a Node. `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
+    and checks its own frames, instead of a Python model behind a Node.
+    `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
     two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus.
     `wall_limit_s`: stop with WallTimeout once the run has taken this long (a campaign's limit per case); the
     trace written so far is flushed."""

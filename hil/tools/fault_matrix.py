@@ -47,6 +47,10 @@ BUS_ROWS: dict[str, tuple[str, str, float, str]] = {
     "bus: MECH_Clutch 20 ms late 2 s": ("MECH_Clutch", "delay", 2.0, "20"),
     "bus: n_Output frozen 3 s": ("MECH_Speeds", "freeze", 3.0, "n_Output"),
 }
+#: the plant killed, as the TCU sees it: every plant frame the TCU receives dropped from the onset to the end, while
+#: the plant goes on (its HIL_* truth frames still on the wire, so that the judge sees what the TCU's fail-safe did)
+KILLED_PLANT = "bus: plant silent to the TCU"
+TCU_INPUTS = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine", "ECM_Driver", "ESC_Vehicle", "MECH_Supply", "MECH_GearAct")
 #: the criteria of every run (hil/analysis/safety.py), the matrix's columns
 CRITERIA = (
     "unintended_engagement",
@@ -67,6 +71,8 @@ def cell_faults(kind: str, situation: Situation) -> tuple[tuple[str, ...], tuple
     t0 = situation.onset_s
     if kind == "none":
         return (), ()
+    if kind == KILLED_PLANT:
+        return (), tuple(f"{m}:drop@{t0:g}-100000" for m in TCU_INPUTS)
     if kind in BUS_ROWS:
         message, action, length, value = BUS_ROWS[kind]
         return (), (f"{message}:{action}@{t0:g}-{t0 + length:g}" + (f"={value}" if value else ""),)
@@ -74,7 +80,8 @@ def cell_faults(kind: str, situation: Situation) -> tuple[tuple[str, ...], tuple
     return (f"{kind}:{DEFAULT_TARGET[k]}@{t0:g}",), ()
 
 
-def run_cell(kind: str, situation_name: str, out: Path) -> dict:
+def run_cell(kind: str, situation_name: str, out: Path, tcu_lib: Path | None = None) -> dict:
+    """One cell; `tcu_lib`: the TCU is that vECU library (the C reference TCU) instead of the stub."""
     from hil.analysis import safety
     from hil.analysis.analyze import read_in_sim_time
     from hil.can.contract import Contract
@@ -89,14 +96,20 @@ def run_cell(kind: str, situation_name: str, out: Path) -> dict:
     row: dict = {"fault": kind, "situation": situation_name, "injected": " ".join(faults + bus_faults) or None}
     try:
         rep = run_in_virtual_time(
-            sit.scenario, cell_dir, plots=False, duration=sit.duration_s, faults=faults, bus_faults=bus_faults
+            sit.scenario,
+            cell_dir,
+            plots=False,
+            duration=sit.duration_s,
+            faults=faults,
+            bus_faults=bus_faults,
+            tcu_lib=tcu_lib,
         )
         contract = Contract.load()
         trace, _ = read_in_sim_time(cell_dir / "trace.log", contract)
         dec = decode_trace(contract, trace)
         rev_limit = float(load_params("detailed")["engine"]["rev_limit_rpm"])
         not_drivable = kind.upper() in FaultKind.__members__ and FaultKind[kind.upper()] in NOT_DRIVABLE
-        drive = None if not_drivable else sit.drive_check
+        drive = None if not_drivable or kind == KILLED_PLANT else sit.drive_check
         crit = safety.criteria(dec, rev_limit, drive, sit.onset_s, losses=safety.input_losses(contract, trace))
         row.update(safety.diagnosis(dec, sit.onset_s))
         row["seen_in_trace"] = _seen_in_trace(dec, kind)
@@ -118,6 +131,8 @@ def _seen_in_trace(dec: dict, kind: str) -> bool:
     changed = h["BusFaultFrames"][page]
     if kind == "none":
         return bool(len(mask)) and not mask.any() and not changed.any()
+    if kind == KILLED_PLANT:
+        return bool(changed.any())
     if kind in BUS_ROWS:
         return BUS_ROWS[kind][1] == "freeze" or bool(changed.any())  # a freeze changes values, not frames
     bit = 1 << (int(FaultKind[kind.upper()]) - 1)
@@ -125,13 +140,17 @@ def _seen_in_trace(dec: dict, kind: str) -> bool:
 
 
 def run_matrix(
-    out: Path, kinds: list[str] | None = None, situations: list[str] | None = None, workers: int = 2
+    out: Path,
+    kinds: list[str] | None = None,
+    situations: list[str] | None = None,
+    workers: int = 2,
+    tcu_lib: Path | None = None,
 ) -> list[dict]:
-    kinds = kinds or ["none", *(k.name.lower() for k in KINDS), *BUS_ROWS]
+    kinds = kinds or ["none", *(k.name.lower() for k in KINDS), *BUS_ROWS, KILLED_PLANT]
     situations = situations or list(SITUATIONS)
     out.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        jobs = [pool.submit(run_cell, k, s, out) for k in kinds for s in situations]
+        jobs = [pool.submit(run_cell, k, s, out, tcu_lib) for k in kinds for s in situations]
         rows = [j.result() for j in jobs]
     (out / "matrix.json").write_text(json.dumps(rows, indent=2))
     write_csv(rows, out / "matrix.csv")

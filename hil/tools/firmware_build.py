@@ -40,9 +40,11 @@ class NoCompiler(RuntimeError):
 
 
 def compiler() -> str:
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    wanted = os.environ.get("CC")
+    cc = shutil.which(wanted) if wanted else (shutil.which("gcc") or shutil.which("cc"))
     if not cc:
-        raise NoCompiler("the C firmware needs a C compiler (gcc or cc; apt-get install gcc), and none was found")
+        what = f"CC={wanted} is not there" if wanted else "neither gcc nor cc is on PATH"
+        raise NoCompiler(f"the C firmware needs a C compiler ({what}; on Debian: apt-get install gcc)")
     return cc
 
 
@@ -142,7 +144,6 @@ def build_firmware(dbc: str | Path | None = None) -> Firmware:
     """The C reference TCU against the contract: generated code, E2E, the application and each HAL, compiled
     once per source hash into the cache; later calls return the cached build."""
     contract = Contract.load(dbc)
-    cc = compiler()
     sources = sorted(p for d in APP_DIRS for p in (FIRMWARE_DIR / d).glob("*.[ch]"))
     digest = hashlib.sha256(Path(dbc or DEFAULT_DBC).read_bytes())
     digest.update(" ".join(CFLAGS).encode())
@@ -152,6 +153,7 @@ def build_firmware(dbc: str | Path | None = None) -> Firmware:
     fw = Firmware(out / "dct_tcu", out / "libdct_tcu.so")
     if fw.binary.exists() and fw.library.exists():
         return fw
+    cc = compiler()
     gen = out / "gen"
     generate(contract, gen)
     (gen / "dct_com_cfg.h").write_text(com_config_source(contract))
@@ -160,10 +162,14 @@ def build_firmware(dbc: str | Path | None = None) -> Firmware:
     hal = FIRMWARE_DIR / "hal"
     tmp = out / f"build-{os.getpid()}"
     tmp.mkdir(parents=True, exist_ok=True)
-    _run_cc([cc, *CFLAGS, "-shared", *includes, *app, str(hal / "vecu_inprocess.c"), "-o", str(tmp / "lib.so"), "-lm"],
-            "the in-process C TCU")
-    _run_cc([cc, *CFLAGS, *includes, *app, str(hal / "vecu_socketcan.c"), "-o", str(tmp / "bin"), "-lm"],
-            "the SocketCAN C TCU")
+    _run_cc(
+        [cc, *CFLAGS, "-shared", *includes, *app, str(hal / "vecu_inprocess.c"), "-o", str(tmp / "lib.so"), "-lm"],
+        "the in-process C TCU",
+    )
+    _run_cc(
+        [cc, *CFLAGS, *includes, *app, str(hal / "vecu_socketcan.c"), "-o", str(tmp / "bin"), "-lm"],
+        "the SocketCAN C TCU",
+    )
     os.replace(tmp / "lib.so", fw.library)
     os.replace(tmp / "bin", fw.binary)
     tmp.rmdir()

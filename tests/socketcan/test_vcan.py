@@ -411,3 +411,62 @@ def test_free_running_single_shift(art):
     # every timeout is counted where it happened and published in HIL_Health (sent every 80 ms)
     assert res["health"].get("Timeouts", 0) <= plant_st["timeouts"]
     assert len(plant_st["timeout_events"]) == min(plant_st["timeouts"], 50)
+
+
+def _firmware():
+    from hil.tools.firmware_build import build_firmware
+
+    return build_firmware()  # built on the host by scripts/socketcan-suite before the VM (gcc is slow in TCG)
+
+
+def _frames_without(path: Path, skip: tuple[str, ...]) -> list[str]:
+    return [ln.split()[2].upper() for ln in path.read_text().splitlines() if not ln.split()[2].upper().startswith(skip)]
+
+
+def test_the_c_tcu_binary_in_sync_gives_the_in_process_librarys_trace(art):
+    """Firmware in the loop, unchanged: the same application objects as the in-process library, linked with the
+    SocketCAN HAL, run by `hil run --tcu-cmd` in synchronised time on vcan0. Every frame but the sync pair and
+    HIL_Health (whose timing page differs between a bus and memory) equals the in-process run's, in order."""
+    from hil.runtime.session import run_in_virtual_time
+
+    fw = _firmware()
+    out = art / "c_sync"
+    cmd = f"{fw.binary} --can {{channel}} {{sync}} --sync-timeout 3 {os.environ.get('HIL_SYNC_ARGS', '')}"
+    r = subprocess.run(
+        HIL
+        + ["run", QUICK, "--bus", "socketcan:vcan0", "--sync", "--rt-args", " ".join([*RT[2:], *SYNC[1:]])]
+        + ["--tcu-cmd", cmd, "--out", str(out), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    rep = json.loads((out / "report.json").read_text())
+    assert r.returncode == 0, (rep["acceptance"], rep.get("stderr"), r.stderr[-2000:])
+    ref = run_in_virtual_time(QUICK, art / "c_sync_virtual", plots=False, sync=True, tcu_lib=fw.library)
+    assert ref["acceptance"]["passed"]
+    skip = ("3F0#", "3F1#", "3E0#")
+    got, want = _frames_without(out / "trace.log", skip), _frames_without(art / "c_sync_virtual" / "trace.log", skip)
+    assert len(got) == len(want) > 6000
+    first = next((i for i, (a, b) in enumerate(zip(got, want)) if a != b), None)
+    assert first is None, f"frame {first}: {got[first]} on vcan0, {want[first]} in-process"
+    assert [(s["from_gear"], s["to_gear"], s["completed"]) for s in rep["shifts"]] == [("1", "2", True)]
+    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0
+
+
+def test_the_c_tcu_free_running_on_vcan0_completes_the_shift(art):
+    """`hil run --tcu c` on vcan0: the plant at HIL_SPEED and the C binary on its own CLOCK_MONOTONIC task,
+    scaled to the same speed; the launch and the 1->2 shift complete, nothing fails E2E."""
+    out = art / "c_free"
+    r = subprocess.run(
+        HIL
+        + ["run", QUICK, "--bus", "socketcan:vcan0", "--speed", str(SPEED), "--tcu", "c"]
+        + ["--rt-args", " ".join(RT[2:]), "--out", str(out), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=wall(3.5) + 300,
+    )
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["exit_codes"]["plant"] == 0, rep.get("stderr")
+    assert ("1", "2", True) in [(s["from_gear"], s["to_gear"], s["completed"]) for s in rep["shifts"]], rep["shifts"]
+    assert rep["e2e_errors"] == 0
+    assert r.returncode == 0 or rep["timeouts"] > 0, rep["acceptance"]  # only a stall past the margin may fail it
