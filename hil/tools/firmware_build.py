@@ -154,14 +154,13 @@ def build_firmware(dbc: str | Path | None = None) -> Firmware:
     if fw.binary.exists() and fw.library.exists():
         return fw
     cc = compiler()
-    gen = out / "gen"
+    tmp = out / f"build-{os.getpid()}"  # a build of its own: two processes may build at once (the last one wins)
+    gen = tmp / "gen"
     generate(contract, gen)
     (gen / "dct_com_cfg.h").write_text(com_config_source(contract))
     includes = [f"-I{gen}", *(f"-I{FIRMWARE_DIR / d}" for d in APP_DIRS)]
     app = [str(gen / "dct.c"), *(str(p) for p in sources if p.suffix == ".c" and p.parent.name in ("e2e", "tcu"))]
     hal = FIRMWARE_DIR / "hal"
-    tmp = out / f"build-{os.getpid()}"
-    tmp.mkdir(parents=True, exist_ok=True)
     _run_cc(
         [cc, *CFLAGS, "-shared", *includes, *app, str(hal / "vecu_inprocess.c"), "-o", str(tmp / "lib.so"), "-lm"],
         "the in-process C TCU",
@@ -172,7 +171,7 @@ def build_firmware(dbc: str | Path | None = None) -> Firmware:
     )
     os.replace(tmp / "lib.so", fw.library)
     os.replace(tmp / "bin", fw.binary)
-    tmp.rmdir()
+    shutil.rmtree(tmp, ignore_errors=True)
     return fw
 
 
@@ -201,15 +200,17 @@ def build_test_library(dbc: str | Path | None = None) -> Path:
     lib = out / "libhil_fw_test.so"
     if lib.exists():
         return lib
-    gen = out / "gen"
+    tmp = out / f"build-{os.getpid()}"  # a build of its own: two test workers may build at once
+    gen = tmp / "gen"
     generate(contract, gen)
     (gen / "harness.c").write_text(harness_source(contract))
     c_files = [str(p) for p in sources if p.suffix == ".c"] + [str(gen / "dct.c"), str(gen / "harness.c")]
-    cmd = [cc, *CFLAGS, "-shared", f"-I{FIRMWARE_DIR / 'e2e'}", f"-I{gen}", *c_files, "-o", str(lib) + ".tmp"]
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode != 0:
-        raise RuntimeError(f"building the firmware test library failed:\n{' '.join(cmd)}\n{res.stderr[-4000:]}")
-    os.replace(str(lib) + ".tmp", lib)
+    _run_cc(
+        [cc, *CFLAGS, "-shared", f"-I{FIRMWARE_DIR / 'e2e'}", f"-I{gen}", *c_files, "-o", str(tmp / "lib.so")],
+        "the firmware test library",
+    )
+    os.replace(tmp / "lib.so", lib)
+    shutil.rmtree(tmp, ignore_errors=True)
     return lib
 
 

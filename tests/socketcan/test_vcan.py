@@ -185,16 +185,21 @@ class Monitor:
         return "\n".join(term.display), drawn
 
 
-def test_sync_upshift_two_processes_equals_virtual_time(art):
-    """`hil plant --sync` and `hil tcu --sync` on vcan0, recorded by `candump -L` and watched live by `cantools
-    monitor`: the same frames in the same order with the same payloads as the lockstep in-process run, the
-    same KPIs from `hil analyze`, and every message of the contract decoded by cantools."""
+def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
+    """Firmware in the loop, unchanged: `hil plant --sync` and the C reference TCU's SocketCAN binary (the same
+    application objects as the in-process library, linked with the SocketCAN HAL, speaking the sync protocol in
+    C) on vcan0, recorded by `candump -L` and watched live by `cantools monitor`. Every frame but the sync pair and
+    HIL_Health (whose timing page differs between a bus and memory) equals the in-process lockstep run with the
+    library, in order and payload; the same KPIs from `hil analyze`; every message of the contract decoded by
+    cantools. (The Python stub's synchronised run on a real multi-process bus equals its lockstep run too:
+    tests/test_two_processes.py, over udp_multicast; here it runs in the killed-TCU and SIGTERM tests.)"""
+    fw = _firmware()
     log = art / "sync_upshift_candump.log"
     ref = art / "sync_upshift_virtual"
     dump = start(["candump", "-L", "vcan0"], log)
     monitor = Monitor(art / "cantools_monitor.txt")
     virtual = subprocess.Popen(  # deterministic: run beside the two processes, whatever it costs them
-        HIL + ["run", QUICK, "--bus", "virtual", "--sync", "--no-plots"] + ["--out", str(ref)],
+        HIL + ["run", QUICK, "--bus", "virtual", "--sync", "--tcu", "c", "--no-plots"] + ["--out", str(ref)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
@@ -203,7 +208,8 @@ def test_sync_upshift_two_processes_equals_virtual_time(art):
     tcu = None
     try:
         monitor.wait_listening()
-        tcu = start(HIL + ["tcu", *SBUS, "--stats-json", str(art / "sync_tcu.json")])  # the plant waits for it
+        c_sync = ["--sync", "--sync-timeout", "3", *os.environ.get("HIL_SYNC_ARGS", "").split()]
+        tcu = start([str(fw.binary), "--can", "vcan0", *c_sync, "--stats-json", str(art / "sync_tcu.json")])
         assert plant.wait(timeout=900) == 0, plant.stderr.read()
         assert tcu.wait(timeout=60) == 0, tcu.stderr.read()  # the plant's END step ends it cleanly
         assert virtual.wait(timeout=300) == 0, virtual.stderr.read()
@@ -214,20 +220,22 @@ def test_sync_upshift_two_processes_equals_virtual_time(art):
                 stop(p)
         time.sleep(0.3)
         stop(dump)
-    got, want = frames_without_sync(log), frames_without_sync(ref / "trace.log")
+    skip = ("3F0#", "3F1#", "3E0#")
+    got, want = _frames_without(log, skip), _frames_without(ref / "trace.log", skip)
     assert len(got) == len(want) > 6000
     first = next((i for i, (a, b) in enumerate(zip(got, want)) if a != b), None)
-    assert first is None, f"frame {first}: {got[first]} on vcan0, {want[first]} in virtual time"
+    assert first is None, f"frame {first}: {got[first]} on vcan0, {want[first]} in-process"
     res = analyze(str(log))
     (art / "sync_upshift_analysis.json").write_text(json.dumps(res, indent=2, default=str))
     assert res["bus_pauses"]["sync"]["steps"] == SYNC_UPSHIFT_S * 1000
-    assert res["shifts"] == analyze(str(ref / "trace.log"))["shifts"]
+    assert res["shifts"] == json.loads((ref / "report.json").read_text())["shifts"]
     assert [(s["from_gear"], s["to_gear"], s["completed"]) for s in res["shifts"]] == [("1", "2", True)]
     assert res["e2e_errors"] == 0 and res["timeouts"] == 0
-    for name in ("sync_plant.json", "sync_tcu.json"):
-        st = json.loads((art / name).read_text())
-        assert st["kernel_rx_drops"] == 0 and st["sync_lost"] == 0, name
-        assert st["sync_steps"] == SYNC_UPSHIFT_S * 1000, name
+    pl = json.loads((art / "sync_plant.json").read_text())
+    assert pl["kernel_rx_drops"] == 0 and pl["sync_lost"] == 0 and pl["sync_steps"] == SYNC_UPSHIFT_S * 1000
+    c = json.loads((art / "sync_tcu.json").read_text())
+    assert c["sync_lost"] == 0 and c["sync_steps"] == SYNC_UPSHIFT_S * 1000 and c["steps"] == SYNC_UPSHIFT_S * 500
+    assert c["rej_crc"] == c["rej_dlc"] == c["rej_sequence"] == c["rej_sync"] == c["send_errors"] == 0, c
     # cantools monitor: every message of the contract shown decoded with its signals, nothing discarded
     (art / "cantools_monitor_screen.txt").write_text(screen)
     received, discarded, errors = map(
@@ -241,9 +249,10 @@ def test_sync_upshift_two_processes_equals_virtual_time(art):
         own = [sig.name for sig in spec.signals if not sig.name.startswith(name)]  # (not its CRC and counter)
         assert any(f"{sig}: " in drawn for sig in own), name
     assert "undecoded" not in drawn
-    # `cantools decode` (candump screen format on stdin) decodes the recorded traffic
+    # `cantools decode` (candump screen format on stdin) decodes the recorded traffic: the first 1000 frames hold
+    # every message of 20 ms cycle or faster
     screen_lines = []
-    for line in log.read_text().splitlines()[:3000]:
+    for line in log.read_text().splitlines()[:1000]:
         _ts, chan, frame = line.split()
         ident, _, data = frame.partition("#")
         screen_lines.append(
@@ -255,6 +264,7 @@ def test_sync_upshift_two_processes_equals_virtual_time(art):
         capture_output=True,
         text=True,
         timeout=600,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).parent / "no_mdf")},
     )
     (art / "upshift_cantools_decode.txt").write_text(r.stdout)
     assert r.returncode == 0
@@ -384,35 +394,6 @@ def test_sigterm_on_hil_run_sync_leaves_complete_trace_and_no_strays(art, watch)
     assert left.stdout.strip() == ""
 
 
-def test_free_running_single_shift(art):
-    """The one free-running test in the VM: both processes on their own clocks at HIL_SPEED, as an external
-    TCU runs. Margins: at speed 0.2 a stall of one process alone must exceed ~40 ms of wall time (RX timeout
-    10 ms less a 2 ms cycle, / 0.2) to time the other out, and the stall guard pauses both for longer stalls
-    of the whole VM. A busier host can still exceed that, so the verdict is on what load cannot change: the
-    shift is done (the TCU recovers from a timeout in gear), no frame fails E2E, and every timeout a process
-    counted is reported."""
-    log = art / "free_candump.log"
-    dump = start(["candump", "-L", "vcan0"], log)
-    time.sleep(0.5)
-    tcu = start(HIL + ["tcu", *BUS, "--stats-json", str(art / "free_tcu.json")])
-    plant = start(HIL + ["plant", *BUS, "--scenario", QUICK, "--stats-json", str(art / "free_plant.json")])
-    try:
-        assert plant.wait(timeout=wall(3.5) + 120) == 0, plant.stderr.read()
-    finally:
-        stop(tcu)
-        time.sleep(0.3)
-        stop(dump)
-    res = analyze(str(log), speed=SPEED)
-    (art / "free_analysis.json").write_text(json.dumps(res, indent=2, default=str))
-    assert ("1", "2", True) in [(s["from_gear"], s["to_gear"], s["completed"]) for s in res["shifts"]]
-    assert res["e2e_errors"] == 0
-    plant_st = json.loads((art / "free_plant.json").read_text())
-    assert plant_st["steps"] == 3500 and plant_st["kernel_rx_drops"] == 0
-    # every timeout is counted where it happened and published in HIL_Health (sent every 80 ms)
-    assert res["health"].get("Timeouts", 0) <= plant_st["timeouts"]
-    assert len(plant_st["timeout_events"]) == min(plant_st["timeouts"], 50)
-
-
 def _firmware():
     from hil.tools.firmware_build import build_firmware
 
@@ -423,39 +404,14 @@ def _frames_without(path: Path, skip: tuple[str, ...]) -> list[str]:
     return [ln.split()[2].upper() for ln in path.read_text().splitlines() if not ln.split()[2].upper().startswith(skip)]
 
 
-def test_the_c_tcu_binary_in_sync_gives_the_in_process_librarys_trace(art):
-    """Firmware in the loop, unchanged: the same application objects as the in-process library, linked with the
-    SocketCAN HAL, run by `hil run --tcu-cmd` in synchronised time on vcan0. Every frame but the sync pair and
-    HIL_Health (whose timing page differs between a bus and memory) equals the in-process run's, in order."""
-    from hil.runtime.session import run_in_virtual_time
-
-    fw = _firmware()
-    out = art / "c_sync"
-    cmd = f"{fw.binary} --can {{channel}} {{sync}} --sync-timeout 3 {os.environ.get('HIL_SYNC_ARGS', '')}"
-    r = subprocess.run(
-        HIL
-        + ["run", QUICK, "--bus", "socketcan:vcan0", "--sync", "--rt-args", " ".join([*RT[2:], *SYNC[1:]])]
-        + ["--tcu-cmd", cmd, "--out", str(out), "--no-plots"],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    rep = json.loads((out / "report.json").read_text())
-    assert r.returncode == 0, (rep["acceptance"], rep.get("stderr"), r.stderr[-2000:])
-    ref = run_in_virtual_time(QUICK, art / "c_sync_virtual", plots=False, sync=True, tcu_lib=fw.library)
-    assert ref["acceptance"]["passed"]
-    skip = ("3F0#", "3F1#", "3E0#")
-    got, want = _frames_without(out / "trace.log", skip), _frames_without(art / "c_sync_virtual" / "trace.log", skip)
-    assert len(got) == len(want) > 6000
-    first = next((i for i, (a, b) in enumerate(zip(got, want)) if a != b), None)
-    assert first is None, f"frame {first}: {got[first]} on vcan0, {want[first]} in-process"
-    assert [(s["from_gear"], s["to_gear"], s["completed"]) for s in rep["shifts"]] == [("1", "2", True)]
-    assert rep["e2e_errors"] == 0 and rep["timeouts"] == 0
-
-
-def test_the_c_tcu_free_running_on_vcan0_completes_the_shift(art):
-    """`hil run --tcu c` on vcan0: the plant at HIL_SPEED and the C binary on its own CLOCK_MONOTONIC task,
-    scaled to the same speed; the launch and the 1->2 shift complete, nothing fails E2E."""
+def test_free_running_c_tcu_on_vcan0_single_shift(art):
+    """The one free-running test in the VM, as a bench runs it: `hil run --tcu c` on vcan0, the plant at HIL_SPEED
+    on its clock and the C binary on its own CLOCK_MONOTONIC task (clock_nanosleep to absolute deadlines), scaled
+    to the same speed. Margins: at speed 0.2 a stall of one process alone must exceed ~40 ms of wall time (RX
+    timeout 10 ms less a 2 ms cycle, / 0.2) to time the other out, and the plant's stall guard pauses it for longer
+    stalls of the whole VM. A busier host can still exceed that, so the verdict is on what load cannot change: the
+    shift is done when nothing timed out, no frame fails E2E, and every timeout is counted and reported. (The
+    Python stub free-running: tests/test_two_processes.py, at speed 1.)"""
     out = art / "c_free"
     r = subprocess.run(
         HIL
@@ -467,6 +423,12 @@ def test_the_c_tcu_free_running_on_vcan0_completes_the_shift(art):
     )
     rep = json.loads((out / "report.json").read_text())
     assert rep["exit_codes"]["plant"] == 0, rep.get("stderr")
-    assert ("1", "2", True) in [(s["from_gear"], s["to_gear"], s["completed"]) for s in rep["shifts"]], rep["shifts"]
     assert rep["e2e_errors"] == 0
-    assert r.returncode == 0 or rep["timeouts"] > 0, rep["acceptance"]  # only a stall past the margin may fail it
+    plant_st = rep["plant_stats"]
+    assert plant_st["steps"] == 3500 and plant_st["kernel_rx_drops"] == 0
+    assert len(plant_st["timeout_events"]) == min(plant_st["timeouts"], 50)  # each counted where it happened
+    if rep["timeouts"] == 0:  # no stall past the margin: the launch and the shift are done, the run passes
+        shifts = [(s["from_gear"], s["to_gear"], s["completed"]) for s in rep["shifts"]]
+        assert ("1", "2", True) in shifts and r.returncode == 0, (shifts, rep["acceptance"])
+    else:  # only a stall past the margin may fail it, and it is named
+        assert r.returncode == 1 and any(f.startswith("timeouts:") for f in rep["acceptance"]["failures"])
