@@ -276,6 +276,8 @@ static int run_sync(double speed, double timeout_s, double join_timeout_s, int s
         return 2;
     }
     fprintf(stderr, "dct_tcu: sync: following the master from step %u\n", (unsigned)step);
+    /* joined at any step (a restarted TCU): the first task on the first period boundary from here */
+    next_tick_us = (now_us + APP_TASK_PERIOD_US - 1) / APP_TASK_PERIOD_US * APP_TASK_PERIOD_US;
     while (state == SYNC_RUN && !stop_requested) {
         while (next_tick_us <= now_us) {
             uint64_t t = now_us;

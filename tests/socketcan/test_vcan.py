@@ -44,6 +44,15 @@ BUS = ["-i", "socketcan", "-c", "vcan0", *RT]
 SBUS = [*BUS, *SYNC]
 
 
+def c_tcu() -> list[str]:
+    """The C reference TCU's SocketCAN binary in synchronised time: it starts in milliseconds where `hil tcu`
+    takes ~30 s of the emulated CPU (the Python stub's own sync runs: the SIGTERM test here, and udp_multicast)."""
+    from hil.tools.firmware_build import build_firmware
+
+    binary = build_firmware().binary  # built on the host by scripts/socketcan-suite (gcc is slow in TCG)
+    return [str(binary), "--can", "vcan0", "--speed", str(SPEED), *SYNC]
+
+
 @pytest.fixture(scope="module")
 def art() -> Path:
     ART.mkdir(parents=True, exist_ok=True)
@@ -193,26 +202,26 @@ def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
     library, in order and payload; the same KPIs from `hil analyze`; every message of the contract decoded by
     cantools. (The Python stub's synchronised run on a real multi-process bus equals its lockstep run too:
     tests/test_two_processes.py, over udp_multicast; here it runs in the killed-TCU and SIGTERM tests.)"""
-    fw = _firmware()
     log = art / "sync_upshift_candump.log"
-    ref = art / "sync_upshift_virtual"
+    ref = art / "sync_upshift_virtual"  # scripts/socketcan-suite runs it on the host, before the VM
     dump = start(["candump", "-L", "vcan0"], log)
     monitor = Monitor(art / "cantools_monitor.txt")
-    virtual = subprocess.Popen(  # deterministic: run beside the two processes, whatever it costs them
-        HIL + ["run", QUICK, "--bus", "virtual", "--sync", "--tcu", "c", "--no-plots"] + ["--out", str(ref)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    virtual = None
+    if not (ref / "report.json").exists():  # deterministic: run beside the two processes, whatever it costs them
+        virtual = subprocess.Popen(
+            HIL + ["run", QUICK, "--bus", "virtual", "--sync", "--tcu", "c", "--no-plots"] + ["--out", str(ref)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
     plant = start(HIL + ["plant", *SBUS, "--scenario", QUICK] + ["--stats-json", str(art / "sync_plant.json")])
     tcu = None
     try:
         monitor.wait_listening()
-        c_sync = ["--sync", "--sync-timeout", "3", *os.environ.get("HIL_SYNC_ARGS", "").split()]
-        tcu = start([str(fw.binary), "--can", "vcan0", *c_sync, "--stats-json", str(art / "sync_tcu.json")])
+        tcu = start([*c_tcu(), "--stats-json", str(art / "sync_tcu.json")])
         assert plant.wait(timeout=900) == 0, plant.stderr.read()
         assert tcu.wait(timeout=60) == 0, tcu.stderr.read()  # the plant's END step ends it cleanly
-        assert virtual.wait(timeout=300) == 0, virtual.stderr.read()
+        assert virtual is None or virtual.wait(timeout=300) == 0, virtual.stderr.read()
         screen, drawn = monitor.quit()
     finally:
         for p in (plant, tcu, virtual, monitor.proc):
@@ -274,12 +283,13 @@ def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
 
 
 def test_killed_tcu_in_sync_mode_fail_safe_then_rejoin(art, watch):
-    """SIGKILL the TCU mid-run: the plant loses it after the sync timeout, runs free so that its RX timeout
-    drains both clutches (fail-safe, FaultFlags), and takes a restarted TCU back into lockstep."""
+    """SIGKILL the TCU (the C binary) mid-run: the plant loses it after the sync timeout, runs free so that its RX
+    timeout drains both clutches (fail-safe, FaultFlags), and takes a restarted TCU back into lockstep, which
+    re-engages from the plant's state."""
     stats = art / "kill_tcu_plant_stats.json"
     log = art / "kill_tcu.log"
     dump = start(["candump", "-L", "vcan0"], log)
-    tcu = start(HIL + ["tcu", *SBUS])
+    tcu = start(c_tcu())
     plant = start(HIL + ["plant", *SBUS, "--scenario", "upshift", "--duration", "60", "--stats-json", str(stats)])
     tcu2 = None
     try:
@@ -289,7 +299,7 @@ def test_killed_tcu_in_sync_mode_fail_safe_then_rejoin(art, watch):
         # lost after the sync timeout; then free-running, the RX timeout (10 ms) and the drain (< 0.3 s)
         watch.until_sim(watch.sim_s + 0.5, timeout=120)
         t_restart = watch.sim_s
-        tcu2 = start(HIL + ["tcu", *SBUS])
+        tcu2 = start(c_tcu())
         watch.until(lambda: watch.tcu_last_sim > t_restart, 180, "the restarted TCU on the bus")
         t_back = watch.tcu_last_sim
         watch.until_sim(t_back + 1.5, timeout=300)
@@ -319,9 +329,11 @@ def test_killed_tcu_in_sync_mode_fail_safe_then_rejoin(art, watch):
 
 
 def test_killed_plant_in_sync_mode_tcu_reports_fault_and_commands_failsafe(art, watch):
+    """SIGKILL the plant: the C TCU loses its sync master, runs free on its own clock, and its RX timeouts give
+    TcuFault RX_TIMEOUT with both clutches drained, as the README's fail-safe says."""
     log = art / "kill_plant.log"
     dump = start(["candump", "-L", "vcan0"], log)
-    tcu = start(HIL + ["tcu", *SBUS])
+    tcu = start(c_tcu())
     plant = start(HIL + ["plant", *SBUS, "--scenario", "upshift"])
     watch.until_sim(0.5)
     plant.send_signal(signal.SIGKILL)
@@ -342,7 +354,7 @@ def test_killed_plant_in_sync_mode_tcu_reports_fault_and_commands_failsafe(art, 
 def test_bad_frames_and_flood_are_rejected_and_counted(art, watch):
     stats = art / "flood_plant.json"
     plant = start(HIL + ["plant", *SBUS, "--scenario", "idle", "--duration", "2", "--stats-json", str(stats)])
-    tcu = start(HIL + ["tcu", *SBUS])
+    tcu = start(c_tcu())
     watch.until_sim(1.0)
     sends = [
         "100#000000000000",  # TCU_ClutchCmd with a wrong CRC
@@ -392,12 +404,6 @@ def test_sigterm_on_hil_run_sync_leaves_complete_trace_and_no_strays(art, watch)
     assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]  # the plant's END step ended the TCU
     left = subprocess.run(["pgrep", "-f", "hil.cli (plant|tcu)"], capture_output=True, text=True)
     assert left.stdout.strip() == ""
-
-
-def _firmware():
-    from hil.tools.firmware_build import build_firmware
-
-    return build_firmware()  # built on the host by scripts/socketcan-suite before the VM (gcc is slow in TCG)
 
 
 def _frames_without(path: Path, skip: tuple[str, ...]) -> list[str]:
