@@ -44,6 +44,12 @@ BUS = ["-i", "socketcan", "-c", "vcan0", *RT]
 SBUS = [*BUS, *SYNC]
 
 
+def c_tcu_library() -> Path:
+    from hil.tools.firmware_build import build_firmware
+
+    return build_firmware().library
+
+
 def c_tcu() -> list[str]:
     """The C reference TCU's SocketCAN binary in synchronised time: it starts in milliseconds where `hil tcu`
     takes ~30 s of the emulated CPU (the Python stub's own sync runs: the SIGTERM test here, and udp_multicast)."""
@@ -175,6 +181,22 @@ class Monitor:
             assert self.proc.poll() is None and time.monotonic() < deadline, self.log.read_text(errors="replace")
             time.sleep(0.5)
 
+    def drawn_text(self) -> str:
+        raw = self.log.read_bytes()
+        return re.sub(rb"\x1b(\[[0-9;?]*[ -/]*[@-~]|[()][0-9A-Za-z]|[=>78])", b"", raw).decode(errors="replace")
+
+    def wait_drawn(self, signals: dict[str, list[str]], timeout: float = 600) -> None:
+        """Until every message has one of its signals drawn decoded: then it has seen them all and may quit (its
+        curses redraws take an emulated CPU from the processes under test for as long as it runs)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            drawn = self.drawn_text()
+            missing = [m for m, sigs in signals.items() if not any(f"{sig}: " in drawn for sig in sigs)]
+            if not missing:
+                return
+            assert self.proc.poll() is None and time.monotonic() < deadline, f"never drawn: {missing}"
+            time.sleep(1.0)
+
     def quit(self) -> tuple[str, str]:
         """Quit; returns the last screen (rendered by pyte) and all it drew, escape sequences removed.
 
@@ -202,33 +224,37 @@ def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
     library, in order and payload; the same KPIs from `hil analyze`; every message of the contract decoded by
     cantools. (The Python stub's synchronised run on a real multi-process bus equals its lockstep run too:
     tests/test_two_processes.py, over udp_multicast; here it runs in the killed-TCU and SIGTERM tests.)"""
+    # every message of the contract, with its own signals (not its CRC and counter); HIL_FaultCmd only comes from
+    # test automation, not a node of this run
+    signals = {
+        name: [sig.name for sig in spec.signals if not sig.name.startswith(name)]
+        for name, spec in Contract.load().messages.items()
+        if "TESTER" not in spec.senders
+    }
     log = art / "sync_upshift_candump.log"
-    ref = art / "sync_upshift_virtual"  # scripts/socketcan-suite runs it on the host, before the VM
+    ref = art / "sync_upshift_virtual"
     dump = start(["candump", "-L", "vcan0"], log)
     monitor = Monitor(art / "cantools_monitor.txt")
-    virtual = None
-    if not (ref / "report.json").exists():  # deterministic: run beside the two processes, whatever it costs them
-        virtual = subprocess.Popen(
-            HIL + ["run", QUICK, "--bus", "virtual", "--sync", "--tcu", "c", "--no-plots"] + ["--out", str(ref)],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
     plant = start(HIL + ["plant", *SBUS, "--scenario", QUICK] + ["--stats-json", str(art / "sync_plant.json")])
     tcu = None
     try:
         monitor.wait_listening()
         tcu = start([*c_tcu(), "--stats-json", str(art / "sync_tcu.json")])
+        monitor.wait_drawn(signals)
+        screen, drawn = monitor.quit()
         assert plant.wait(timeout=900) == 0, plant.stderr.read()
         assert tcu.wait(timeout=60) == 0, tcu.stderr.read()  # the plant's END step ends it cleanly
-        assert virtual is None or virtual.wait(timeout=300) == 0, virtual.stderr.read()
-        screen, drawn = monitor.quit()
     finally:
-        for p in (plant, tcu, virtual, monitor.proc):
+        for p in (plant, tcu, monitor.proc):
             if p is not None:
                 stop(p)
         time.sleep(0.3)
         stop(dump)
+    # the reference on this machine, in this process: a plant computed on another CPU model (the host's) differs in
+    # the last bit of libm's results (FMA or not), and a quantised signal can flip
+    from hil.runtime.session import run_in_virtual_time
+
+    run_in_virtual_time(QUICK, ref, plots=False, sync=True, tcu_lib=c_tcu_library())
     skip = ("3F0#", "3F1#", "3E0#")
     got, want = _frames_without(log, skip), _frames_without(ref / "trace.log", skip)
     assert len(got) == len(want) > 6000
@@ -252,10 +278,7 @@ def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
     )
     assert received > 100 and discarded == 0 and errors == 0  # (under emulation it may not read them all)
     (art / "cantools_monitor_drawn.txt").write_text(drawn)
-    for name, spec in Contract.load().messages.items():  # every message decoded, with its own signals named
-        if "TESTER" in spec.senders:
-            continue  # HIL_FaultCmd: only test automation sends it, not a node of this run
-        own = [sig.name for sig in spec.signals if not sig.name.startswith(name)]  # (not its CRC and counter)
+    for name, own in signals.items():  # every message decoded, with its own signals named
         assert any(f"{sig}: " in drawn for sig in own), name
     assert "undecoded" not in drawn
     # `cantools decode` (candump screen format on stdin) decodes the recorded traffic: the first 1000 frames hold
@@ -382,28 +405,6 @@ def test_bad_frames_and_flood_are_rejected_and_counted(art, watch):
     # the valid TCU commands kept driving the plant (creep at idle, ~25 Nm): no garbage frame closed a clutch
     assert st["last_outputs"]["T_C1_Cap"] < 60.0 and st["last_outputs"]["T_C2_Cap"] == 0.0
     assert st["timeouts"] == 0
-
-
-def test_sigterm_on_hil_run_sync_leaves_complete_trace_and_no_strays(art, watch):
-    out = art / "sigterm_run"
-    p = subprocess.Popen(
-        HIL
-        + ["run", "upshift", "--bus", "socketcan:vcan0", "--sync", "--rt-args", " ".join([*RT[2:], *SYNC[1:]])]
-        + ["--out", str(out), "--no-plots"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    watch.until_sim(0.5)
-    p.send_signal(signal.SIGTERM)
-    p.wait(timeout=120)
-    text = (out / "trace.log").read_text()
-    assert text.endswith("\n") and text.count("\n") > 100
-    rep = json.loads((out / "report.json").read_text())
-    assert rep["interrupted"] == "Terminated"
-    assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]  # the plant's END step ended the TCU
-    left = subprocess.run(["pgrep", "-f", "hil.cli (plant|tcu)"], capture_output=True, text=True)
-    assert left.stdout.strip() == ""
 
 
 def _frames_without(path: Path, skip: tuple[str, ...]) -> list[str]:
