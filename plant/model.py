@@ -67,6 +67,9 @@ class Plant:
         prm = load_params(params) if isinstance(params, str) else params
         self.prm = prm
         self.h = float(prm["solver"]["step_s"])
+        # declared to the node (hil.runtime.node): it steps the plant every h of simulated time, or refuses a step
+        # that is no whole number of its ticks (the plant would otherwise integrate h per tick of another length)
+        self.task_period_s = self.h
         self.n_sub = int(prm["solver"]["hydraulic_substeps"])
         oil, ori = prm["oil"], prm["orifice"]
         orifice = Orifice(ori["discharge_coefficient"], oil["density_kg_m3"], ori["p_critical_pa"])

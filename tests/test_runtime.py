@@ -252,3 +252,20 @@ def test_kernel_drop_counter_and_receive_buffer_on_a_real_socket():
         assert kernel_rx_drops(bus) > 0
         assert enlarge_rx_buffer(bus, 1 << 20) >= 200_000  # at least rmem_max without CAP_NET_ADMIN
     assert kernel_rx_drops(types.SimpleNamespace()) is None  # not a socket bus (virtual, udp_multicast)
+
+
+def test_the_plant_declares_its_step_and_the_node_refuses_one_that_is_no_whole_number_of_its_ticks():
+    """solver.step_s is the plant's integration step: a step of 2 ticks is stepped every 2 ticks (h = 2 ms per
+    step, not per tick), and half a tick is refused with one line instead of integrating at the wrong rate."""
+    from hil.can.contract import Contract
+    from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+    from hil.runtime.wiring import build_plant, plant_node
+    from plant.params import ParameterError
+
+    contract = Contract.load()
+    with VirtualBus(VirtualCanHub()) as bus:
+        plant, _ = build_plant("idle", sets=("solver.step_s=0.002",))
+        assert plant_node(contract, bus, plant, 1000).task_steps == 2
+        plant, _ = build_plant("idle", sets=("solver.step_s=0.0005",))
+        with pytest.raises(ParameterError, match="solver.step_s: .*not a multiple of the step 1000 us"):
+            plant_node(contract, bus, plant, 1000)

@@ -32,7 +32,12 @@ def plant_node(
     """The plant on `bus` as the MECH, ECM, ESC and HIL nodes; HIL_FaultCmd frames are obeyed only with
     `allow_fault_commands` (anyone on the bus could otherwise break the plant), else refused and counted;
     `bus_faults` change the plant's frames on their way out and the TCU's on their way in."""
-    node = Node("plant", contract, PLANT_ECUS, plant, bus, dt_us, scenario_id=scenario_id)
+    try:
+        node = Node("plant", contract, PLANT_ECUS, plant, bus, dt_us, scenario_id=scenario_id)
+    except ValueError as exc:  # its step is no whole number of the node's ticks
+        from plant.params import ParameterError
+
+        raise ParameterError(f"solver.step_s: {exc}; use a multiple of {dt_us / 1e6:g} s") from None
     node.fault_commands = FaultCommands(contract, node.codec, plant, allow_fault_commands)
     if bus_faults:
         sent = {m.name for m in contract.sent_by(PLANT_ECUS, cyclic_only=True)}
