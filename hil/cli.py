@@ -59,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="hil", description="CAN-bus HIL emulator for a hydromechanical dual-clutch transmission."
     )
+    from hil import __version__
+
+    ap.add_argument("--version", action="version", version=f"hil {__version__}")
     sub = ap.add_subparsers(dest="command")
     for command in (run, node, analyze, bench, tune, params, envelope, faults, campaign, vcan, dbc):
         command.register(sub)
