@@ -3,21 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 
-# `import can` pulls in python-can's optional MF4 support, and with it asammdf, pandas and sympy: 1 s of
-# start-up here, ~25 s in the emulated VM, for every plant and TCU process. Nothing in the CLI logs MF4
-# through python-can (hil.traces.export imports asammdf itself), so python-can is told it is not installed.
-sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
-# numpy's OpenBLAS keeps a worker thread per core spinning after each call (one np.polyfit at start-up):
-# on a 2-core machine that is the other node's core. The models make no large linear-algebra calls.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-import can
-
+import hil.startup  # noqa: F401 - first: before python-can and numpy are imported (see there)
 from hil.can.buses import BusError
 from hil.can.contract import ContractError
 from hil.commands import analyze, bench, campaign, dbc, envelope, faults, node, params, run, tune, vcan
@@ -29,6 +18,8 @@ from plant.params import ParameterError
 
 def _user_errors() -> dict[type, str | None]:
     """Errors the user can cause, with a hint each; the heavier modules are imported only when one is raised."""
+    import can
+
     from hil.can.bus_faults import BusFaultError
     from hil.runtime.external_tcu import TcuCommandError
     from hil.runtime.firmware_node import FirmwareError

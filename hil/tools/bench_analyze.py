@@ -62,7 +62,7 @@ def _baseline(path: str) -> dict:
 
 
 def _analyze(path: str) -> dict:
-    import hil.cli  # noqa: F401 - the process as `hil analyze` has it (hil/cli.py: what it keeps out of imports)
+    import hil.startup  # noqa: F401 - the process as `hil analyze` has it (what it keeps out of imports)
     from hil.analysis.analyze import analyze
 
     t0 = time.perf_counter()
@@ -71,7 +71,7 @@ def _analyze(path: str) -> dict:
 
 
 def _read_decode(path: str) -> dict:
-    import hil.cli  # noqa: F401
+    import hil.startup  # noqa: F401
     from hil.can.contract import Contract
     from hil.traces.reader import decode_trace, read_candump
 
@@ -122,5 +122,5 @@ def run(n_frames: int = 1_000_000, workdir: Path = Path("out/bench")) -> dict:
 
 if __name__ == "__main__":
     if sys.argv[1] != "baseline":
-        import hil.cli  # noqa: F401 - first, as the `hil` command: its process set-up before anything imports can
+        import hil.startup  # noqa: F401 - first, as the `hil` command: its process set-up before anything imports can
     _child(sys.argv[1], sys.argv[2])

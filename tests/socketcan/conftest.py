@@ -1,5 +1,3 @@
-import sys
-
-# As in hil/cli.py: python-can's optional MF4 support would import asammdf, pandas and sympy when the suite
-# imports `can`, ~25 s in the emulated VM; nothing here logs MF4 through python-can.
-sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
+# As in every `hil` process (hil/startup.py): python-can's optional MF4 support would import asammdf, pandas and
+# sympy when the suite imports `can`, ~25 s in the emulated VM; nothing here logs MF4 through python-can.
+import hil.startup  # noqa: F401
