@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dbc.values import ClutchPhase, Gear, ShiftPhase, TcuFault
+from dbc.values import SIGNAL_ENUMS, ClutchPhase, Gear, ShiftPhase, TcuFault
 from hil.analysis.filters import butter2_lowpass, filtfilt2
 from hil.analysis.safety import crc_ok, stall_times
 from hil.analysis.safety import failures as safety_failures
@@ -66,7 +66,9 @@ class ShiftJudge:
 
 
 JUDGE = ShiftJudge()
-GEAR_SHAFT = {1: 1, 3: 1, 5: 1, 7: 1, 2: 2, 4: 2, 6: 2, 8: 2}  # odd gears on shaft/clutch 1, even and R on 2
+#: gear code -> the shaft (and clutch) it is on, from the DBC's value tables of HIL_Truth.GearEngaged1/2 (the judge's
+#: one gearbox layout: the plant's is in its parameters, the TCU's in its calibration)
+GEAR_SHAFT = {g: shaft for shaft in (1, 2) for g in SIGNAL_ENUMS[f"GearEngaged{shaft}"][1] if g != Gear.N}
 
 
 def _first_run(ok: np.ndarray, start: int, n: int) -> int | None:
