@@ -17,7 +17,7 @@ from typing import Protocol
 
 import can
 
-from dbc.values import FaultFlag
+from dbc.values import FaultFlag, HealthPage
 from hil.can.bus_faults import BusFaultInjector
 from hil.can.codec import Codec, Reject, TxSlot
 from hil.can.contract import Contract, ContractError, MessageSpec
@@ -61,7 +61,7 @@ _HEALTH = "HIL_Health"
 _TIMEOUT_FLAGS = tuple(
     (int(f), str(f.name).removesuffix("_TIMEOUT")) for f in FaultFlag if str(f.name).endswith("_TIMEOUT")
 )
-_HEALTH_PAGES = 5
+_HEALTH_PAGES = len(HealthPage)  # the pages of HIL_Health (its multiplexer's value table)
 _NO_DEADLINE = 1 << 62  # us: no fresh message can time out
 _SATURATE = 0xFFFF
 

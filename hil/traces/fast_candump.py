@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hil.traces import CAN_ERR_FLAG
+
 _HEX = np.full(256, 255, dtype=np.uint8)
 for _i, _c in enumerate(b"0123456789abcdef"):
     _HEX[_c] = _i
@@ -129,7 +131,7 @@ def _parse_fixed(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, tpl):
     can_id, b3 = _digits_value(arr, np.minimum(starts + hash_ - id_len, last), id_len, _HEX, 16)
     ok &= ~(b1 | b2 | b3)
     if id_len == 8:
-        ok &= (can_id & 0x20000000) == 0  # error frames go to the line parser
+        ok &= (can_id & CAN_ERR_FLAG) == 0  # error frames go to the line parser
     t = ip + fp / 10.0 ** (close - dot - 1)
     data, bad = _hex_bytes(arr, starts + hash_ + 1, d_len)
     return ok & ~bad, t, can_id, data, (d_len // 2).astype(np.int16)
@@ -213,7 +215,7 @@ def _parse_generic(arr: np.ndarray):
             v, b = _digits_value(arr, id_start[rows[sel]], width, _HEX, 16)
             can_id[sel], bad[sel] = v, b
     # error frames carry the CAN_ERR_FLAG in an 8-digit ID: leave them to the line parser
-    bad |= (id_len[rows] == 8) & ((can_id & 0x20000000) != 0)
+    bad |= (id_len[rows] == 8) & ((can_id & CAN_ERR_FLAG) != 0)
     dl = d_len[rows]
     data, bad_data = _hex_bytes(arr, hashes[rows] + 1, dl)
     bad |= bad_data

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.can.contract import Contract
+from hil.traces import CAN_ERR_FLAG
 
 
 class TraceError(Exception):
@@ -82,7 +83,7 @@ def parse_line(line: str):
             if "_" in body:  # raw DLC suffix
                 body = body.split("_")[0]
             can_id = int(ident, 16)
-            if len(ident) == 8 and can_id & 0x20000000:
+            if len(ident) == 8 and can_id & CAN_ERR_FLAG:
                 return ("error",)
             data = bytes.fromhex(body)
         elif line.startswith(" ") and "[" in line:  # candump screen format

@@ -11,6 +11,7 @@ from pathlib import Path
 import can
 
 from hil.can.virtual_hub import Frame, message_of
+from hil.traces import CAN_ERR_FLAG
 
 _BLOCK_LINES = 4096  # lines joined and written at once: one write call per block instead of per frame
 
@@ -19,7 +20,7 @@ def format_frame(ts: float, channel: str, msg: can.Message) -> str:
     """One candump -l line for `msg` at time `ts` (seconds)."""
     ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
     if msg.is_error_frame:
-        ident = f"{0x20000000 | msg.arbitration_id:08X}"
+        ident = f"{CAN_ERR_FLAG | msg.arbitration_id:08X}"
     if msg.is_remote_frame:
         body = "R" if msg.dlc == 0 else f"R{msg.dlc}"
     elif msg.is_fd:
