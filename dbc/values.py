@@ -181,3 +181,6 @@ SIGNAL_ENUMS: dict[str, tuple[type, tuple[int, ...]]] = {
     "TcuFault": (TcuFault, (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23)),
     "TcuReaction": (TcuReaction, (0, 1, 2, 3, 4, 5, 6, 7)),
 }
+
+#: E_Slip1 (and its siblings) wrap at this: 20 bits x 1
+E_SLIP_WRAP = 1048576.0

@@ -11,7 +11,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from dbc.values import FaultKind, Gear
+from dbc.values import E_SLIP_WRAP, FaultKind, Gear
 
 from .clutch import HydromechanicalClutch, IdealClutch
 from .driveline import GROUND, OUT, S1, S2, Driveline, E, Link, P, W
@@ -531,8 +531,8 @@ class Plant:
             "a_Vehicle": self.a_vehicle,
             "GearEngaged1": GEAR_CODE[self.actuators.engaged(1)],
             "GearEngaged2": GEAR_CODE[self.actuators.engaged(2)],
-            "E_Slip1": self.e_slip[0] % 1048576.0,
-            "E_Slip2": self.e_slip[1] % 1048576.0,
+            "E_Slip1": self.e_slip[0] % E_SLIP_WRAP,
+            "E_Slip2": self.e_slip[1] % E_SLIP_WRAP,
             "T_K1": self.k_links[0].torque,
             "T_K2": self.k_links[1].torque,
             "T_Plate1": self.thermal.plate[0],

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dbc.values import SIGNAL_ENUMS, ClutchPhase, Gear, ShiftPhase, TcuFault
+from dbc.values import E_SLIP_WRAP, SIGNAL_ENUMS, ClutchPhase, Gear, ShiftPhase, TcuFault
 from hil.analysis.filters import butter2_lowpass, filtfilt2
 from hil.analysis.safety import crc_ok, stall_times
 from hil.analysis.safety import failures as safety_failures
@@ -23,7 +23,6 @@ from hil.traces.reader import Frames, Trace, decode_frames
 SHIFT_NONE, PRESELECT, PREFILL, TORQUE, INERTIA, FINISH, LAUNCH = (int(p) for p in ShiftPhase)
 #: gear code -> the name reports use ("N", "1".."7", "R")
 GEAR_NAMES = {int(g): g.name.removeprefix("G") for g in Gear if g is not Gear.INVALID}
-E_SLIP_WRAP = 1 << 20
 MIN_DRIVE_TORQUE_NM = 50.0  # output torque before a shift below which min_output_torque_ratio is not defined
 
 

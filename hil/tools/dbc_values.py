@@ -24,6 +24,8 @@ GROUPS: dict[str, tuple[str, ...]] = {
 }
 #: Bit fields: each value is one bit's mask (an IntFlag).
 FLAGS = frozenset({"FaultFlag"})
+#: Counters that wrap on the bus: a constant with the physical value at which each one wraps (its raw range x scale)
+WRAPS = {"E_SLIP_WRAP": "E_Slip1"}
 
 
 class ValueTableError(Exception):
@@ -64,6 +66,12 @@ def render(db: Database, source: str) -> str:
         signals += [f'    "{sig}": ({name}, {values!r}),' for sig, values in used.items()]
     lines += ["", "#: signal -> (its enum, the values its own table has): checked against a DBC at start-up"]
     lines += ["SIGNAL_ENUMS: dict[str, tuple[type, tuple[int, ...]]] = {", *signals, "}", ""]
+    by_name = {sig.name: sig for m in db.messages for sig in m.signals}
+    for const, name in WRAPS.items():
+        sig = by_name[name]
+        wrap = float((1 << sig.length) * sig.scale)
+        lines += [f"#: {name} (and its siblings) wrap at this: {sig.length} bits x {sig.scale:g}"]
+        lines += [f"{const} = {wrap!r}", ""]
     return "\n".join(lines)
 
 
