@@ -52,11 +52,13 @@ def c_tcu_library() -> Path:
 
 def c_tcu() -> list[str]:
     """The C reference TCU's SocketCAN binary in synchronised time: it starts in milliseconds where `hil tcu`
-    takes ~30 s of the emulated CPU (the Python stub's own sync runs: the SIGTERM test here, and udp_multicast)."""
+    takes ~30 s of the emulated CPU (the Python stub's own sync runs: over udp_multicast). It blocks in poll()
+    between steps instead of polling the bus (the plant's --sync-spin-ms): its answer is ready in microseconds,
+    and a vCPU spinning for it took an emulated CPU from the plant, candump and cantools for the whole run."""
     from hil.tools.firmware_build import build_firmware
 
     binary = build_firmware().binary  # built on the host by scripts/socketcan-suite (gcc is slow in TCG)
-    return [str(binary), "--can", "vcan0", "--speed", str(SPEED), *SYNC]
+    return [str(binary), "--can", "vcan0", "--speed", str(SPEED), "--sync", "--sync-timeout", "3"]
 
 
 @pytest.fixture(scope="module")
@@ -281,10 +283,10 @@ def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
     for name, own in signals.items():  # every message decoded, with its own signals named
         assert any(f"{sig}: " in drawn for sig in own), name
     assert "undecoded" not in drawn
-    # `cantools decode` (candump screen format on stdin) decodes the recorded traffic: the first 1000 frames hold
-    # every message of 20 ms cycle or faster
+    # `cantools decode` (candump screen format on stdin) decodes the recorded traffic: the first 300 frames (60 ms)
+    # hold each message of 20 ms cycle or faster (cantools monitor above has shown every message decoded)
     screen_lines = []
-    for line in log.read_text().splitlines()[:1000]:
+    for line in log.read_text().splitlines()[:300]:
         _ts, chan, frame = line.split()
         ident, _, data = frame.partition("#")
         screen_lines.append(
