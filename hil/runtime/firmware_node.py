@@ -77,23 +77,27 @@ class FirmwareNode:
         self._id = ctypes.c_uint32()
         self._dlc = ctypes.c_uint8()
         self._data = (ctypes.c_uint8 * _MAX_DLC)()
+        # made once: a ctypes call costs about a microsecond, and building its arguments as much again
+        self._tx_args = (ctypes.byref(self._id), ctypes.byref(self._data), ctypes.byref(self._dlc))
 
     def tick(self, k: int) -> None:
         t_us = k * self.dt_us
-        lib, queue = self.lib, self._queue
+        lib, queue, stats = self.lib, self._queue, self.stats
+        rx = lib.vecu_lib_rx
         while queue:
             _, (arb, ext, data, special), _ = queue.popleft()
-            self.stats.frames_rx += 1
+            stats.frames_rx += 1
             if ext or special is not None:
                 self.skipped += 1
                 continue
-            lib.vecu_lib_rx(t_us, arb, data, len(data))
+            rx(t_us, arb, data, len(data))
         lib.vecu_lib_step(t_us)
+        tx, args, submit, bus = lib.vecu_lib_tx, self._tx_args, self._submit, self.bus
         ident, dlc, buf = self._id, self._dlc, self._data
-        while lib.vecu_lib_tx(ctypes.byref(ident), ctypes.byref(buf), ctypes.byref(dlc)):
-            self._submit((ident.value, False, bytes(buf[: dlc.value]), None), self.bus)
-            self.stats.frames_tx += 1
-        self.stats.steps = k + 1
+        while tx(*args):
+            submit((ident.value, False, bytes(buf)[: dlc.value], None), bus)
+            stats.frames_tx += 1
+        stats.steps = k + 1
 
     def firmware_stats(self) -> dict:
         """The firmware's own counters (vecu_lib_stats), or {} where the library has none."""

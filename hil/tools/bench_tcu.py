@@ -19,7 +19,26 @@ from hil.runtime.runners import gc_paused
 from hil.runtime.wiring import build_plant, plant_node, tcu_node
 
 
-def _tcu_tick_ns(seconds: float, library=None) -> tuple[list[int], dict]:
+class _Timed:
+    """Forwards to `inner`, timing its `name` calls: the control computation alone (the stub's Model.step, the
+    library's vecu_lib_step), without the frame handling around it."""
+
+    def __init__(self, inner: object, name: str) -> None:
+        self._inner, self._call, self.ns, self.calls = inner, getattr(inner, name), 0, 0
+        setattr(self, name, self._timed)
+
+    def _timed(self, *args):
+        t0 = time.perf_counter_ns()
+        out = self._call(*args)
+        self.ns += time.perf_counter_ns() - t0
+        self.calls += 1
+        return out
+
+    def __getattr__(self, attr: str):
+        return getattr(self._inner, attr)
+
+
+def _tcu_tick_ns(seconds: float, library=None, timed_compute: bool = False) -> tuple[list[int], dict]:
     contract = Contract.load()
     hub = VirtualCanHub(bitrate=contract.bitrate)
     n = int(seconds * 1000)
@@ -28,7 +47,15 @@ def _tcu_tick_ns(seconds: float, library=None) -> tuple[list[int], dict]:
     with VirtualBus(hub) as pb, VirtualBus(hub) as tb, gc_paused():
         plant, sc = build_plant("upshift")
         pn = plant_node(contract, pb, plant, 1000, sc.scenario_id)
-        tn = FirmwareNode("tcu", library, tb) if library is not None else tcu_node(contract, tb)
+        timed = None
+        if library is not None:
+            tn = FirmwareNode("tcu", library, tb)
+            if timed_compute:
+                timed = tn.lib = _Timed(tn.lib, "vecu_lib_step")  # every step; the task runs on every 2nd
+        else:
+            tn = tcu_node(contract, tb)
+            if timed_compute:
+                timed = tn.model = _Timed(tn.model, "step")  # the task: every 2nd step
         for k in range(n):
             hub.advance(k * 1_000_000)
             pn.tick(k)
@@ -36,7 +63,8 @@ def _tcu_tick_ns(seconds: float, library=None) -> tuple[list[int], dict]:
             tn.tick(k)
             ticks[k] = clock() - t0
         gear = int(pn.outputs.get("GearEngaged1", 0)), int(pn.outputs.get("GearEngaged2", 0))
-    return ticks, {"gears_engaged_at_end": gear}
+    compute_us = timed.ns / 1e3 / (n / 2) if timed is not None else None  # per task run (2 ms)
+    return ticks, {"gears_engaged_at_end": gear, "compute_us_per_task": compute_us}
 
 
 def run(seconds: float = 10.0, rounds: int = 3) -> dict:
@@ -45,20 +73,28 @@ def run(seconds: float = 10.0, rounds: int = 3) -> dict:
     lib = build_firmware().library
     per: dict[str, list[float]] = {"stub": [], "c": []}
     task: dict[str, list[float]] = {"stub": [], "c": []}
+    compute: dict[str, list[float]] = {"stub": [], "c": []}
     ends = {}
     for _ in range(rounds):
         for name, library in (("stub", None), ("c", lib)):
-            ticks, end = _tcu_tick_ns(seconds, library)
+            ticks, end = _tcu_tick_ns(seconds, library)  # the ticks untouched ...
             per[name].append(sum(ticks) / len(ticks) / 1e3)
             task[name].append(statistics.fmean(ticks[0::2]) / 1e3)  # the steps on which the 2 ms task runs
             ends[name] = end
+            compute[name].append(_tcu_tick_ns(seconds, library, timed_compute=True)[1]["compute_us_per_task"])
     med = {name: statistics.median(v) for name, v in per.items()}
+    comp = {name: statistics.median(v) for name, v in compute.items()}
     return {
         "seconds_per_round": seconds,
         "rounds": rounds,
+        "note": "tick: the TCU's whole bus step (frames in, task when due, frames out); compute: the control "
+        "task alone (the stub's Model.step; the library's vecu_lib_step, with its own unpacking, E2E and packing), "
+        "timed in runs of their own through a wrapper that adds about 1 us a call",
         "tcu_tick_us": {name: round(v, 2) for name, v in med.items()},
         "tcu_task_step_us": {name: round(statistics.median(v), 2) for name, v in task.items()},
-        "per_round_us": {name: [round(x, 2) for x in v] for name, v in per.items()},
-        "stub_to_c": round(med["stub"] / med["c"], 2),
+        "compute_us_per_task": {name: round(v, 2) for name, v in comp.items()},
+        "per_round_tick_us": {name: [round(x, 2) for x in v] for name, v in per.items()},
+        "stub_to_c_tick": round(med["stub"] / med["c"], 2),
+        "stub_to_c_compute": round(comp["stub"] / comp["c"], 1),
         "end_state": ends,
     }
