@@ -97,6 +97,11 @@ static const double CAL_FILL_TIMEOUT_FACTOR[CAL_OIL_POINTS] = {2.5, 1.8, 1.2, 1.
 #define CAL_PEDAL_ON 0.02
 #define CAL_BRAKE_ON 0.05
 
+/* the gearbox layout as the TCU knows it, for gears 1..7 (index 0: neutral): the rail of each gear (rails 0-1 on
+ * the odd shaft and clutch K1, 2-3 on the even shaft and K2) and its direction on that rail */
+static const int CAL_RAIL_OF[8] = {-1, 0, 2, 0, 2, 1, 3, 1};
+static const double CAL_RAIL_SIGN[8] = {0.0, -1.0, -1.0, 1.0, 1.0, -1.0, -1.0, 1.0};
+
 /* overall ratios (gear x final drive) of gears 1..7 */
 static const double CAL_RATIO[8] = {0.0, 15.504, 9.360, 6.305, 4.620, 3.579, 2.894, 2.419};
 #define CAL_ENGINE_INERTIA_KG_M2 0.18

@@ -34,11 +34,9 @@ static double interp(double x, const double *xs, const double *ys, int n) {
 static double capacity_at(double s_m) { return interp(s_m, CAL_CHAR_S_M, CAL_CHAR_T_NM, CAL_CHAR_POINTS); }
 static double position_for(double nm) { return interp(nm, CAL_CHAR_T_NM, CAL_CHAR_S_M, CAL_CHAR_POINTS); }
 
-int tcu_shaft_of(int gear) { return (gear % 2 == 1) ? 0 : 1; }
+/* the shaft (0: odd, K1; 1: even, K2) of a gear, from the layout in the calibration */
+int tcu_shaft_of(int gear) { return CAL_RAIL_OF[gear] >= 2 ? 1 : 0; }
 
-/* rail and direction of each forward gear: 1/3 on rail 0, 5/7 on rail 1, 2/4 on rail 2, 6 on rail 3 */
-static const int RAIL_OF[8] = {-1, 0, 2, 0, 2, 1, 3, 1};
-static const double RAIL_SIGN[8] = {0.0, -1.0, -1.0, 1.0, 1.0, -1.0, -1.0, 1.0};
 
 static double engine_rpm_in(int gear, double n_out) { return CAL_RATIO[gear] * n_out; }
 
@@ -222,7 +220,7 @@ static void enter(tcu_ctrl_t *c, int phase, double t) {
 }
 
 static int engaged(const tcu_in_t *in, int gear) {
-    return RAIL_SIGN[gear] * in->x_ga_mm[RAIL_OF[gear]] >= CAL_RAIL_ENGAGED_THRESHOLD_MM;
+    return CAL_RAIL_SIGN[gear] * in->x_ga_mm[CAL_RAIL_OF[gear]] >= CAL_RAIL_ENGAGED_THRESHOLD_MM;
 }
 
 static double closed_target(double t_in) { return CAL_CLOSED_MARGIN * maxd(t_in, 0.0) + CAL_CLOSED_OFFSET_NM; }
@@ -554,11 +552,11 @@ static void rail_commands(const tcu_ctrl_t *c, const tcu_in_t *in, double *s_ga)
         if (g == GEAR_N) {
             continue;
         }
-        int rail = RAIL_OF[g];
+        int rail = CAL_RAIL_OF[g];
         if (fabs(in->x_ga_mm[rail ^ 1]) > CAL_RAIL_NEUTRAL_MM) {
             continue; /* interlock: the other rail of this shaft to neutral first */
         }
-        want[rail] = RAIL_SIGN[g] * CAL_RAIL_ENGAGED_MM;
+        want[rail] = CAL_RAIL_SIGN[g] * CAL_RAIL_ENGAGED_MM;
     }
     for (int i = 0; i < 4; i++) {
         s_ga[i] = rail_command(want[i], in->x_ga_mm[i]);
