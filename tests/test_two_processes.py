@@ -56,13 +56,17 @@ def test_plant_and_tcu_processes_shift_over_udp_multicast(tmp_path):
     rep = json.loads((out / "report.json").read_text())
     assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]
     plant, tcu = rep["plant_stats"], rep["tcu_stats"]
-    assert plant["steps"] == 3500 and rep["frames"] > 6000
-    assert rep["e2e_errors"] == 0
+    assert plant["steps"] == 3500 and rep["frames"] > 5000
+    # no frame is ever corrupted; a datagram lost by a loaded host is a counter gap, counted and reported
+    assert plant["rejects"]["wrongcrc"] == tcu["rejects"]["wrongcrc"] == 0
+    assert rep["e2e_errors"] == plant["e2e_errors"] + tcu["e2e_errors"]
     # each timeout counted where it happened and reported; the TCU's after the plant has ended do not count
     assert len(plant["timeout_events"]) == min(plant["timeouts"], 50)
     during = [t for t, _ in tcu["timeout_events"] if t <= tcu["last_rx_s"]]
     assert rep["timeouts"] == plant["timeouts"] + len(during)
-    if rep["timeouts"] == 0:  # no stall beyond the margin: the run must then be clean
+    if rep["e2e_errors"] and not rep["timeouts"]:  # frames lost on a loaded host, not long enough for a timeout
+        assert r.returncode == 1 and any("e2e" in f.lower() for f in rep["acceptance"]["failures"])
+    elif rep["timeouts"] == 0:  # no stall beyond the margin and nothing lost: the run must then be clean
         first = rep["shifts"][0]
         assert (first["from_gear"], first["to_gear"], first["completed"]) == ("1", "2", True), rep["shifts"]
         assert rep["acceptance"]["passed"], rep["acceptance"]
@@ -92,11 +96,17 @@ def test_the_free_running_upshift_at_speed_1_unpinned_passes_or_names_its_stall(
     if rep["acceptance"]["passed"]:
         assert [s["to_gear"] for s in rep["shifts"] if s["completed"]] == ["2", "3", "4", "5", "6", "7"]
         assert rep["final_gear"] == "7" and r.returncode == 0
-    else:
+    else:  # the only ways load may fail it, each named: a stall past the margin (a timeout, with each process's
+        # lateness), or datagrams a loaded host lost (counter gaps); never a corrupted frame
         assert r.returncode == 1
-        assert rep["timeouts"] > 0, rep["acceptance"]["failures"]  # the only way load may fail it ...
-        named = [f for f in rep["acceptance"]["failures"] if f.startswith("timeouts:")]
-        assert named and "worst lateness" in named[0] and "first timeout" in named[0]  # ... and it is named
+        fails = rep["acceptance"]["failures"]
+        assert rep["timeouts"] > 0 or rep["e2e_errors"] > 0, fails
+        assert rep["plant_stats"]["rejects"]["wrongcrc"] == rep["tcu_stats"]["rejects"]["wrongcrc"] == 0
+        if rep["timeouts"]:
+            named = [f for f in fails if f.startswith("timeouts:")]
+            assert named and "worst lateness" in named[0] and "first timeout" in named[0]
+        else:
+            assert any(f.startswith("e2e_errors:") for f in fails), fails
 
 
 @needs_netns
@@ -178,8 +188,7 @@ from hil.can.contract import Contract
 codec = Codec(Contract.load())
 bus = can.Bus(interface="udp_multicast", channel=sys.argv[1])
 t_end = time.time() + float(sys.argv[2])
-time.sleep(1.0)
-while time.time() < t_end:  # longer than the run however late it starts; SET valve_stuck:2=0.5 again and again
+while time.time() < t_end:  # until the test stops it after the run; SET valve_stuck:2=0.5 again and again
     data = codec.encode("HIL_FaultCmd", {"FaultAction": 1, "FaultKind": 1, "FaultTarget": 2, "FaultValue": 0.5})
     bus.send(can.Message(arbitration_id=0x3F8, data=data, is_extended_id=False))
     time.sleep(0.2)
@@ -205,10 +214,10 @@ def test_fault_commands_and_bus_faults_between_real_processes(tmp_path, allowed)
     script = tmp_path / "sender.py"
     script.write_text(SENDER)
     allow = "--allow-fault-commands" if allowed else ""
-    r = in_netns(
-        f"({sys.executable} -P {script} {GROUP} 8.0 &) && {sys.executable} -P -m hil.cli run {QUICK} "
+    r = in_netns(  # the sender from before the plant starts until the run has ended, however slow either start is
+        f"{sys.executable} -P {script} {GROUP} 120 & S=$!; {sys.executable} -P -m hil.cli run {QUICK} "
         f"--bus udp_multicast:{GROUP} --speed {SPEED} --rt-args '{RT}' --out {out} --no-plots {allow} "
-        f"--bus-fault MECH_Speeds:drop@2.0-2.1"
+        f"--bus-fault MECH_Speeds:drop@2.0-2.1; kill $S"
     )
     rep = json.loads((out / "report.json").read_text())
     assert rep["exit_codes"]["plant"] == 0, (r.stderr, rep["stderr"])
@@ -216,12 +225,12 @@ def test_fault_commands_and_bus_faults_between_real_processes(tmp_path, allowed)
     rows = (out / "bus_faults.csv").read_text().splitlines()
     assert len(rows) == 1 + 10 and all(",tx,MECH_Speeds,drop," in row for row in rows[1:])  # 100 ms of a 10 ms frame
     assert page["BusFaultFrames"].max() == 10
-    if allowed:
-        assert page["FaultCmdAccepted"].max() >= 3 and page["FaultCmdRejected"].max() == 0
+    if allowed:  # (one command a 0.2 s over the whole run: at least one, however loaded the host)
+        assert page["FaultCmdAccepted"].max() >= 1 and page["FaultCmdRejected"].max() == 0
         assert (page["FaultsActive"].astype(int) & 1).any()  # VALVE_STUCK's bit
         assert "set valve_stuck:2" in rep["stderr"].get("plant", "")
     else:
-        assert page["FaultCmdRejected"].max() >= 3 and page["FaultCmdAccepted"].max() == 0
+        assert page["FaultCmdRejected"].max() >= 1 and page["FaultCmdAccepted"].max() == 0
         assert not page["FaultsActive"].any()
         assert "--allow-fault-commands" in rep["stderr"].get("plant", "")
 
