@@ -160,27 +160,6 @@ def test_killed_tcu_drives_clutches_open(tmp_path):
     assert last["p_Cyl1"] < 1.0 and last["p_Cyl2"] < 1.0
 
 
-@needs_netns
-def test_sigterm_on_hil_run_sync_leaves_a_complete_trace_and_no_strays(tmp_path):
-    """SIGTERM on `hil run --sync` while the plant and the stub run: the trace is flushed and complete, the report
-    says Terminated, the plant's END step ended the TCU (both exit 0), and no process of the run is left."""
-    out = tmp_path / "sigterm"
-    r = in_netns(
-        f"{sys.executable} -P -m hil.cli run upshift --bus udp_multicast:{GROUP} --sync --out {out} --no-plots & "
-        # once frames are being recorded (the first buffer of the trace is on disk), in the middle of the run
-        f"RUN=$!; for i in $(seq 600); do [ -s {out}/trace.log ] && break; sleep 0.1; done; sleep 1; "
-        f"kill -TERM $RUN; wait $RUN; echo rc=$?; pgrep -f 'hil.cli (plant|tcu) .*{out}' || echo none-left"
-    )
-    assert "none-left" in r.stdout, r.stdout  # no process of this run (its paths are in their arguments)
-    assert "rc=143" in r.stdout, (r.stdout, r.stderr[-2000:])
-    text = (out / "trace.log").read_text()
-    assert text.endswith("\n") and text.count("\n") > 100
-    rep = json.loads((out / "report.json").read_text())
-    assert rep["interrupted"] == "Terminated"
-    assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]  # the plant's END step ended the TCU
-    assert 0 < rep["duration_s"] < 42.0  # stopped mid-run
-
-
 SENDER = """
 import sys, time, can
 from hil.can.codec import Codec

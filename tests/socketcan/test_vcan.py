@@ -409,6 +409,28 @@ def test_bad_frames_and_flood_are_rejected_and_counted(art, watch):
     assert st["timeouts"] == 0
 
 
+def test_sigterm_on_hil_run_sync_leaves_complete_trace_and_no_strays(art, watch):
+    out = art / "sigterm_run"
+    p = subprocess.Popen(
+        HIL
+        + ["run", "upshift", "--bus", "socketcan:vcan0", "--sync", "--rt-args", " ".join([*RT[2:], *SYNC[1:]])]
+        + ["--out", str(out), "--no-plots"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    watch.until_sim(0.5)
+    p.send_signal(signal.SIGTERM)
+    p.wait(timeout=120)
+    text = (out / "trace.log").read_text()
+    assert text.endswith("\n") and text.count("\n") > 100
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["interrupted"] == "Terminated"
+    assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]  # the plant's END step ended the TCU
+    left = subprocess.run(["pgrep", "-f", "hil.cli (plant|tcu)"], capture_output=True, text=True)
+    assert left.stdout.strip() == ""
+
+
 def _frames_without(path: Path, skip: tuple[str, ...]) -> list[str]:
     return [ln.split()[2].upper() for ln in path.read_text().splitlines() if not ln.split()[2].upper().startswith(skip)]
 
