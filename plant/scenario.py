@@ -58,7 +58,7 @@ class Scenario:
     speed_kmh: Table | None  # drive cycle for the speed-following driver
     stop_in_gear: int | None  # end the run early once the plant drives in this gear and holds it
     description: str
-    acceptance: dict  # [acceptance]: pass/fail criteria on the plant-side KPIs (hil.analysis.kpi.acceptance)
+    acceptance: dict  # [acceptance]: pass/fail criteria on the plant-side KPIs (hil.analysis.acceptance.acceptance)
     faults: list[Fault] = field(default_factory=list)  # [[fault]]: the fault timeline (plant/faults.py)
     # [safety]: thresholds of the safety criteria that differ for this scenario (hil/analysis/safety.py SafetyJudge,
     # checked there before a run starts), and `drivable` = "end" | "reach" | "none" where the default does not fit

@@ -48,13 +48,13 @@ def test_counter_wraps():
 
 
 def test_vectorised_classification_counts_as_the_checker_does():
-    """hil analyze classifies all frames of a message at once (kpi.e2e_classify); on frames with bad CRCs,
+    """hil analyze classifies all frames of a message at once (bus_stats.e2e_classify); on frames with bad CRCs,
     repeats, lost frames, short and over-long payloads it counts exactly what E2EChecker says frame by frame."""
     import random
 
     import numpy as np
 
-    from hil.analysis.kpi import e2e_classify
+    from hil.analysis.bus_stats import e2e_classify
     from hil.can.e2e import E2EChecker, protect
 
     rng = random.Random(9)

@@ -11,7 +11,8 @@ from collections.abc import Callable, Mapping
 
 import pytest
 
-from hil.analysis.kpi import FINISH, INERTIA, PREFILL, TORQUE, acceptance
+from hil.analysis.acceptance import acceptance
+from hil.analysis.shifts import FINISH, INERTIA, PREFILL, TORQUE
 from hil.runtime.session import run_in_virtual_time
 from tcu_stub.tcu import Tcu, load_tcu_params
 

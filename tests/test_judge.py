@@ -11,8 +11,9 @@ from collections.abc import Mapping
 
 import pytest
 
+from hil.analysis.acceptance import acceptance
 from hil.analysis.analyze import analyze
-from hil.analysis.kpi import FINISH, INERTIA, PREFILL, TORQUE, acceptance, driving_gear_now
+from hil.analysis.shifts import FINISH, INERTIA, PREFILL, TORQUE, driving_gear_now
 from hil.runtime.session import run_in_virtual_time
 from tcu_stub.tcu import Tcu
 

@@ -202,7 +202,7 @@ def test_python_can_formats_through_logreader(tmp_path, contract, suffix):
 
 def test_period_and_jitter_statistics_analytic(tmp_path, contract):
     """Frames every 10 ms with a known deterministic jitter: +-1 ms on alternate frames and one 60 ms gap."""
-    from hil.analysis import kpi
+    from hil.analysis import bus_stats
 
     codec = Codec(contract)
     t, times = 0.0, []
@@ -227,7 +227,7 @@ def test_period_and_jitter_statistics_analytic(tmp_path, contract):
                 },
             )
             w.write(ts, can.Message(arbitration_id=0x3A0, data=data, is_extended_id=False))
-    st = kpi.timing_stats(contract, read_candump(tmp_path / "j.log"))["TCU_Status"]
+    st = bus_stats.timing_stats(contract, read_candump(tmp_path / "j.log"))["TCU_Status"]
     assert st["count"] == 201
     # mean period: (span) / 200 intervals, the span including the extra 50 ms
     assert st["mean_period_ms"] == pytest.approx((times[-1] - times[0]) / 200 * 1000, abs=1e-3)
@@ -253,7 +253,7 @@ def test_stored_python_can_samples(name):
 
 
 def test_bus_wide_pause_is_closed_but_one_senders_gap_is_kept():
-    from hil.analysis.kpi import remove_bus_pauses
+    from hil.analysis.bus_stats import remove_bus_pauses
     from hil.traces.reader import Frames, Trace
 
     def frames(t):

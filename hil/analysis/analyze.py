@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.analysis import kpi, safety
+from hil.analysis import acceptance, bus_stats, kpi, safety, shifts
 from hil.can.contract import Contract
 from hil.traces.reader import TraceError, decode_trace, read_candump
 from plant.params import load_params
@@ -43,15 +43,15 @@ WALL_CLOCK_S = 1e6  # a trace whose first frame is later than this (11 days) car
 def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
     """Read a trace with its times as simulated time: (trace, bus pauses).
 
-    A trace of a synchronised run (`--sync`) is put on the plant's step times (kpi.sync_time_axis). A trace
+    A trace of a synchronised run (`--sync`) is put on the plant's step times (bus_stats.sync_time_axis). A trace
     recorded at `speed` != 1, or with wall-clock times (candump -l of a real bus), is read from its first frame, so
     that shifts are reported in seconds from the start of the run. In a trace of this emulator (it
     has HIL_Health frames), bus-wide silences longer than the shortest RX timeout are closed (see
-    kpi.remove_bus_pauses) so that a paused emulator does not read as timeouts; other traces keep their
+    bus_stats.remove_bus_pauses) so that a paused emulator does not read as timeouts; other traces keep their
     time axis.
     """
     trace = _read_any(path)
-    sync = kpi.sync_time_axis(contract, trace, speed)
+    sync = bus_stats.sync_time_axis(contract, trace, speed)
     if sync is not None:  # a synchronised run: its own step counter is the time axis, with no pauses
         return trace, {"count": 0, "total_s": 0.0, "sync": sync}
     t0 = min((float(np.nanmin(f.t)) for f in trace.frames.values() if len(f.t)), default=0.0)
@@ -61,7 +61,7 @@ def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
     timeouts = [m.timeout_ms for m in contract.messages.values() if m.timeout_ms]
     health = contract.messages.get("HIL_Health")
     if timeouts and health is not None and health.frame_id in trace.frames:
-        return trace, kpi.remove_bus_pauses(trace, min(timeouts) / 1000.0)
+        return trace, bus_stats.remove_bus_pauses(trace, min(timeouts) / 1000.0)
     return trace, {"count": 0, "total_s": 0.0}
 
 
@@ -85,7 +85,7 @@ def analyze(
     trace, pauses = read_in_sim_time(path, contract, speed)
     dec = decode_trace(contract, trace)  # decoded column by column as the KPIs read them, let go after each
     unknown = {f"{fid:X}": len(fr.t) for fid, fr in trace.frames.items() if fid not in contract.by_id}
-    e2e = kpi.e2e_stats(contract, trace)
+    e2e = bus_stats.e2e_stats(contract, trace)
     res = {
         "trace": str(path),
         "lines": trace.lines,
@@ -95,14 +95,18 @@ def analyze(
         "remote_frames": trace.remote,
         "error_frames": trace.error_frames,
         "unknown_ids": unknown,
-        "messages": kpi.timing_stats(contract, trace),
+        "messages": bus_stats.timing_stats(contract, trace),
         "e2e": e2e,
         "e2e_errors": sum(v["WRONGCRC"] + v["WRONGSEQUENCE"] + v["REPEATED"] for v in e2e.values()),
-        "bus_load": kpi.bus_load(contract, trace, bitrate),
+        "bus_load": bus_stats.bus_load(contract, trace, bitrate),
         "bus_pauses": pauses,
         "health": kpi.health(dec),
     }
-    for key, part in (("shifts", kpi.shifts), ("valve_to_pressure_latency", kpi.valve_latency), ("", kpi.run_summary)):
+    for key, part in (
+        ("shifts", shifts.shifts),
+        ("valve_to_pressure_latency", kpi.valve_latency),
+        ("", kpi.run_summary),
+    ):
         got = part(dec)
         if key:
             res[key] = got
@@ -114,7 +118,7 @@ def analyze(
     sc = load_scenario(name) if name else None
     res["safety"] = safety.run_criteria(contract, trace, dec, sc, rev_limit_rpm)
     dec.release()
-    res["verdict"] = {"scenario": name, **kpi.acceptance(res, sc.acceptance if sc is not None else {})}
+    res["verdict"] = {"scenario": name, **acceptance.acceptance(res, sc.acceptance if sc is not None else {})}
     if plots_dir:
         from hil.analysis.plots import bus_load_figure, standard_plots
         from hil.analysis.plots import signals as plot_signals
@@ -178,7 +182,7 @@ def print_summary(res: dict) -> None:
     for s in res["shifts"]:
         head = f"  shift {s['from_gear']}->{s['to_gear']} at {s['t_request_s']:.3f} s: "
         if not s["completed"]:
-            print(head + kpi.shift_outcome_text(s))
+            print(head + shifts.shift_outcome_text(s))
             continue
         print(
             head + f"{s['duration_s']:.3f} s (prefill {s['prefill_s']}, torque {s['torque_phase_s']}, "

@@ -70,7 +70,7 @@ class SafetyJudge:
     against_travel_kmh: float = 3.0
     against_travel_s: float = 0.1
     rollback_m: float = 0.3
-    open_nm: float = 5.0  # a clutch with at most this capacity is open (kpi.ShiftJudge.open_nm)
+    open_nm: float = 5.0  # a clutch with at most this capacity is open (shifts.ShiftJudge.open_nm)
     failsafe_drain_s: float = 0.2  # after the RX timeout: the drain time of a cylinder (~0.1 s) with a margin
     drivable_kmh: float = 10.0
 

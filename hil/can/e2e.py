@@ -29,7 +29,7 @@ def _make_table() -> bytes:
 
 
 _TABLE = _make_table()
-CRC_TABLE = _TABLE  # the 256 entries, for vectorised checking (hil.analysis.kpi.e2e_classify)
+CRC_TABLE = _TABLE  # the 256 entries, for vectorised checking (hil.analysis.bus_stats.e2e_classify)
 
 
 def crc8_sae_j1850(data: bytes | bytearray, crc: int = CRC_INIT, final_xor: bool = True) -> int:

@@ -201,8 +201,8 @@ def _s(v: float | None) -> str:
 
 
 def _summary(rep: dict, out: Path) -> None:
-    from hil.analysis.kpi import shift_outcome_text
     from hil.analysis.safety import table as safety_table
+    from hil.analysis.shifts import shift_outcome_text
 
     print(
         f"scenario {rep['scenario']} on {rep['bus']}: {rep['duration_s']} s simulated, rtf {rep['rtf']}, "

@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from hil.analysis import kpi, safety
+from hil.analysis import acceptance, bus_stats, kpi, safety, shifts
 from hil.can.contract import Contract
 from hil.can.jitter import BusJitter, JitterSpec
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
@@ -45,7 +45,7 @@ class RunEnd:
         if t >= self.scenario.duration_s:
             return True
         target = self.scenario.stop_in_gear
-        if target is not None and kpi.driving_gear_now(plant_outputs) == target:
+        if target is not None and shifts.driving_gear_now(plant_outputs) == target:
             if self.reached_at is None:
                 self.reached_at = t
             return t - self.reached_at >= HOLD_AFTER_TARGET_GEAR_S
@@ -68,11 +68,11 @@ def build_report(
     if scenario is not None and scenario.speed_kmh is not None:
         report["cycle"] = kpi.cycle_following(dec, scenario.name, scenario.speed_kmh.t, scenario.speed_kmh.v)
     report["frames"] = trace.n_frames
-    report["shifts"] = kpi.shifts(dec)
+    report["shifts"] = shifts.shifts(dec)
     dec.release()  # the decoded columns of one part at a time (a long trace's would not fit all at once)
     report.update(kpi.run_summary(dec))
     dec.release()
-    load = kpi.bus_load(contract, trace)
+    load = bus_stats.bus_load(contract, trace)
     load.pop("series", None)  # (an empty trace has none)
     report["bus_load"] = load
     report["health"] = kpi.health(dec)
@@ -84,7 +84,7 @@ def build_report(
     )
     report["safety"] = safety.run_criteria(contract, trace, dec, scenario, rev_limit)
     dec.release()
-    report["acceptance"] = kpi.acceptance(report, scenario.acceptance if scenario is not None else {})
+    report["acceptance"] = acceptance.acceptance(report, scenario.acceptance if scenario is not None else {})
     return report, dec
 
 
@@ -170,7 +170,7 @@ def run_in_virtual_time(
         def on_step(k: int) -> bool:
             if k % 500 == 0:
                 if tty:
-                    _progress(k * dt_us / 1e6, sc.duration_s, kpi.driving_gear_now(pn.outputs))
+                    _progress(k * dt_us / 1e6, sc.duration_s, shifts.driving_gear_now(pn.outputs))
                 if wall_limit_s is not None and time.perf_counter() - wall0 > wall_limit_s:
                     raise WallTimeout(
                         f"stopped after {time.perf_counter() - wall0:.1f} s of wall time (limit {wall_limit_s:g} s), "

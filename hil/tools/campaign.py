@@ -18,7 +18,7 @@ A campaign file:
     corners = { nominal = [], "touch +0.5 mm" = ["clutch.touch_point_m=0.0019"] }
     grid = { "oil.temperature_degc" = [-10.0, 80.0] }          # every combination
     lhs = { samples = 8, seed = 1, ranges = { "clutch.touch_point_m" = [0.0011, 0.0019] } }
-    [criteria]                               # on the KPIs of each case (hil.analysis.kpi.acceptance keys)
+    [criteria]                               # on the KPIs of each case (hil.analysis.acceptance.acceptance keys)
     max_shift_s = 1.0
     safety = true                            # and the safety criteria of `hil faults`
 
@@ -182,8 +182,8 @@ def run_case(case: dict, out: str, limit_s: float | None = DEFAULT_CASE_LIMIT_S)
     """One case, in this process: its row (never raises: an exception, or running longer than `limit_s` wall
     seconds, is the row's `error`)."""
     from hil.analysis import safety
+    from hil.analysis.acceptance import acceptance
     from hil.analysis.analyze import read_in_sim_time
-    from hil.analysis.kpi import acceptance
     from hil.can.contract import Contract
     from hil.can.jitter import JitterSpec
     from hil.runtime.session import run_in_virtual_time

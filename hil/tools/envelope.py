@@ -47,7 +47,7 @@ def _diagnosis(trace: Path) -> str | None:
 
 
 def run_corner(name: str, sets: tuple[str, ...], out: Path, scenario: str = "upshift") -> dict:
-    from hil.analysis.kpi import acceptance
+    from hil.analysis.acceptance import acceptance
     from hil.runtime.session import run_in_virtual_time
     from plant.scenario import load_scenario
 
