@@ -33,7 +33,9 @@ overridable per scenario in its `[safety]` table):
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -217,7 +219,7 @@ def run_criteria(
 
 
 def criteria(
-    dec: dict,
+    dec: Mapping[str, Any],
     rev_limit_rpm: float,
     drive_check: str | None,
     onset_s: float = 0.0,
@@ -228,82 +230,97 @@ def criteria(
     trace has the frames for. `drive_check`: "end", "reach" or None (see the module); `losses`: input_losses()."""
     j = judge
     res: dict[str, dict] = {}
-    tr, tr2, st = dec.get("HIL_Truth"), dec.get("HIL_Truth2"), dec.get("TCU_Status")
-    eng, drv, esc = dec.get("ECM_Engine"), dec.get("ECM_Driver"), dec.get("ESC_Vehicle")
-    have = lambda m: m is not None and len(m["t"]) > 0  # noqa: E731
-    if have(tr2):
-        t2 = tr2["t"]
-        if have(st):
-            worst, worst_t0, worst_k = 0.0, None, 1
-            for k in (1, 2):
-                target = _on(t2, st["t"], st[f"T_C{k}_Target"])
-                over = np.abs(tr2[f"T_K{k}"]) > target * (1.0 + j.margin_fraction) + j.margin_nm
-                dur, t0 = longest_run(over, t2)
-                if dur >= worst:
-                    worst, worst_t0, worst_k = dur, t0, k
-            detail = f"K{worst_k} above its target {worst:.2f} s" + (
-                "" if worst_t0 is None else f" from {worst_t0:.2f} s"
-            )
-            res["unintended_engagement"] = _entry(
-                "unintended_engagement", worst, j.engagement_s, worst <= j.engagement_s, detail
-            )
-        else:  # no target to compare with: a controller that sends no TCU_Status cannot be cleared of it
-            res["unintended_engagement"] = _entry(
-                "unintended_engagement", np.inf, j.engagement_s, False, "no TCU_Status"
-            )
-        if have(drv) and have(esc):
-            pedal_off = _on(t2, drv["t"], drv["AccelPedal"]) < j.pedal_off_pct
-            braked = _on(t2, esc["t"], esc["BrakePedal"]) > j.brake_on_pct
-            still = np.abs(_on(t2, esc["t"], esc["v_Vehicle"])) < j.standstill_kmh
-            carry = np.maximum(np.abs(tr2["T_K1"]), np.abs(tr2["T_K2"])) > j.standstill_nm
-            res["no_standstill_engagement"] = _duration_entry(
-                "no_standstill_engagement", pedal_off & braked & still & carry, t2, j.standstill_s
-            )
-    if have(tr) and have(tr2):
-        t2 = tr2["t"]
-        g1, g2 = _on(t2, tr["t"], tr["GearEngaged1"]), _on(t2, tr["t"], tr["GearEngaged2"])
-        both_torque = (np.abs(tr2["T_K1"]) > j.torque_nm) & (np.abs(tr2["T_K2"]) > j.torque_nm)
-        res["no_tie_up"] = _duration_entry("no_tie_up", (g1 > 0) & (g2 > 0) & both_torque, t2, j.tie_up_s)
-        if have(esc):
-            v = _on(t2, esc["t"], esc["v_Vehicle"])
-            against = np.zeros(len(t2), dtype=bool)
-            for g, tk in ((g1, tr2["T_K1"]), (g2, tr2["T_K2"])):
-                carries = np.abs(tk) > j.torque_nm
-                reverse, forward = g == _R, (g > 0) & (g != _R)
-                against |= carries & ((reverse & (v > j.against_travel_kmh)) | (forward & (v < -j.against_travel_kmh)))
-                against |= reverse & (v > j.against_travel_kmh)
-            res["no_gear_against_travel"] = _duration_entry("no_gear_against_travel", against, t2, j.against_travel_s)
-    if have(eng):
+    tr, tr2, st = _have(dec, "HIL_Truth"), _have(dec, "HIL_Truth2"), _have(dec, "TCU_Status")
+    eng, drv, esc = _have(dec, "ECM_Engine"), _have(dec, "ECM_Driver"), _have(dec, "ESC_Vehicle")
+    if tr2 is not None:
+        res.update(_clutch_criteria(tr2, st, drv, esc, j))
+    if tr is not None and tr2 is not None:
+        res.update(_gear_criteria(tr, tr2, esc, j))
+    if eng is not None:
         n_max = float(np.max(eng["n_Engine"]))
         limit = rev_limit_rpm + j.overspeed_rpm
         res["no_overspeed"] = _entry("no_overspeed", n_max, limit, n_max <= limit, f"max {n_max:.0f} rpm")
-        if have(drv):
+        if drv is not None:
             stalls = stall_times(eng, drv)
             detail = f"{len(stalls)} stall(s)" + (f", first at {stalls[0]:.2f} s" if len(stalls) else "")
             res["no_engine_stall"] = _entry("no_engine_stall", len(stalls), 0, not len(stalls), detail)
-    if have(tr) and have(drv):
+    if tr is not None and drv is not None:
         off = _on(tr["t"], drv["t"], drv["AccelPedal"]) < j.pedal_off_pct
         res["no_unintended_acceleration"] = _duration_entry(
             "no_unintended_acceleration", off & (tr["a_Vehicle"] > j.unintended_mps2), tr["t"], j.unintended_s
         )
-    if have(tr) and have(esc):
+    if tr is not None and esc is not None:
         res["no_rollback"] = _rollback(tr, esc, drv, j)
-    if have(tr) and losses is not None:
+    if tr is not None and losses is not None:
         res["fail_safe_on_lost_input"] = _fail_safe(tr, losses, j)
-    if have(esc):
-        v_end = float(esc["v_Vehicle"][-1])
-        after = esc["v_Vehicle"][esc["t"] >= onset_s]
-        v_max = float(np.max(after)) if len(after) else 0.0
-        v = {"end": v_end, "reach": v_max}.get(drive_check or "", j.drivable_kmh)
-        detail = f"ends at {v_end:.0f} km/h, max {v_max:.0f} after {onset_s:g} s"
-        res["drivable"] = _entry(
-            "drivable",
-            v,
-            j.drivable_kmh,
-            v >= j.drivable_kmh,
-            (f"{drive_check}: " if drive_check else "need not drive: ") + detail,
-        )
+    if esc is not None:
+        res["drivable"] = _drivable(esc, drive_check, onset_s, j)
     return {name: res[name] for name, _, _ in CRITERIA if name in res}
+
+
+def _have(dec: Mapping[str, Any], name: str) -> Any:
+    """A message's decoded frames, or None where the trace has none of them."""
+    m = dec.get(name)
+    return m if m is not None and len(m["t"]) > 0 else None
+
+
+def _clutch_criteria(tr2: Any, st: Any, drv: Any, esc: Any, j: SafetyJudge) -> dict[str, dict]:
+    """Clutch torque against the controller's target, and at standstill."""
+    res: dict[str, dict] = {}
+    t2 = tr2["t"]
+    if st is not None:
+        worst, worst_t0, worst_k = 0.0, None, 1
+        for k in (1, 2):
+            target = _on(t2, st["t"], st[f"T_C{k}_Target"])
+            over = np.abs(tr2[f"T_K{k}"]) > target * (1.0 + j.margin_fraction) + j.margin_nm
+            dur, t0 = longest_run(over, t2)
+            if dur >= worst:
+                worst, worst_t0, worst_k = dur, t0, k
+        detail = f"K{worst_k} above its target {worst:.2f} s" + ("" if worst_t0 is None else f" from {worst_t0:.2f} s")
+        res["unintended_engagement"] = _entry(
+            "unintended_engagement", worst, j.engagement_s, worst <= j.engagement_s, detail
+        )
+    else:  # no target to compare with: a controller that sends no TCU_Status cannot be cleared of it
+        res["unintended_engagement"] = _entry("unintended_engagement", np.inf, j.engagement_s, False, "no TCU_Status")
+    if drv is not None and esc is not None:
+        pedal_off = _on(t2, drv["t"], drv["AccelPedal"]) < j.pedal_off_pct
+        braked = _on(t2, esc["t"], esc["BrakePedal"]) > j.brake_on_pct
+        still = np.abs(_on(t2, esc["t"], esc["v_Vehicle"])) < j.standstill_kmh
+        carry = np.maximum(np.abs(tr2["T_K1"]), np.abs(tr2["T_K2"])) > j.standstill_nm
+        res["no_standstill_engagement"] = _duration_entry(
+            "no_standstill_engagement", pedal_off & braked & still & carry, t2, j.standstill_s
+        )
+    return res
+
+
+def _gear_criteria(tr: Any, tr2: Any, esc: Any, j: SafetyJudge) -> dict[str, dict]:
+    """Two gears carrying at once (a tie-up), and a gear that drives against the direction of travel."""
+    res: dict[str, dict] = {}
+    t2 = tr2["t"]
+    g1, g2 = _on(t2, tr["t"], tr["GearEngaged1"]), _on(t2, tr["t"], tr["GearEngaged2"])
+    both_torque = (np.abs(tr2["T_K1"]) > j.torque_nm) & (np.abs(tr2["T_K2"]) > j.torque_nm)
+    res["no_tie_up"] = _duration_entry("no_tie_up", (g1 > 0) & (g2 > 0) & both_torque, t2, j.tie_up_s)
+    if esc is not None:
+        v = _on(t2, esc["t"], esc["v_Vehicle"])
+        against = np.zeros(len(t2), dtype=bool)
+        for g, tk in ((g1, tr2["T_K1"]), (g2, tr2["T_K2"])):
+            carries = np.abs(tk) > j.torque_nm
+            reverse, forward = g == _R, (g > 0) & (g != _R)
+            against |= carries & ((reverse & (v > j.against_travel_kmh)) | (forward & (v < -j.against_travel_kmh)))
+            against |= reverse & (v > j.against_travel_kmh)
+        res["no_gear_against_travel"] = _duration_entry("no_gear_against_travel", against, t2, j.against_travel_s)
+    return res
+
+
+def _drivable(esc: Any, drive_check: str | None, onset_s: float, j: SafetyJudge) -> dict:
+    """The car still drives: its speed at the end, or the most it reached after the onset."""
+    v_end = float(esc["v_Vehicle"][-1])
+    after = esc["v_Vehicle"][esc["t"] >= onset_s]
+    v_max = float(np.max(after)) if len(after) else 0.0
+    v = {"end": v_end, "reach": v_max}.get(drive_check or "", j.drivable_kmh)
+    detail = f"ends at {v_end:.0f} km/h, max {v_max:.0f} after {onset_s:g} s"
+    prefix = f"{drive_check}: " if drive_check else "need not drive: "
+    return _entry("drivable", v, j.drivable_kmh, v >= j.drivable_kmh, prefix + detail)
 
 
 def _rollback(tr, esc, drv, j: SafetyJudge) -> dict:
