@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from dbc.fault_text import split_fault_text
 from dbc.values import FaultKind
 
 CLUTCH = (1, 2)  # a clutch, its valve, its cylinder and its sensors; also a half-transmission's reducing valve
@@ -111,18 +112,6 @@ def make_fault(
     if not spec.lo <= v <= spec.hi:
         raise FaultError(f"{kind.name.lower()}: value {v:g} {spec.unit} out of range [{spec.lo:g}, {spec.hi:g}]")
     return Fault(kind, target, float(at_s), v, float(until_s))
-
-
-def split_fault_text(text: str) -> tuple[str, str, str, str, str]:
-    """WHAT:WHICH@T0[-T1][=VALUE] -> its five parts ('' where absent); ValueError without WHAT, WHICH or T0.
-    The grammar of --fault (KIND:TARGET) and --bus-fault (MESSAGE:ACTION) alike."""
-    head, _, value = text.partition("=")
-    where, _, when = head.partition("@")
-    what, _, which = where.partition(":")
-    t0, _, t1 = when.partition("-")
-    if not (what and which and t0):
-        raise ValueError(text)
-    return what, which, t0, t1, value
 
 
 def parse_fault(text: str) -> Fault:

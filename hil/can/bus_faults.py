@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from plant.faults import split_fault_text  # the one grammar of fault texts
+from dbc.fault_text import split_fault_text  # the one grammar of fault texts (the plant's --fault too)
 
 ACTIONS = {
     "drop": "the frames are lost",

@@ -10,28 +10,29 @@ deterministic.
 from __future__ import annotations
 
 import collections
+from collections.abc import Callable
 
 import can
 
-from hil.can.virtual_hub import Frame, VirtualCanHub, frame_of, message_of
+from hil.can.virtual_hub import Endpoint, Frame, VirtualCanHub, frame_of, message_of
 
 __all__ = ["VirtualBus", "VirtualCanHub"]
 
 
 class VirtualBus(can.BusABC):
     """One node's connection to a `VirtualCanHub`. Besides `send`/`recv` (python-can Messages) it gives `direct()`
-    access, the path the nodes use (plain tuples)."""
+    access, the path the nodes use (plain tuples). Its port on the hub is `endpoint` (compiled)."""
 
     def __init__(self, hub: VirtualCanHub, receive_own_messages: bool = False, **kwargs) -> None:
         self.hub = hub
-        self.receive_own_messages = receive_own_messages
-        self._queue: collections.deque[tuple[float, Frame, bool]] = collections.deque()
+        self.endpoint = Endpoint(hub, receive_own_messages)
+        self._queue = self.endpoint.queue
         self.channel_info = f"virtual hub {hub.channel} @ {hub.bitrate} bit/s"
         super().__init__(channel=hub.channel, **kwargs)
-        hub.attach(self)
+        hub.attach(self.endpoint)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.hub.submit(frame_of(msg), self)
+        self.endpoint.send(frame_of(msg))
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """BusABC.recv without its wall-clock wait loop: in simulated time nothing arrives while waiting."""
@@ -43,15 +44,15 @@ class VirtualBus(can.BusABC):
                 return msg
         return None
 
-    def direct(self) -> tuple[collections.deque, object] | None:
-        """(receive queue, hub.submit) for a caller that pops (ts, frame, is_rx) itself and submits (frame, self):
-        the node's path, which needs no Python method per frame; None once filters are set (then `recv`)."""
-        return None if self._filters is not None else (self._queue, self.hub.submit)
+    def direct(self) -> tuple[collections.deque, Callable[[Frame], None]] | None:
+        """(receive queue, send) of the compiled port, for a caller that pops (ts, frame, is_rx) itself and sends
+        frames: the node's path, which needs no Python method per frame; None once filters are set (then `recv`)."""
+        return None if self._filters is not None else (self._queue, self.endpoint.send)
 
     def _recv_internal(self, timeout: float | None):
         msg = self.recv()
         return msg, True
 
     def shutdown(self) -> None:
-        self.hub.detach(self)
+        self.hub.detach(self.endpoint)
         super().shutdown()

@@ -1,9 +1,10 @@
 """The wire of the in-process CAN bus: arbitration by ID and frame timing in simulated time.
 
 Frames travel as plain tuples (`Frame`), not python-can Messages: a Message is built only for a caller of
-the `BusABC` interface (`VirtualBus.recv`), so the nodes' fast path (`VirtualBus.direct`) allocates
-nothing but the tuple. Compiled with mypyc (setup.py); the endpoints (`hil.can.virtual_bus.VirtualBus`, a
-python-can `BusABC`) stay Python classes, as mypyc cannot compile a subclass of a Python class.
+the `BusABC` interface (`Endpoint.recv`), so the nodes' fast path (`Endpoint.direct`) allocates
+nothing but the tuple. Compiled with mypyc (setup.py), with each node's port on it (`Endpoint`, its receive
+queue); the python-can face of a port (`hil.can.virtual_bus.Endpoint`, a `BusABC`) stays a Python class that
+holds one, as mypyc cannot compile a subclass of a Python class. This module imports nothing of that one.
 """
 
 from __future__ import annotations
@@ -11,14 +12,11 @@ from __future__ import annotations
 import collections
 import heapq
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import can
 
 from hil.can.busload import frame_bits
-
-if TYPE_CHECKING:
-    from hil.can.virtual_bus import VirtualBus
 
 #: (arbitration_id, is_extended_id, data, special): `special` is the sender's Message for a remote, error or
 #: FD frame (delivered as a copy of it), None for a classic data frame
@@ -62,6 +60,19 @@ class DeliveryDelay(Protocol):
     def delay_ns(self, frame_id: int, receiver: object, sender: object, t_ns: int) -> int: ...
 
 
+class Endpoint:
+    """One node's port on the hub: the hub appends (timestamp s, frame, is_rx) to its `queue`; `send` puts a frame on
+    the wire from this port."""
+
+    def __init__(self, hub: VirtualCanHub, receive_own_messages: bool = False) -> None:
+        self.hub = hub
+        self.receive_own_messages = receive_own_messages
+        self.queue: collections.deque[tuple[float, Frame, bool]] = collections.deque()
+
+    def send(self, frame: Frame) -> None:
+        self.hub.submit(frame, self)
+
+
 class VirtualCanHub:
     """The wire. `lockstep=True` is the bus of synchronised time (hil.runtime.sync): no arbitration and no
     transmission time; a frame sent in step k is delivered at the start of step k+1, in the order sent,
@@ -70,33 +81,33 @@ class VirtualCanHub:
     def __init__(self, bitrate: int = 500_000, channel: str = "vcan0", lockstep: bool = False) -> None:
         self.bitrate = bitrate
         self.lockstep = lockstep
-        self._fifo: list[tuple[int, Frame, VirtualBus]] = []
+        self._fifo: list[tuple[int, Frame, Endpoint]] = []
         self.channel = channel
         self.now_ns = 0
         self._seq = 0
         # frames queued, in the order sent (so by queueing time: the hub's time only moves forward)
-        self._pending: collections.deque[tuple[int, int, Frame, VirtualBus]] = collections.deque()
-        self._ready: list[tuple[int, int, Frame, VirtualBus]] = []  # (ID, sequence, ...) for arbitration
-        self._inflight: tuple[int, Frame, VirtualBus] | None = None
+        self._pending: collections.deque[tuple[int, int, Frame, Endpoint]] = collections.deque()
+        self._ready: list[tuple[int, int, Frame, Endpoint]] = []  # (ID, sequence, ...) for arbitration
+        self._inflight: tuple[int, Frame, Endpoint] | None = None
         self._bus_free_ns = 0
-        self._endpoints: list[VirtualBus] = []
+        self._endpoints: list[Endpoint] = []
         self.taps: list[Tap] = []
         self.frames_delivered = 0
         # a bench's timing (hil.can.jitter.BusJitter): each delivery to a receiver delayed by jitter.delay_ns(...);
         # the taps (the trace) still see the frame when it was on the wire
         self.jitter: DeliveryDelay | None = None
-        self._delayed: list[tuple[int, int, VirtualBus, float, Frame]] = []  # (due ns, sequence, receiver, ...)
+        self._delayed: list[tuple[int, int, Endpoint, float, Frame]] = []  # (due ns, sequence, receiver, ...)
         self._last_due: dict[tuple[int, int], int] = {}  # (receiver index, ID) -> its last frame's due time
         self._dseq = 0
 
-    def attach(self, endpoint: VirtualBus) -> None:
+    def attach(self, endpoint: Endpoint) -> None:
         self._endpoints.append(endpoint)
 
-    def detach(self, endpoint: VirtualBus) -> None:
+    def detach(self, endpoint: Endpoint) -> None:
         if endpoint in self._endpoints:
             self._endpoints.remove(endpoint)
 
-    def submit(self, frame: Frame, sender: VirtualBus) -> None:
+    def submit(self, frame: Frame, sender: Endpoint) -> None:
         if self.lockstep:
             self._fifo.append((self.now_ns, frame, sender))
             return
@@ -150,10 +161,10 @@ class VirtualCanHub:
         delayed = self._delayed
         while delayed and delayed[0][0] <= to_ns:
             due, _, ep, _, frame = heapq.heappop(delayed)
-            ep._queue.append((due / 1e9, frame, True))
+            ep.queue.append((due / 1e9, frame, True))
         self.now_ns = to_ns
 
-    def _deliver(self, frame: Frame, sender: VirtualBus, end_ns: int) -> None:
+    def _deliver(self, frame: Frame, sender: Endpoint, end_ns: int) -> None:
         self.frames_delivered += 1
         ts = end_ns / 1e9
         jitter = self.jitter
@@ -165,18 +176,18 @@ class VirtualCanHub:
         for ep in self._endpoints:
             if ep is sender:
                 if ep.receive_own_messages:
-                    ep._queue.append((ts, frame, False))
+                    ep.queue.append((ts, frame, False))
                 continue
-            ep._queue.append((ts, frame, True))
+            ep.queue.append((ts, frame, True))
         for tap in self.taps:
             tap(ts, frame)
 
-    def _deliver_late(self, jitter: DeliveryDelay, frame: Frame, sender: VirtualBus, end_ns: int) -> None:
+    def _deliver_late(self, jitter: DeliveryDelay, frame: Frame, sender: Endpoint, end_ns: int) -> None:
         """Each receiver gets the frame after the jitter's delay, never before an earlier frame of its ID."""
         for i, ep in enumerate(self._endpoints):
             if ep is sender:
                 if ep.receive_own_messages:
-                    ep._queue.append((end_ns / 1e9, frame, False))
+                    ep.queue.append((end_ns / 1e9, frame, False))
                 continue
             due = end_ns + jitter.delay_ns(frame[0], ep, sender, end_ns)
             key = (i, frame[0])

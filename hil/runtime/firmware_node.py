@@ -92,10 +92,10 @@ class FirmwareNode:
                 continue
             rx(t_us, arb, data, len(data))
         lib.vecu_lib_step(t_us)
-        tx, args, submit, bus = lib.vecu_lib_tx, self._tx_args, self._submit, self.bus
+        tx, args, submit = lib.vecu_lib_tx, self._tx_args, self._submit
         ident, dlc, buf = self._id, self._dlc, self._data
         while tx(*args):
-            submit((ident.value, False, bytes(buf)[: dlc.value], None), bus)
+            submit((ident.value, False, bytes(buf)[: dlc.value], None))
             stats.frames_tx += 1
         stats.steps = k + 1
 

@@ -147,7 +147,7 @@ class Node:
         self.bus_faults: BusFaultInjector | None = None  # frames changed on their way in and out (the plant's)
         self._delayed_rx: list[tuple[int, Frame]] = []
         self._delayed_tx: list[tuple[int, Frame]] = []
-        # the virtual bus's queue and hub.submit: frames as tuples, no python-can Message per frame (None on any
+        # the virtual bus port's queue and send: frames as tuples, no python-can Message per frame (None on any
         # other bus, or a virtual one with filters: then the BusABC methods)
         direct = getattr(bus, "direct", None)
         self._direct: tuple | None = direct() if direct is not None else None
@@ -323,7 +323,7 @@ class Node:
     def _transmit(self, frame: Frame, t_us: int) -> None:
         try:
             if self._direct is not None:
-                self._direct[1](frame, self.bus)  # hub.submit: compiled to compiled, no Python method between
+                self._direct[1](frame)  # Endpoint.send: compiled to compiled, no Python method between
             else:
                 arb, ext, data, _ = frame
                 self.bus.send(

@@ -161,7 +161,7 @@ def run_in_virtual_time(
             task_s = float(getattr(tn.model, "task_period_s", dt_us / 1e6))
         bench = None
         if jitter is not None and not sync:
-            bench = BusJitter(jitter, contract, tcu_bus, int(round(task_s * 1e9)))
+            bench = BusJitter(jitter, contract, tcu_bus.endpoint, int(round(task_s * 1e9)))
             hub.jitter = bench
         end = RunEnd(sc, dt_us)
         n_max = int(round(sc.duration_s * 1e6 / dt_us))
