@@ -24,6 +24,8 @@ import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from .calibration import AdaptationCal, ThermalProtectionCal
+
 RAD_S_PER_RPM = math.pi / 30.0
 
 
@@ -53,10 +55,10 @@ class KissPointLearner:
     sample: the rest position less the cushion's compression at the hold pressure (kiss_rest_offset_m,
     measured on the nominal unit on the bench); the learnt offset moves part of the way (kiss_gain)."""
 
-    def __init__(self, cal: dict) -> None:
-        self.offset = float(cal["kiss_rest_offset_m"])
-        self.gain = float(cal["kiss_gain"])
-        self.limit = float(cal["kiss_limit_m"])
+    def __init__(self, cal: AdaptationCal) -> None:
+        self.offset = float(cal.kiss_rest_offset_m)
+        self.gain = float(cal.kiss_gain)
+        self.limit = float(cal.kiss_limit_m)
 
     def update(self, rest_m: float, s_touch_cal: float, learnt: Learnt) -> None:
         measured = rest_m - self.offset - s_touch_cal
@@ -71,15 +73,15 @@ class KissPointLearner:
 class FrictionLearner:
     """Low-pass of (engine torque balance / characteristic capacity) while exactly one clutch slips."""
 
-    def __init__(self, cal: dict, j_engine: float) -> None:
+    def __init__(self, cal: AdaptationCal, j_engine: float) -> None:
         self.j_engine = j_engine
-        self.min_slip = float(cal["friction_min_slip_rpm"]) * RAD_S_PER_RPM
-        self.min_torque = float(cal["friction_min_torque_nm"])
-        self.tau = float(cal["friction_time_constant_s"])
+        self.min_slip = float(cal.friction_min_slip_rpm) * RAD_S_PER_RPM
+        self.min_torque = float(cal.friction_min_torque_nm)
+        self.tau = float(cal.friction_time_constant_s)
         # quasi-steady engine only: the filtered acceleration lags by ~20 ms, which in a flare is tens of Nm
-        self.max_accel = float(cal["friction_max_engine_accel_rad_s2"])
-        self.other_open_nm = float(cal["friction_other_open_nm"])
-        self.lo, self.hi = float(cal["friction_factor_min"]), float(cal["friction_factor_max"])
+        self.max_accel = float(cal.friction_max_engine_accel_rad_s2)
+        self.other_open_nm = float(cal.friction_other_open_nm)
+        self.lo, self.hi = float(cal.friction_factor_min), float(cal.friction_factor_max)
         self.w_prev: float | None = None
         self.alpha = 0.0  # engine acceleration, filtered (rad/s^2)
 
@@ -110,12 +112,12 @@ class InertiaPhaseFriction:
     decelerates too fast there for the sample-wise torque balance (FrictionLearner); the impulse over the
     phase has no such lag."""
 
-    def __init__(self, cal: dict, j_engine: float) -> None:
+    def __init__(self, cal: AdaptationCal, j_engine: float) -> None:
         self.j_engine = j_engine
-        self.gain = float(cal["inertia_friction_gain"])
-        self.min_s = float(cal["inertia_friction_min_s"])
-        self.min_torque = float(cal["friction_min_torque_nm"])
-        self.lo, self.hi = float(cal["friction_factor_min"]), float(cal["friction_factor_max"])
+        self.gain = float(cal.inertia_friction_gain)
+        self.min_s = float(cal.inertia_friction_min_s)
+        self.min_torque = float(cal.friction_min_torque_nm)
+        self.lo, self.hi = float(cal.friction_factor_min), float(cal.friction_factor_max)
         self.reset()
 
     def reset(self) -> None:
@@ -147,10 +149,10 @@ class InertiaPhaseFriction:
 class ClutchTemperature:
     """The TCU's own estimate of a clutch's temperature from the slip power it estimates."""
 
-    def __init__(self, cal: dict) -> None:
-        self.capacity = float(cal["heat_capacity_j_per_k"])
-        self.g = float(cal["cooling_w_per_k"])
-        self.temp = float(cal["start_degc"])
+    def __init__(self, cal: ThermalProtectionCal) -> None:
+        self.capacity = float(cal.heat_capacity_j_per_k)
+        self.g = float(cal.cooling_w_per_k)
+        self.temp = float(cal.start_degc)
 
     def step(self, h: float, power_w: float, oil_degc: float) -> float:
         self.temp = (self.capacity * self.temp + h * (power_w + self.g * oil_degc)) / (self.capacity + h * self.g)

@@ -16,6 +16,8 @@ from typing import Final
 
 from dbc.values import ClutchPhase as Phase  # PhaseK1/PhaseK2 of the DBC
 
+from .calibration import Calibration
+
 _OPEN: Final = Phase.OPEN  # module constants: compiled, a static instead of an attribute lookup on the enum
 _PREFILL: Final = Phase.PREFILL
 _ACTIVE: Final = Phase.ACTIVE
@@ -69,38 +71,38 @@ def _interp(x: float, xs: list[float], ys: list[float]) -> float:
 
 
 class ClutchController:
-    def __init__(self, prm: dict) -> None:
-        ch = prm["clutch_characteristic"]
-        self.char = ClutchCharacteristic(ch["position_m"], ch["capacity_nm"])
-        self.s_touch_cal = float(ch["touch_point_m"])
+    def __init__(self, cal: Calibration) -> None:
+        ch = cal.clutch_characteristic
+        self.char = ClutchCharacteristic(ch.position_m, ch.capacity_nm)
+        self.s_touch_cal = float(ch.touch_point_m)
         self.s_touch = self.s_touch_cal  # with the learnt offset (set_learnt)
         self.touch_offset = 0.0
         self.friction_factor = 1.0
-        self.p_touch = float(ch["touch_pressure_bar"])
-        il, ol = prm["inner_loop"], prm["outer_loop"]
-        self.inner = PI(il["kp_per_bar"], il["ki_per_bar_s"], -1.0, 1.0)
-        self.kp_active, self.kp_fill = float(il["kp_per_bar"]), float(il["fill_kp_per_bar"])
-        self.outer = PI(ol["kp_bar_per_m"], ol["kp_bar_per_m"] / ol["ti_s"], 0.0, float(ol["max_pressure_bar"]))
-        pf, em = prm["prefill"], prm["emptying"]
-        self.p_fill_cal = float(pf["fill_pressure_bar"])
+        self.p_touch = float(ch.touch_pressure_bar)
+        il, ol = cal.inner_loop, cal.outer_loop
+        self.inner = PI(il.kp_per_bar, il.ki_per_bar_s, -1.0, 1.0)
+        self.kp_active, self.kp_fill = float(il.kp_per_bar), float(il.fill_kp_per_bar)
+        self.outer = PI(ol.kp_bar_per_m, ol.kp_bar_per_m / ol.ti_s, 0.0, float(ol.max_pressure_bar))
+        pf, em = cal.prefill, cal.emptying
+        self.p_fill_cal = float(pf.fill_pressure_bar)
         self.p_fill = self.p_fill_cal
-        self.fill_temps = [float(x) for x in pf["oil_temperature_degc"]]
-        self.fill_pressure_factors = [float(x) for x in pf["fill_pressure_factor"]]
-        self.fill_timeout_factors = [float(x) for x in pf["timeout_factor"]]
-        self.fast_margin = float(pf["fast_fill_margin_m"])
-        self.p_hold = self.p_touch + float(pf["hold_pressure_margin_bar"])
-        self.fill_timeout_cal = float(pf["timeout_s"])
+        self.fill_temps = [float(x) for x in pf.oil_temperature_degc]
+        self.fill_pressure_factors = [float(x) for x in pf.fill_pressure_factor]
+        self.fill_timeout_factors = [float(x) for x in pf.timeout_factor]
+        self.fast_margin = float(pf.fast_fill_margin_m)
+        self.p_hold = self.p_touch + float(pf.hold_pressure_margin_bar)
+        self.fill_timeout_cal = float(pf.timeout_s)
         self.fill_timeout = self.fill_timeout_cal
         self._oil_degc = math.nan
-        self.rest_speed = float(pf["rest_speed_m_per_s"])
-        self.rest_time = float(pf["rest_time_s"])
-        self.rest_pressure_tol = float(pf["rest_pressure_tolerance_bar"])
+        self.rest_speed = float(pf.rest_speed_m_per_s)
+        self.rest_time = float(pf.rest_time_s)
+        self.rest_pressure_tol = float(pf.rest_pressure_tolerance_bar)
         self._s_prev: float | None = None
         self._v = 0.0  # plate speed, filtered (m/s)
         self._resting = 0.0
         self.fill_rest: float | None = None  # where the last fill came to rest at the hold pressure: kiss point
-        self.p_empty = float(em["done_pressure_bar"])
-        self.empty_timeout = float(em["timeout_s"])
+        self.p_empty = float(em.done_pressure_bar)
+        self.empty_timeout = float(em.timeout_s)
         self.phase = Phase.OPEN
         self.t_phase = 0.0
         self.target_nm = 0.0

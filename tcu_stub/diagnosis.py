@@ -18,6 +18,7 @@ from typing import Final
 
 from dbc.values import TcuFault as Fault
 
+from .calibration import Calibration
 from .clutch_control import ClutchController, Phase
 
 #: the faults of one half-transmission (its clutch, its sensors, its reducing valve) -> that half (0, 1)
@@ -60,46 +61,46 @@ _ACTIVE: Final = Phase.ACTIVE
 
 
 class Diagnosis:
-    def __init__(self, prm: dict) -> None:
-        d = prm["diagnosis"]
+    def __init__(self, cal: Calibration) -> None:
+        d = cal.diagnosis
         self.cal = d
         # the calibration as typed attributes: read every step (compiled, a float attribute is a C field)
-        self.engaged_margin_m = float(d["engaged_margin_m"])
-        self.pressure_error_bar = float(d["pressure_error_bar"])
-        self.min_target_nm = float(d["min_target_nm"])
-        self.reducer_min_bar = float(d["reducer_min_bar"])
-        self.reducer_max_bar = float(d["reducer_max_bar"])
-        self.sensor_margin_bar = float(d["sensor_margin_bar"])
-        self.open_margin_m = float(d["open_margin_m"])
-        self.stuck_travel_m = float(d["stuck_travel_m"])
-        self.open_pressure_margin_bar = float(d["open_pressure_margin_bar"])
-        self.clamp_margin_bar = float(d["clamp_margin_bar"])
-        self.stuck_pressure_bar = float(d["stuck_pressure_bar"])
-        self.supply_min_bar = float(d["supply_min_bar"])
-        self.supply_ok_bar = float(d["supply_ok_bar"])
-        self.speed_min_rpm = float(d["speed_min_rpm"])
-        self.speed_zero_rpm = float(d["speed_zero_rpm"])
-        self.output_min_kmh = float(d["output_min_kmh"])
-        self.rail_travel_mm = float(d["rail_travel_mm"])
+        self.engaged_margin_m = float(d.engaged_margin_m)
+        self.pressure_error_bar = float(d.pressure_error_bar)
+        self.min_target_nm = float(d.min_target_nm)
+        self.reducer_min_bar = float(d.reducer_min_bar)
+        self.reducer_max_bar = float(d.reducer_max_bar)
+        self.sensor_margin_bar = float(d.sensor_margin_bar)
+        self.open_margin_m = float(d.open_margin_m)
+        self.stuck_travel_m = float(d.stuck_travel_m)
+        self.open_pressure_margin_bar = float(d.open_pressure_margin_bar)
+        self.clamp_margin_bar = float(d.clamp_margin_bar)
+        self.stuck_pressure_bar = float(d.stuck_pressure_bar)
+        self.supply_min_bar = float(d.supply_min_bar)
+        self.supply_ok_bar = float(d.supply_ok_bar)
+        self.speed_min_rpm = float(d.speed_min_rpm)
+        self.speed_zero_rpm = float(d.speed_zero_rpm)
+        self.output_min_kmh = float(d.output_min_kmh)
+        self.rail_travel_mm = float(d.rail_travel_mm)
         h = (0, 1)
-        self.uncommanded = [Debounce(d["uncommanded_s"]) for _ in h]
-        self.no_pressure = [Debounce(d["no_pressure_s"]) for _ in h]
-        self.over_pressure = [Debounce(d["over_pressure_s"]) for _ in h]
-        self.p_above_red = [Debounce(d["sensor_s"]) for _ in h]
-        self.p_open = [Debounce(d["open_pressure_s"]) for _ in h]
-        self.s_lost = [Debounce(d["sensor_s"]) for _ in h]
-        self.reducer = [Debounce(d["reducer_s"]) for _ in h]
-        self.shaft = [Debounce(d["speed_s"]) for _ in h]
-        self.output = Debounce(d["speed_s"])
-        self.supply = Debounce(d["supply_s"])
-        self.rail = [Debounce(d["rail_s"]) for _ in range(4)]
+        self.uncommanded = [Debounce(d.uncommanded_s) for _ in h]
+        self.no_pressure = [Debounce(d.no_pressure_s) for _ in h]
+        self.over_pressure = [Debounce(d.over_pressure_s) for _ in h]
+        self.p_above_red = [Debounce(d.sensor_s) for _ in h]
+        self.p_open = [Debounce(d.open_pressure_s) for _ in h]
+        self.s_lost = [Debounce(d.sensor_s) for _ in h]
+        self.reducer = [Debounce(d.reducer_s) for _ in h]
+        self.shaft = [Debounce(d.speed_s) for _ in h]
+        self.output = Debounce(d.speed_s)
+        self.supply = Debounce(d.supply_s)
+        self.rail = [Debounce(d.rail_s) for _ in range(4)]
         self.rail_start = [0.0, 0.0, 0.0, 0.0]  # where each rail was when it began to be driven
         self.supply_seen = False  # the supply has come up once (no SUPPLY_LOW while it charges after start)
         self.s_last = [0.0, 0.0]
         self.p_at_s_change = [0.0, 0.0]
         self.p_last = [0.0, 0.0]
         self.s_at_p_change = [0.0, 0.0]
-        self.enabled = bool(d.get("enabled", True))
+        self.enabled = d.enabled
         self.confirmed: list[Fault] = []  # in the order seen; latched
         self._valve = (Fault.VALVE_K1, Fault.VALVE_K2)
         self._pressure = (Fault.PRESSURE_K1, Fault.PRESSURE_K2)

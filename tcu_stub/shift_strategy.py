@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+from .calibration import Calibration
+
 GEARS = ("1", "2", "3", "4", "5", "6", "7")
 
 
 class ShiftMap:
-    def __init__(self, prm: dict) -> None:
-        sh = prm["shift"]
-        self.ratios = prm["gearbox"]["ratios"]
-        self.up_base, self.up_slope = float(sh["up_rpm_base"]), float(sh["up_rpm_slope"])
-        self.dn_base, self.dn_slope = float(sh["down_rpm_base"]), float(sh["down_rpm_slope"])
-        self.min_time = sh["min_gear_time_s"]
-        self.up_margin = float(sh["up_margin_rpm"])
+    def __init__(self, cal: Calibration) -> None:
+        sh = cal.shift
+        self.ratios = cal.gearbox.ratios
+        self.up_base, self.up_slope = float(sh.up_rpm_base), float(sh.up_rpm_slope)
+        self.dn_base, self.dn_slope = float(sh.down_rpm_base), float(sh.down_rpm_slope)
+        self.min_time = sh.min_gear_time_s
+        self.up_margin = float(sh.up_margin_rpm)
 
     def engine_rpm(self, gear: str, n_output_rpm: float) -> float:
         """Engine speed in `gear` for the output (wheel) speed; the ratios are overall (gear x final drive)."""

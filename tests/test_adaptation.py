@@ -3,39 +3,41 @@ clutch, against analytic cases; and the closed loop at shifted plants (the TCU's
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from tcu_stub.adaptation import ClutchTemperature, FrictionLearner, KissPointLearner, Learnt, load_learnt, save_learnt
+from tcu_stub.calibration import calibration, load_tcu_params
 from tcu_stub.clutch_control import ClutchController, Phase
-from tcu_stub.tcu import load_tcu_params
 
 H = 0.001
 PRM = load_tcu_params()
+CAL = calibration(PRM)
 
 
 def test_the_kiss_point_is_taken_whole_first_then_moves_part_of_the_way_per_fill():
-    ad = PRM["adaptation"]
+    ad = CAL.adaptation
     learner, learnt = KissPointLearner(ad), Learnt()
     s_cal, true_offset = 1.4e-3, 0.5e-3
-    rest = s_cal + true_offset + ad["kiss_rest_offset_m"]  # where a fill of the shifted clutch comes to rest
+    rest = s_cal + true_offset + ad.kiss_rest_offset_m  # where a fill of the shifted clutch comes to rest
     learner.update(rest, s_cal, learnt)
     assert learnt.touch_offset_m == pytest.approx(true_offset)  # the first sample: all the TCU knows
     moved = true_offset + 0.1e-3  # the touch point moves (heat, wear): each later fill takes part of the error
-    learner.update(s_cal + moved + ad["kiss_rest_offset_m"], s_cal, learnt)
-    assert learnt.touch_offset_m == pytest.approx(true_offset + ad["kiss_gain"] * 0.1e-3)
+    learner.update(s_cal + moved + ad.kiss_rest_offset_m, s_cal, learnt)
+    assert learnt.touch_offset_m == pytest.approx(true_offset + ad.kiss_gain * 0.1e-3)
     for _ in range(3):
-        learner.update(s_cal + moved + ad["kiss_rest_offset_m"], s_cal, learnt)
-    assert learnt.touch_offset_m == pytest.approx(moved, abs=0.1e-3 * (1 - ad["kiss_gain"]) ** 4 + 1e-12)
+        learner.update(s_cal + moved + ad.kiss_rest_offset_m, s_cal, learnt)
+    assert learnt.touch_offset_m == pytest.approx(moved, abs=0.1e-3 * (1 - ad.kiss_gain) ** 4 + 1e-12)
     assert learnt.kiss_updates == 5
     learner.update(s_cal + 5e-3, s_cal, learnt)  # an absurd sample is clipped to the limit
-    assert learnt.touch_offset_m <= ad["kiss_limit_m"]
+    assert learnt.touch_offset_m <= ad.kiss_limit_m
 
 
 def test_a_fill_ends_where_the_plate_rests_at_the_hold_pressure_and_reports_it():
-    c = ClutchController(PRM)
+    c = ClutchController(CAL)
     c.request_prefill(0.0)
     s, t = 0.0, 0.0
     rest_at = c.s_touch_cal + 0.3e-3  # a clutch whose kiss point is 0.3 mm later than calibrated
@@ -49,7 +51,7 @@ def test_a_fill_ends_where_the_plate_rests_at_the_hold_pressure_and_reports_it()
 
 
 def test_friction_factor_from_the_engine_torque_balance():
-    ad = PRM["adaptation"]
+    ad = CAL.adaptation
     fl, learnt = FrictionLearner(ad, j_engine=0.18), Learnt()
     for _ in range(3000):  # 3 s of steady slip: the clutch carries 20 % more than the characteristic says
         fl.sample(H, t_engine_nm=120.0, alpha=0.0, slip_rad_s=50.0, char_capacity_nm=100.0, learnt=learnt)
@@ -61,11 +63,11 @@ def test_friction_factor_from_the_engine_torque_balance():
 
 
 def test_the_temperature_estimate_integrates_slip_power():
-    cal = {**PRM["thermal_protection"], "cooling_w_per_k": 1e-9, "start_degc": 80.0}
+    cal = dataclasses.replace(CAL.thermal_protection, cooling_w_per_k=1e-9, start_degc=80.0)
     est = ClutchTemperature(cal)
     for _ in range(1000):
         est.step(H, 15_000.0, 80.0)  # 15 kJ in one second
-    assert est.temp - 80.0 == pytest.approx(15_000.0 / cal["heat_capacity_j_per_k"], rel=1e-6)
+    assert est.temp - 80.0 == pytest.approx(15_000.0 / cal.heat_capacity_j_per_k, rel=1e-6)
 
 
 def test_learnt_values_round_trip(tmp_path):
@@ -116,14 +118,14 @@ def test_friction_from_an_inertia_phase_by_its_impulse_balance():
     clutch carried 150 + J_e * 523.6 / 0.2 Nm; against a characteristic that says 200 Nm throughout."""
     from tcu_stub.adaptation import InertiaPhaseFriction
 
-    ad, j_e = PRM["adaptation"], 0.18
+    ad, j_e = CAL.adaptation, 0.18
     est, learnt = InertiaPhaseFriction(ad, j_e), Learnt()
     w0, w1, n = 3000 * np.pi / 30, 2000 * np.pi / 30, 200
     for k in range(n + 1):
         est.sample(H, 150.0, w0 + (w1 - w0) * k / n, 200.0)
     carried = 150.0 + j_e * (w0 - w1) / ((n + 1) * H)
     est.finish(learnt)
-    assert learnt.friction_factor == pytest.approx(1.0 + ad["inertia_friction_gain"] * (carried / 200.0 - 1.0))
+    assert learnt.friction_factor == pytest.approx(1.0 + ad.inertia_friction_gain * (carried / 200.0 - 1.0))
     est.sample(H, 150.0, w0, 200.0)  # a phase too short to judge: no update
     est.finish(learnt)
     assert learnt.friction_updates == 1

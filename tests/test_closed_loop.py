@@ -170,7 +170,7 @@ def test_resume_gear_follows_the_shift_map():
     assert tcu._resume_gear("3", 30.0, 0.0) is None  # crawling: launch again in 1st
     # limp home on the odd half with rail 1 (1st and 3rd) locked out: never the refused launch gear, which at
     # 45 km/h would drag the engine past its limit, but the lowest allowed gear under the up-shift line
-    tcu.allowed, tcu.launch_gear = ("5", "7"), "1"
+    tcu.state.allowed, tcu.state.launch_gear = ("5", "7"), "1"
     n_45 = 45.0 / 3.6 / 0.32 * 60 / (2 * 3.14159)
     assert tcu._resume_gear("4", n_45, 0.5) == "5"
 

@@ -11,9 +11,9 @@ import pytest
 from dbc.values import TcuFault as Fault
 from hil.analysis.safety import diagnosis as trace_diagnosis
 from hil.runtime.session import run_in_virtual_time
+from tcu_stub.calibration import calibration, load_tcu_params
 from tcu_stub.clutch_control import ClutchController, Phase
 from tcu_stub.diagnosis import Diagnosis, HalfInputs
-from tcu_stub.tcu import load_tcu_params
 
 H = 0.01  # the monitors' task period ([diagnosis] period_s)
 PRM = load_tcu_params()
@@ -64,8 +64,8 @@ CASES = {
 def _run(case: Case, seconds: float, healthy_first: bool = True) -> tuple[Diagnosis, float | None]:
     """Steps the monitors on the case's signals (after 1 s of a healthy supply, which arms the supply monitors);
     returns the diagnosis and when the case's fault was confirmed (s after the signature began)."""
-    d = Diagnosis(PRM)
-    clutches = (ClutchController(PRM), ClutchController(PRM))
+    d = Diagnosis(calibration(PRM))
+    clutches = (ClutchController(calibration(PRM)), ClutchController(calibration(PRM)))
     for c in clutches:
         c.s_touch, c.p_touch = S_TOUCH, P_TOUCH
     t_hit = None
@@ -105,8 +105,8 @@ def test_stuck_sensors_are_seen_against_the_other_sensor():
     """A position reading that stays put while the pressure rises through several bar, and a pressure reading
     that stays put while the plate travels into the cushion: both confirmed without a debounce."""
     for fault, vary in ((Fault.POSITION_K1, "p_cyl"), (Fault.PRESSURE_K1, "s_c")):
-        d = Diagnosis(PRM)
-        clutches = (ClutchController(PRM), ClutchController(PRM))
+        d = Diagnosis(calibration(PRM))
+        clutches = (ClutchController(calibration(PRM)), ClutchController(calibration(PRM)))
         clutches[0].phase = Phase.ACTIVE
         for k in range(50):
             x = HEALTHY

@@ -14,7 +14,8 @@ import pytest
 from hil.analysis.acceptance import acceptance
 from hil.analysis.shifts import FINISH, INERTIA, PREFILL, TORQUE
 from hil.runtime.session import run_in_virtual_time
-from tcu_stub.tcu import Tcu, load_tcu_params
+from tcu_stub.calibration import load_tcu_params
+from tcu_stub.tcu import Tcu
 
 pytestmark = pytest.mark.slow
 

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import pytest
 
+from tcu_stub.calibration import calibration, load_tcu_params
 from tcu_stub.clutch_control import PI, ClutchController, Phase
 from tcu_stub.shift_strategy import ShiftMap
-from tcu_stub.tcu import load_tcu_params
 
 pytestmark = pytest.mark.xdist_group("test_tcu")  # its module fixture runs once: keep its tests on one worker
 
@@ -39,7 +39,7 @@ def test_pi_does_not_wind_up_in_saturation_and_leaves_it_at_once():
 
 
 def test_prefill_fills_fast_then_holds_and_hands_over_bumplessly(prm):
-    cc = ClutchController(prm)
+    cc = ClutchController(calibration(prm))
     cc.request_prefill(0.0)
     assert cc.phase is Phase.PREFILL
     far = cc.s_touch - 2 * cc.fast_margin
@@ -61,7 +61,7 @@ def test_prefill_fills_fast_then_holds_and_hands_over_bumplessly(prm):
 
 
 def test_prefill_ends_on_its_timeout_when_the_touch_point_is_never_seen(prm):
-    cc = ClutchController(prm)
+    cc = ClutchController(calibration(prm))
     cc.request_prefill(0.0)
     t = 0.0
     while cc.phase is Phase.PREFILL and t < 1.0:
@@ -72,7 +72,7 @@ def test_prefill_ends_on_its_timeout_when_the_touch_point_is_never_seen(prm):
 
 
 def test_emptying_ends_at_low_pressure_or_on_its_timeout_and_resets_the_integrator(prm):
-    cc = ClutchController(prm)
+    cc = ClutchController(calibration(prm))
     cc.request_prefill(0.0)
     cc.update(0.001, H, 100.0, 3.0, cc.s_touch)
     cc.request_open(0.002)
@@ -80,7 +80,7 @@ def test_emptying_ends_at_low_pressure_or_on_its_timeout_and_resets_the_integrat
     assert cc.update(0.003, H, 0.0, 3.0, cc.s_touch) < 0.0  # drains towards p_set = 0
     cc.update(0.004, H, 0.0, cc.p_empty / 2, 0.0)
     assert cc.phase is Phase.OPEN and cc.inner.i == 0.0 and cc.command == 0.0  # anti-windup: S_CCV back to 0
-    cc2 = ClutchController(prm)
+    cc2 = ClutchController(calibration(prm))
     cc2.request_prefill(0.0)
     cc2.update(0.001, H, 100.0, 3.0, cc2.s_touch)
     cc2.request_open(0.0)
@@ -92,7 +92,7 @@ def test_emptying_ends_at_low_pressure_or_on_its_timeout_and_resets_the_integrat
 
 
 def test_shift_map_has_hysteresis_and_a_minimum_time_in_gear(prm):
-    sm = ShiftMap(prm)
+    sm = ShiftMap(calibration(prm))
     sh = prm["shift"]
     pedal = 0.5
     up_rpm = sh["up_rpm_base"] + sh["up_rpm_slope"] * pedal

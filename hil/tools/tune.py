@@ -18,7 +18,7 @@ from scipy import optimize, signal
 from plant.clutch import HydromechanicalClutch
 from plant.hydraulics import Orifice
 from plant.params import load_params
-from tcu_stub.tcu import load_tcu_params
+from tcu_stub.calibration import load_tcu_params
 
 P_RED = 16e5
 
