@@ -1,4 +1,5 @@
-"""Command line: `hil run | plant | tcu | analyze | bench | tune | params | vcan | dbc` (hil/commands/, one each)."""
+"""Command line: `hil run | plant | tcu | analyze | bench | tune | params | tcu-cal | vcan | dbc` (one module each
+in hil/commands/)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import sys
 import hil.startup  # noqa: F401 - first: before python-can and numpy are imported (see there)
 from hil.can.buses import BusError
 from hil.can.contract import ContractError
-from hil.commands import analyze, bench, campaign, dbc, envelope, faults, node, params, run, tune, vcan
+from hil.commands import analyze, bench, campaign, dbc, envelope, faults, node, params, run, tcu_cal, tune, vcan
 from hil.commands.common import list_scenarios
 from hil.runtime.runners import Terminated
 from hil.runtime.sync import SyncError
@@ -27,12 +28,14 @@ def _user_errors() -> dict[type, str | None]:
     from hil.traces.reader import TraceError
     from plant.faults import FaultError
     from plant.scenario import ScenarioError
+    from tcu_stub.calibration import CalibrationError
 
     return {
         BusError: "see `hil vcan up`, or use --bus virtual",
         ContractError: "check the file with `cantools dump dbc/dct.dbc`",
         ScenarioError: f"scenarios: {', '.join(list_scenarios())} or a path to a TOML file",
         ParameterError: "parameter files live in plant/params/ (detailed, ideal)",
+        CalibrationError: "`hil tcu-cal` lists the TCU calibration's keys, units and ranges",
         FaultError: "`hil faults --list` shows the kinds and their targets",
         BusFaultError: "see `hil run --help` (--bus-fault)",
         CampaignError: "see campaigns/*.toml for examples",
@@ -54,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ap.add_argument("--version", action="version", version=f"hil {__version__}")
     sub = ap.add_subparsers(dest="command")
-    for command in (run, node, analyze, bench, tune, params, envelope, faults, campaign, vcan, dbc):
+    for command in (run, node, analyze, bench, tune, params, tcu_cal, envelope, faults, campaign, vcan, dbc):
         command.register(sub)
     return ap
 

@@ -330,7 +330,7 @@ def apply_set(raw: dict[str, Any], assignment: str) -> None:
     if not eq or key.count(".") != 1:
         raise CalibrationError(f"--tcu-set {assignment!r}: expected section.key=value")
     if key not in SCHEMA:
-        raise CalibrationError(f"--tcu-set {key}: no such calibration key (`hil tcu-cal` lists them)")
+        raise CalibrationError(f"--tcu-set {key}: no such calibration key")
     try:
         value = tomllib.loads(f"v = {text.strip()}")["v"]
     except tomllib.TOMLDecodeError:

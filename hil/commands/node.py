@@ -85,6 +85,13 @@ def register(sub) -> None:
     t = sub.add_parser("tcu", help="run the TCU stub on a bus in real time")
     t.add_argument("--sync-id", type=int, default=1, help="--sync: this participant's number on the bus")
     t.add_argument("--adapt", default=None, metavar="FILE", help="read and store what the stub learns (JSON)")
+    t.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="change one calibration key, e.g. shift.sync_rpm=20 (repeatable; checked like the file: `hil tcu-cal`)",
+    )
     _realtime_arguments(t)
     t.set_defaults(func=lambda a: main(a, "tcu"))
 
@@ -125,6 +132,7 @@ def main(args: argparse.Namespace, role: str) -> int:
         cfg.faults, cfg.allow_fault_commands = tuple(args.fault), args.allow_fault_commands
         cfg.bus_faults = tuple(args.bus_fault)
         cfg.bus_fault_log = Path(args.bus_fault_log) if args.bus_fault_log else None
-    elif args.adapt:
-        cfg.adapt_path = Path(args.adapt)
+    else:
+        cfg.adapt_path = Path(args.adapt) if args.adapt else None
+        cfg.cal_sets = tuple(args.set)
     return run_node_process(cfg)

@@ -33,6 +33,14 @@ def register(sub) -> None:
         metavar="FILE",
         help="the TCU stub reads what it learnt (kiss point, friction) from FILE and stores it there at the end",
     )
+    r.add_argument(
+        "--tcu-set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="change one key of the TCU stub's calibration, e.g. shift.sync_rpm=20 (repeatable; TOML value syntax; "
+        "checked against its schema: `hil tcu-cal`)",
+    )
     r.add_argument("--speed", type=float, default=1.0, help="real bus only: simulated seconds per wall second")
     r.add_argument(
         "--rt-args",
@@ -129,6 +137,7 @@ def main(args: argparse.Namespace) -> int:
             sync=args.sync,
             sets=tuple(args.set),
             tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
+            tcu_sets=tuple(args.tcu_set),
             faults=tuple(args.fault),
             bus_faults=tuple(args.bus_fault),
             jitter=jitter,
@@ -152,6 +161,7 @@ def main(args: argparse.Namespace) -> int:
             sync=args.sync,
             sets=tuple(args.set),
             tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
+            tcu_sets=tuple(args.tcu_set),
             faults=tuple(args.fault),
             bus_faults=tuple(args.bus_fault),
             allow_fault_commands=args.allow_fault_commands,

@@ -45,6 +45,7 @@ class ProcessConfig:
     bus_fault_log: Path | None = None
     # the TCU's
     adapt_path: Path | None = None
+    cal_sets: tuple[str, ...] = ()  # --set changes of its calibration
 
 
 def _log(role: str, text: str) -> None:
@@ -61,7 +62,7 @@ def _make_node(cfg: ProcessConfig, contract: Contract, bus) -> tuple[Node, objec
         node = plant_node(contract, bus, plant, cfg.dt_us, sc.scenario_id, cfg.allow_fault_commands, faults)
         end = RunEnd(sc, cfg.dt_us)
         return node, (lambda k: end.done(k, node.outputs))
-    return tcu_node(contract, bus, cfg.dt_us, adapt_path=cfg.adapt_path), None
+    return tcu_node(contract, bus, cfg.dt_us, adapt_path=cfg.adapt_path, cal_sets=cfg.cal_sets), None
 
 
 def _run(cfg: ProcessConfig, node: Node, bus, stop, timing: dict) -> None:

@@ -26,6 +26,7 @@ from hil.traces.reader import decode_trace, read_candump
 from hil.traces.writer import CandumpWriter
 from plant.params import load_params
 from plant.scenario import Scenario, load_scenario
+from tcu_stub.calibration import load_calibration
 
 HOLD_AFTER_TARGET_GEAR_S = 3.0
 PLANT_GRACE_S = 5.0  # wall s a plant may take to end by itself after its TCU ended
@@ -124,6 +125,7 @@ def run_in_virtual_time(
     tcu_factory: Callable[[], object] | None = None,
     sets: tuple[str, ...] = (),
     tcu_adapt: Path | None = None,
+    tcu_sets: tuple[str, ...] = (),
     faults: tuple[str, ...] = (),
     bus_faults: tuple[str, ...] = (),
     wall_limit_s: float | None = None,
@@ -139,6 +141,8 @@ def run_in_virtual_time(
     contract = Contract.load(dbc)
     plant, sc = build_plant(scenario_name, params, sets, faults)
     safety.judge_for(sc)  # a bad [safety] table: one error now, not after the run
+    if tcu_factory is None and tcu_lib is None:
+        load_calibration(sets=tcu_sets)  # the stub's calibration and --tcu-set: one error now as well
     if duration:
         sc.duration_s = min(sc.duration_s, duration)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -156,7 +160,7 @@ def run_in_virtual_time(
             tn = FirmwareNode("tcu", tcu_lib, tcu_bus, dt_us)
             task_s = tn.task_period_s
         else:
-            tn = tcu_node(contract, tcu_bus, dt_us, tcu, tcu_adapt)
+            tn = tcu_node(contract, tcu_bus, dt_us, tcu, tcu_adapt, tcu_sets)
             tn.probe_input_ages(AGED_INPUTS, wall_clock=False)
             task_s = float(getattr(tn.model, "task_period_s", dt_us / 1e6))
         bench = None
@@ -329,6 +333,7 @@ def run_on_bus(
     sync: bool = False,
     sets: tuple[str, ...] = (),
     tcu_adapt: Path | None = None,
+    tcu_sets: tuple[str, ...] = (),
     faults: tuple[str, ...] = (),
     bus_faults: tuple[str, ...] = (),
     allow_fault_commands: bool = False,
@@ -346,6 +351,8 @@ def run_on_bus(
     sc = load_scenario(scenario_name)
     safety.judge_for(sc)
     load_params(params, sets)  # a bad file or --set: one error here, before any process starts
+    if tcu_cmd is None:
+        load_calibration(sets=tcu_sets)  # and for the stub's calibration and --tcu-set
     out_dir.mkdir(parents=True, exist_ok=True)
     trace_path = out_dir / "trace.log"
     common = ["--interface", interface, "--channel", channel, "--speed", str(speed), *(rt_args or [])]
@@ -367,6 +374,7 @@ def run_on_bus(
     wall0 = time.perf_counter()
     try:
         adapt = ["--adapt", str(tcu_adapt)] if tcu_adapt else []
+        adapt += [a for item in tcu_sets for a in ("--set", item)]
         if argv is not None and env is not None:
             procs.append(external_tcu.start(argv, env, out_dir / "tcu_cmd.log"))
         else:

@@ -68,12 +68,15 @@ def tcu_node(
     dt_us: int = 1000,
     firmware: Model | None = None,
     adapt_path: Path | None = None,
+    cal_sets: tuple[str, ...] = (),
 ) -> Node:
-    """The TCU on `bus`: the stub (learning into `adapt_path`, if given), or other firmware that a test brings."""
+    """The TCU on `bus`: the stub (its calibration with `cal_sets` changes, learning into `adapt_path`, if given),
+    or other firmware that a test brings."""
     if firmware is None:
+        from tcu_stub.calibration import load_calibration
         from tcu_stub.tcu import Tcu
 
-        firmware = Tcu(adapt_path=adapt_path)  # its task period from its calibration
+        firmware = Tcu(load_calibration(sets=cal_sets), adapt_path=adapt_path)  # its task period from it
     return Node("tcu", contract, TCU_ECUS, firmware, bus, dt_us)
 
 
