@@ -8,7 +8,7 @@ import numpy as np
 
 from hil.analysis import acceptance, bus_stats, kpi, safety, shifts
 from hil.can.contract import Contract
-from hil.traces.reader import TraceError, decode_trace, read_candump
+from hil.traces.reader import Decoded, TraceError, decode_trace, read_candump
 from plant.params import load_params
 from plant.scenario import list_scenarios, load_scenario
 
@@ -110,7 +110,7 @@ def analyze(
         got = part(dec)
         if key:
             res[key] = got
-        else:
+        elif isinstance(got, dict):
             res.update(got)
         dec.release()
     res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
@@ -136,7 +136,7 @@ def analyze(
     return res
 
 
-def scenario_of(contract: Contract, dec: dict, scenario: str | None = None) -> str | None:
+def scenario_of(contract: Contract, dec: Decoded, scenario: str | None = None) -> str | None:
     """The scenario whose criteria judge a trace: `scenario` ("none": only what every run must show), else the one
     the trace's HIL_Health.ScenarioId names."""
     if scenario is not None:

@@ -140,7 +140,7 @@ def remove_bus_pauses(trace: Trace, min_pause_s: float) -> dict:
 
 def timing_stats(contract: Contract, trace: Trace) -> dict:
     """Per message: count, mean period, period jitter against the DBC cycle time, gaps over the timeout, DLC errors."""
-    out = {}
+    out: dict[str, dict] = {}
     for spec in contract.messages.values():
         fr = trace.frames.get(spec.frame_id)
         if fr is None:
@@ -148,7 +148,11 @@ def timing_stats(contract: Contract, trace: Trace) -> dict:
             continue
         d = np.diff(_finite_times(fr))
         cyc = spec.cycle_ms / 1000.0
-        ent = {"count": int(len(fr.t)), "cycle_ms": spec.cycle_ms, "dlc_mismatch": int(np.sum(fr.dlc != spec.length))}
+        ent: dict[str, object] = {
+            "count": int(len(fr.t)),
+            "cycle_ms": spec.cycle_ms,
+            "dlc_mismatch": int(np.sum(fr.dlc != spec.length)),
+        }
         if len(d) and not spec.event:  # event frames (the sync pair) have no cycle to be late against
             mean_ms = round(float(d.mean()) * 1000.0, 4)
             gaps = int(np.sum(d > spec.timeout_ms / 1000.0)) if spec.timeout_ms else None

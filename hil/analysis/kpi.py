@@ -12,9 +12,10 @@ import numpy as np
 from dbc.values import ClutchPhase
 from hil.analysis.safety import stall_times
 from hil.analysis.shifts import GEAR_NAMES, PlantView, _interp
+from hil.traces.reader import Decoded
 
 
-def engine_stalls(dec: dict) -> dict:
+def engine_stalls(dec: Decoded) -> dict:
     """{"engine_stalls": n}: times the engine stopped (EngineRunning 1 -> 0) with the ignition on."""
     eng, drv = dec.get("ECM_Engine"), dec.get("ECM_Driver")
     if eng is None or drv is None or len(eng["t"]) < 2 or not len(drv["t"]):
@@ -22,7 +23,7 @@ def engine_stalls(dec: dict) -> dict:
     return {"engine_stalls": len(stall_times(eng, drv))}
 
 
-def clutch_thermal(dec: dict) -> dict:
+def clutch_thermal(dec: Decoded) -> dict:
     """The clutches' temperatures, touch points, friction and wear from the plant's truth frames (HIL_Thermal,
     HIL_Friction); {} for a trace without them."""
     th, fr = dec.get("HIL_Thermal"), dec.get("HIL_Friction")
@@ -65,7 +66,7 @@ def _reversals(cmd: np.ndarray) -> int:
     return int(np.sum(s[1:] != s[:-1]))
 
 
-def run_summary(dec: dict) -> dict:
+def run_summary(dec: Decoded) -> dict:
     """Top-level figures of the up-shift acceptance: final gear, pressures, capacity tracking."""
     res: dict = {}
     st = dec.get("TCU_Status")
@@ -101,7 +102,7 @@ def run_summary(dec: dict) -> dict:
         res["cylinder_pressure_bar"] = {f"K{k}": round(float(cl[f"p_Cyl{k}"].max()), 3) for k in (1, 2)}
     truth = dec.get("HIL_Truth")
     if st is not None and truth is not None and len(truth["t"]) and len(st["t"]):
-        rms = {}
+        rms: dict[str, float | None] = {}
         for k in (1, 2):
             active = st[f"PhaseK{k}"] == ClutchPhase.ACTIVE
             if active.sum() < 2:
@@ -114,7 +115,7 @@ def run_summary(dec: dict) -> dict:
     return res
 
 
-def health(dec: dict) -> dict:
+def health(dec: Decoded) -> dict:
     """Last values of the emulator health pages."""
     h = dec.get("HIL_Health")
     if h is None:
@@ -131,11 +132,11 @@ def health(dec: dict) -> dict:
     return out
 
 
-def valve_latency(dec: dict, step: float = 0.2, dp_bar: float = 0.1, window_s: float = 0.1) -> dict:
+def valve_latency(dec: Decoded, step: float = 0.2, dp_bar: float = 0.1, window_s: float = 0.1) -> dict:
     """Per clutch: time from a valve command step (|dS| >= step between two frames) to the first
     cylinder-pressure sample that moved by dp_bar, in ms (median, max, count)."""
     cmd, cl = dec.get("TCU_ClutchCmd"), dec.get("MECH_Clutch")
-    out = {}
+    out: dict[str, dict] = {}
     if cmd is None or cl is None or len(cmd["t"]) < 2 or len(cl["t"]) < 2:
         return out
     for k in (1, 2):
@@ -167,7 +168,7 @@ def valve_latency(dec: dict, step: float = 0.2, dp_bar: float = 0.1, window_s: f
     return out
 
 
-def cycle_following(dec: dict, name: str, speed_t: np.ndarray, speed_v: np.ndarray, tol_kmh: float = 2.0) -> dict:
+def cycle_following(dec: Decoded, name: str, speed_t: np.ndarray, speed_v: np.ndarray, tol_kmh: float = 2.0) -> dict:
     """How closely the vehicle speed in the trace followed a drive cycle (regulation band +-2 km/h)."""
     v = dec.get("ESC_Vehicle")
     if v is None or len(v["t"]) < 2:

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import matplotlib
 
+from hil.traces.reader import Decoded
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def _get(dec: dict, msg: str, sig: str):
+def _get(dec: Decoded, msg: str, sig: str):
     m = dec.get(msg)
     if m is None or sig not in m:
         return np.array([]), np.array([])
@@ -25,13 +27,13 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def _window(dec: dict, msg: str, sig: str, t_lo: float, t_hi: float):
+def _window(dec: Decoded, msg: str, sig: str, t_lo: float, t_hi: float):
     t, v = _get(dec, msg, sig)
     sel = (t >= t_lo) & (t <= t_hi)
     return t[sel], v[sel]
 
 
-def figure9(dec: dict, path: Path) -> Path:
+def figure9(dec: Decoded, path: Path) -> Path:
     fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
     for sig, lab in (("AccelPedal", "accelerator [%]"), ("Throttle", "throttle [%]")):
         ax[0].plot(*_get(dec, "ECM_Driver", sig), label=lab)
@@ -59,7 +61,7 @@ def figure9(dec: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
-def figure10(dec: dict, path: Path, t_lo: float, t_hi: float) -> Path:
+def figure10(dec: Decoded, path: Path, t_lo: float, t_hi: float) -> Path:
     """Per clutch: S_CCVx, p_Cylx, s_Cx, target and actual capacity over [t_lo, t_hi]."""
     fig, ax = plt.subplots(4, 2, figsize=(11, 10), sharex=True)
     for col, k in enumerate((1, 2)):
@@ -83,7 +85,7 @@ def figure10(dec: dict, path: Path, t_lo: float, t_hi: float) -> Path:
     return _save(fig, path)
 
 
-def signals(dec: dict, names: list[str], path: Path) -> Path:
+def signals(dec: Decoded, names: list[str], path: Path) -> Path:
     fig, ax = plt.subplots(len(names), 1, figsize=(10, 2.2 * len(names)), sharex=True, squeeze=False)
     for a, name in zip(ax[:, 0], names):
         for _msg, cols in dec.items():
@@ -95,7 +97,7 @@ def signals(dec: dict, names: list[str], path: Path) -> Path:
     return _save(fig, path)
 
 
-def clutch_thermal(dec: dict, path: Path, limit_degc: float | None = None) -> Path:
+def clutch_thermal(dec: Decoded, path: Path, limit_degc: float | None = None) -> Path:
     """Plate and housing temperatures, touch points and friction of both clutches over the run (truth)."""
     fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for k in (1, 2):
@@ -117,7 +119,7 @@ def clutch_thermal(dec: dict, path: Path, limit_degc: float | None = None) -> Pa
     return _save(fig, path)
 
 
-def standard_plots(dec: dict, shifts: list[dict], out_dir: Path) -> list[Path]:
+def standard_plots(dec: Decoded, shifts: list[dict], out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [figure9(dec, out_dir / "figure9_run.png")]
     if "HIL_Thermal" in dec:

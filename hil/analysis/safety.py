@@ -42,7 +42,7 @@ import numpy as np
 from dbc.values import Gear, TcuFault, TcuReaction
 from hil.can.contract import Contract
 from hil.can.e2e import CRC_TABLE
-from hil.traces.reader import Trace
+from hil.traces.reader import Decoded, Trace
 from plant.scenario import Scenario, ScenarioError
 
 #: TcuFault codes that are not a diagnosis of a plant fault (the bus, the thermal state)
@@ -210,7 +210,12 @@ def judge_for(scenario: Scenario) -> tuple[SafetyJudge, str | None]:
 
 
 def run_criteria(
-    contract: Contract, trace: Trace, dec: dict, scenario: Scenario | None, rev_limit_rpm: float, onset_s: float = 0.0
+    contract: Contract,
+    trace: Trace,
+    dec: Decoded,
+    scenario: Scenario | None,
+    rev_limit_rpm: float,
+    onset_s: float = 0.0,
 ) -> dict:
     """Every criterion of a run of `scenario` (None: a trace of an unknown scenario, judged with the defaults and no
     drive check), from its trace."""
@@ -367,7 +372,7 @@ def _fail_safe(tr, losses: list[tuple], j: SafetyJudge) -> dict:
     return _entry("fail_safe_on_lost_input", dur, 0.0, first is None, detail)
 
 
-def diagnosis(dec: dict, onset_s: float) -> dict:
+def diagnosis(dec: Decoded, onset_s: float) -> dict:
     """What the TCU said after the onset: the first diagnosis (code, time to it) and its reaction."""
     st = dec.get("TCU_Status")
     out: dict = {"detected": False, "detect_s": None, "tcu_fault": None, "reaction": None}

@@ -16,6 +16,7 @@ import numpy as np
 
 from dbc.values import E_SLIP_WRAP, SIGNAL_ENUMS, Gear, ShiftPhase, TcuFault
 from hil.analysis.filters import butter2_lowpass, filtfilt2
+from hil.traces.reader import Decoded
 
 SHIFT_NONE, PRESELECT, PREFILL, TORQUE, INERTIA, FINISH, LAUNCH = (int(p) for p in ShiftPhase)
 #: gear code -> the name reports use ("N", "1".."7", "R")
@@ -80,7 +81,7 @@ def _first(mask: np.ndarray, start: int) -> int | None:
 class PlantView:
     """The plant's state on the HIL_Truth time base: engaged gears, capacities, slip (engine vs shafts)."""
 
-    def __init__(self, dec: dict, judge: ShiftJudge = JUDGE) -> None:
+    def __init__(self, dec: Decoded, judge: ShiftJudge = JUDGE) -> None:
         truth, eng, spd = dec["HIL_Truth"], dec.get("ECM_Engine"), dec.get("MECH_Speeds")
         self.judge = judge
         self.t = truth["t"]

@@ -50,7 +50,7 @@ def bus_config(interface: str | None, channel: str | None) -> dict:
         try:
             found = can.util.load_config()
         except (can.CanInterfaceNotImplementedError, ValueError):
-            found = {}
+            found = {}  # type: ignore[assignment]  # python-can's BusConfig is a TypedDict
         if found.get("interface"):
             cfg.setdefault("interface", found["interface"])
             if found.get("channel") is not None:

@@ -25,6 +25,7 @@ def main(args: argparse.Namespace) -> int:
 
     path = Path(args.dbc) if args.dbc else DEFAULT_DBC
     db = cantools.database.load_file(str(path), strict=True)  # not Contract.load: it checks against the file
+    assert isinstance(db, cantools.database.can.Database), path  # a .dbc file: a CAN database
     source = path.name if args.dbc else "dbc/dct.dbc"
     if args.check:
         current = OUTPUT.read_text() if OUTPUT.exists() else ""

@@ -100,7 +100,8 @@ def main(args: argparse.Namespace) -> int:
 
     install_sigterm()  # SIGTERM unwinds like Ctrl-C: the trace is flushed and the report written
 
-    iface, chan = resolve(args.bus)
+    iface, chan_or_none = resolve(args.bus)
+    chan = chan_or_none or ""  # (virtual: no channel)
     out = Path(args.out)
     if args.tcu_cmd is not None and iface == "virtual":
         print("hil run: --tcu-cmd needs a real bus (--bus socketcan:vcan0, --bus udp_multicast:GROUP)", file=sys.stderr)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 from dbc.values import FaultAction, FaultKind
+from hil.can.bus_faults import BusFaultInjector
 from hil.can.codec import Codec, Reject
 from hil.can.contract import Contract
 from plant.faults import FaultError, make_fault
@@ -29,12 +30,14 @@ class FaultCommands:
         self.accepted = 0
         self.rejected = 0
         self.log: list[tuple[float, str]] = []  # (plant time, what was done or why it was refused)
-        self.bus_faults = None  # the node's BusFaultInjector, for its count in the FAULTS page
+        self.bus_faults: BusFaultInjector | None = None  # the node's BusFaultInjector, for its count in the FAULTS page
 
     def handle(self, data: bytes) -> None:
         t = float(getattr(self.plant, "t", 0.0))
         if not self.allowed:
             self._refuse(t, "fault commands are not allowed (start the plant with --allow-fault-commands)")
+            return
+        if self.frame_id is None:  # a DBC without HIL_FaultCmd: nothing can arrive here
             return
         _, result = self.codec.decode(self.frame_id, data)
         if isinstance(result, Reject):

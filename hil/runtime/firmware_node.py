@@ -70,10 +70,10 @@ class FirmwareNode:
         self.stats = NodeStats()
         self.skipped = 0  # extended, remote, error or FD frames: not classic frames of the contract
         self.lib.vecu_lib_init()
-        queue, submit = bus.direct() or (None, None)
-        if queue is None:
+        direct = bus.direct()
+        if direct is None:
             raise FirmwareError("the firmware participant needs the in-process bus without filters")
-        self._queue, self._submit = queue, submit
+        self._queue, self._submit = direct
         self._id = ctypes.c_uint32()
         self._dlc = ctypes.c_uint8()
         self._data = (ctypes.c_uint8 * _MAX_DLC)()

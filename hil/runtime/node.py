@@ -100,6 +100,7 @@ def _task_steps(model: object, dt_us: int) -> int:
 
 class FaultCommandSink(Protocol):
     frame_id: int | None
+    log: list[tuple[float, str]]  # (plant time, what was done or why it was refused)
 
     def handle(self, data: bytes) -> None: ...
 

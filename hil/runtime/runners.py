@@ -12,11 +12,20 @@ import signal
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from hil.can.virtual_bus import VirtualCanHub
-from hil.runtime.node import Node
+from hil.runtime.node import NodeStats
 
 _MAX_LATE_EVENTS = 200  # steps more than two periods late, kept for diagnosis
+
+
+class Ticking(Protocol):
+    """What a runner steps: a node (hil.runtime.node.Node), a vECU library's participant, a benchmark's pair."""
+
+    stats: NodeStats
+
+    def tick(self, k: int) -> None: ...
 
 
 class Terminated(BaseException):
@@ -57,7 +66,7 @@ def gc_paused(pause: bool = True) -> Iterator[None]:
 
 
 def run_virtual(
-    nodes: Sequence[Node],
+    nodes: Sequence[Ticking],
     hub: VirtualCanHub,
     n_steps: int,
     dt_us: int = 1000,
@@ -166,7 +175,7 @@ class Schedule:
     """
 
     def __init__(
-        self, node: Node, dt_us: int, opts: RealtimeOptions, k0: int = 0, log: LatenessLog | None = None
+        self, node: Ticking, dt_us: int, opts: RealtimeOptions, k0: int = 0, log: LatenessLog | None = None
     ) -> None:
         self.node = node
         self.dt_us = dt_us
@@ -203,7 +212,7 @@ class Schedule:
 
 
 def run_realtime(
-    node: Node,
+    node: Ticking,
     n_steps: int | None,
     dt_us: int = 1000,
     opts: RealtimeOptions | None = None,

@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import cast
 
 from hil.analysis import acceptance, bus_stats, kpi, safety, shifts
 from hil.can.contract import Contract
@@ -18,11 +19,11 @@ from hil.can.jitter import BusJitter, JitterSpec
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime import external_tcu
 from hil.runtime.firmware_node import FirmwareNode
-from hil.runtime.node import Node
+from hil.runtime.node import Model, Node
 from hil.runtime.runners import Terminated, run_virtual
 from hil.runtime.stats import E2E_KINDS, ProcessStats
 from hil.runtime.wiring import AGED_INPUTS, build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
-from hil.traces.reader import decode_trace, read_candump
+from hil.traces.reader import DecodedTrace, decode_trace, read_candump
 from hil.traces.writer import CandumpWriter
 from plant.params import load_params
 from plant.scenario import Scenario, load_scenario
@@ -56,7 +57,7 @@ class RunEnd:
 
 def build_report(
     contract: Contract, trace_path: Path, base: dict, scenario: Scenario | None = None, speed: float | None = None
-) -> dict:
+) -> tuple[dict, DecodedTrace]:
     """`speed`: a trace recorded from a real bus, read in simulated time as `hil analyze --speed` reads it."""
     if speed is None:
         trace = read_candump(trace_path)
@@ -160,7 +161,7 @@ def run_in_virtual_time(
             tn = FirmwareNode("tcu", tcu_lib, tcu_bus, dt_us)
             task_s = tn.task_period_s
         else:
-            tn = tcu_node(contract, tcu_bus, dt_us, tcu, tcu_adapt, tcu_sets)
+            tn = tcu_node(contract, tcu_bus, dt_us, cast(Model | None, tcu), tcu_adapt, tcu_sets)
             tn.probe_input_ages(AGED_INPUTS, wall_clock=False)
             task_s = float(getattr(tn.model, "task_period_s", dt_us / 1e6))
         bench = None
@@ -280,6 +281,12 @@ class _Recorder:
 def _spawn(args: list[str]) -> subprocess.Popen:
     exe = [sys.executable, "-P", "-m", "hil.cli"]  # -P: the installed (compiled) package, not a checkout in the cwd
     return subprocess.Popen(exe + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _role(p: subprocess.Popen) -> str:
+    """ "plant" or "tcu" for a process of _spawn (its argv after the interpreter's four), else the TCU command."""
+    args = p.args
+    return str(args[4]) if isinstance(args, list) and len(args) > 4 and p.stderr else "tcu_cmd"
 
 
 def _stop_all(procs: list[subprocess.Popen]) -> None:
@@ -408,10 +415,7 @@ def run_on_bus(
     wall = time.perf_counter() - wall0
     stats = ProcessStats.read(out_dir / "plant_stats.json", "plant")
     tstats = ProcessStats.read(out_dir / "tcu_stats.json", "tcu")
-    errors = {
-        p.args[4] if len(p.args) > 4 and p.stderr else "tcu_cmd": (p.stderr.read() if p.stderr else "")[-2000:]
-        for p in procs
-    }
+    errors = {_role(p): (p.stderr.read() if p.stderr else "")[-2000:] for p in procs}
     if argv is not None:
         log = out_dir / "tcu_cmd.log"
         errors["tcu_cmd"] = log.read_text(errors="replace")[-2000:] if log.exists() else ""
@@ -435,7 +439,7 @@ def run_on_bus(
         "interrupted": interrupted,
         "t_start_epoch": t_start,
     }
-    if argv is not None:
+    if argv is not None and watch is not None:
         base["tcu_cmd"] = {"argv": argv, "end": tcu_end, "frames": watch.frames, "good_frames": watch.good}
         base["run_failures"] = base["run_failures"] + early
     return write_report(contract, trace_path, base, sc, out_dir, plots, speed)

@@ -83,7 +83,7 @@ class SyncPort(can.BusABC):
         self.passthrough = False
         self.send_errors = 0
         self.channel_info = getattr(raw, "channel_info", "sync port")
-        super().__init__(channel=getattr(raw, "channel", None))
+        super().__init__(channel=getattr(raw, "channel", "sync"))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self.hold:

@@ -167,7 +167,7 @@ def copy_python_sources(dst: Path) -> Path:
     import shutil
 
     for pkg in COMPILED_PACKAGES:
-        src = Path(__import__(pkg).__file__).parent
+        src = Path(str(__import__(pkg).__file__)).parent
         shutil.copytree(src, dst / pkg, ignore=shutil.ignore_patterns("*.so", "__pycache__"))
     return dst
 

@@ -53,10 +53,11 @@ def _baseline(path: str) -> dict:
     from hil.can.contract import DEFAULT_DBC
 
     db = cantools.database.load_file(str(DEFAULT_DBC))
+    assert isinstance(db, cantools.database.can.Database)
     t0 = time.perf_counter()
     n = 0
     for msg in can.CanutilsLogReader(path):
-        db.decode_message(msg.arbitration_id, msg.data)
+        db.decode_message(msg.arbitration_id, bytes(msg.data))
         n += 1
     return {"frames": n, "seconds": time.perf_counter() - t0}
 

@@ -15,6 +15,7 @@ import time
 from hil.can.contract import Contract
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime.firmware_node import FirmwareNode
+from hil.runtime.node import Node
 from hil.runtime.runners import gc_paused
 from hil.runtime.wiring import build_plant, plant_node, tcu_node
 
@@ -47,15 +48,20 @@ def _tcu_tick_ns(seconds: float, library=None, timed_compute: bool = False) -> t
     with VirtualBus(hub) as pb, VirtualBus(hub) as tb, gc_paused():
         plant, sc = build_plant("upshift")
         pn = plant_node(contract, pb, plant, 1000, sc.scenario_id)
-        timed = None
+        timed: _Timed | None = None
+        tn: FirmwareNode | Node
         if library is not None:
-            tn = FirmwareNode("tcu", library, tb)
+            fw = FirmwareNode("tcu", library, tb)
             if timed_compute:
-                timed = tn.lib = _Timed(tn.lib, "vecu_lib_step")  # every step; the task runs on every 2nd
+                timed = _Timed(fw.lib, "vecu_lib_step")  # every step; the task runs on every 2nd
+                fw.lib = timed  # type: ignore[assignment]  # a wrapper with the library's calls
+            tn = fw
         else:
-            tn = tcu_node(contract, tb)
+            node = tcu_node(contract, tb)
             if timed_compute:
-                timed = tn.model = _Timed(tn.model, "step")  # the task: every 2nd step
+                timed = _Timed(node.model, "step")  # the task: every 2nd step
+                node.model = timed  # a wrapper with the model's step
+            tn = node
         for k in range(n):
             hub.advance(k * 1_000_000)
             pn.tick(k)

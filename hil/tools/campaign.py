@@ -56,7 +56,7 @@ def code_version() -> str:
     """A hash of the code that computes a case (the installed packages' sources and data files)."""
     h = hashlib.sha256()
     for pkg in CODE_PACKAGES:
-        root = Path(__import__(pkg).__file__).resolve().parent
+        root = Path(str(__import__(pkg).__file__)).resolve().parent
         for p in sorted(root.rglob("*")):
             if p.suffix in (".py", ".toml", ".dbc", ".csv") and "__pycache__" not in p.parts:
                 h.update(str(p.relative_to(root.parent)).encode())

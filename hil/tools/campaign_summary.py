@@ -30,15 +30,15 @@ def _params(rows: list[dict]) -> dict[str, np.ndarray]:
     from plant.params import load_params
 
     nominal = load_params("detailed")
-    out = {}
+    out: dict[str, np.ndarray] = {}
     for k, v in vals.items():
         section, _, name = k.partition(".")
         base = nominal.get(section, {}).get(name)
-        x = np.array(v)
+        arr = np.array(v)
         if isinstance(base, (int, float)):  # a case that does not set it runs at the nominal value
-            x[np.isnan(x)] = float(base)
-        if k != "sensors.seed" and len(set(np.round(x[np.isfinite(x)], 12))) > 1:
-            out[k] = x
+            arr[np.isnan(arr)] = float(base)
+        if k != "sensors.seed" and len(set(np.round(arr[np.isfinite(arr)], 12).tolist())) > 1:
+            out[k] = arr
     return out
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dbc.values import FaultKind
+from hil.traces.reader import Decoded
 from plant.faults import KINDS
 
 
@@ -121,7 +122,7 @@ def run_cell(kind: str, situation_name: str, out: Path, tcu_lib: Path | None = N
     return row
 
 
-def _seen_in_trace(dec: dict, kind: str) -> bool:
+def _seen_in_trace(dec: Decoded, kind: str) -> bool:
     """The fault is in HIL_Health.FaultsActive (page FAULTS) while it is active (none: never a bit)."""
     h = dec.get("HIL_Health")
     if h is None or "FaultsActive" not in h:

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.traces.reader import TraceError
+from hil.traces.reader import Decoded, TraceError
 
 
-def _long(dec: dict):
+def _long(dec: Decoded):
     for msg, cols in sorted(dec.items()):
         t = cols["t"]
         for name, vals in cols.items():
@@ -24,7 +24,7 @@ def _long(dec: dict):
             yield msg, name, t[ok], vals[ok]
 
 
-def to_csv(dec: dict, path: Path) -> None:
+def to_csv(dec: Decoded, path: Path) -> None:
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t_s", "message", "signal", "value"])
@@ -33,7 +33,7 @@ def to_csv(dec: dict, path: Path) -> None:
                 w.writerow([f"{ti:.6f}", msg, name, f"{vi:.9g}"])
 
 
-def to_parquet(dec: dict, path: Path) -> None:
+def to_parquet(dec: Decoded, path: Path) -> None:
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -56,7 +56,7 @@ def to_parquet(dec: dict, path: Path) -> None:
     pq.write_table(table, path)
 
 
-def to_mdf4(dec: dict, path: Path) -> None:
+def to_mdf4(dec: Decoded, path: Path) -> None:
     try:
         if "asammdf" in sys.modules and sys.modules["asammdf"] is None:
             del sys.modules["asammdf"]  # hidden from python-can at CLI start-up (hil/cli.py)
@@ -82,7 +82,7 @@ def to_mdf4(dec: dict, path: Path) -> None:
     mdf.save(path, overwrite=True)
 
 
-def export(dec: dict, path: str | Path) -> str:
+def export(dec: Decoded, path: str | Path) -> str:
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".csv":

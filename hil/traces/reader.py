@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -400,6 +401,10 @@ class DecodedMessage(Mapping):
     def release(self) -> None:
         self._cache.clear()
         self._words = None
+
+
+#: a decoded trace as the analysis reads it: message name -> its frames' columns (DecodedTrace, or a plain dict)
+Decoded = Mapping[str, Any]
 
 
 class DecodedTrace(Mapping):
