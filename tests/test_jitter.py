@@ -54,7 +54,7 @@ def test_the_rail_loop_does_not_hunt_on_a_position_a_cycle_old():
             while arrivals and arrivals[0][0] <= ms:
                 seen = arrivals.pop(0)[1]
             if ms % 10 == 0:
-                u = tcu._rail_command(want, seen)
+                u = tcu.rails.rail_command(want, seen)
                 if u and last and (u > 0) != (last > 0):
                     reversals += 1
                 last = u or last
