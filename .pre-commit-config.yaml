@@ -14,7 +14,7 @@ repos:
         language: system
         types: [python]
       - id: dbc-values
-        name: dbc/values.py matches the DBC
+        name: dbc/values.py and dbc/names.py match the DBC
         entry: python -m hil.cli dbc values --check
         language: system
         files: ^(dbc/|hil/tools/dbc_values\.py)

@@ -162,10 +162,40 @@ def test_bad_dbc_is_a_clear_error(tmp_path):
 
 
 def test_generated_enums_are_up_to_date_with_the_dbc(contract):
-    """dbc/values.py is what `hil dbc values` writes from the shipped DBC (a stale file fails here first)."""
-    from hil.tools.dbc_values import OUTPUT, render
+    """dbc/values.py and dbc/names.py are what `hil dbc values` writes from the shipped DBC (a stale file fails
+    here first)."""
+    from hil.tools.dbc_values import NAMES_OUTPUT, OUTPUT, render, render_names, stale
 
     assert OUTPUT.read_text() == render(contract.db, "dbc/dct.dbc")
+    assert NAMES_OUTPUT.read_text() == render_names(contract.db, "dbc/dct.dbc")
+    assert stale(contract.db, "dbc/dct.dbc") == []
+
+
+def test_the_names_are_the_dbc_names(contract):
+    """Msg.X and Sig.X are the DBC's names, each half's pair is (its "1" signal, its "2" signal), and every name
+    of the DBC has its constant: a signal the code names but the DBC lacks is an AttributeError at import and a
+    mypy error, not a KeyError in the analysis."""
+    from dbc.names import MESSAGE_SIGNALS, Msg, Pair, Sig
+
+    assert {m.name for m in contract.db.messages} == {v for k, v in vars(Msg).items() if not k.startswith("_")}
+    signals = {s.name for m in contract.db.messages for s in m.signals}
+    assert signals == {v for k, v in vars(Sig).items() if not k.startswith("_")}
+    assert all(getattr(Sig, name) == name for name in signals)
+    assert Pair.T_C_Cap == (Sig.T_C1_Cap, Sig.T_C2_Cap) and Pair.n_Shaft == ("n_Shaft1", "n_Shaft2")
+    assert Pair.GearEngaged == ("GearEngaged1", "GearEngaged2") and Pair.E_Slip == ("E_Slip1", "E_Slip2")
+    assert MESSAGE_SIGNALS == {m.name: tuple(s.name for s in m.signals) for m in contract.db.messages}
+
+
+def test_a_renamed_signal_stops_start_up_with_one_line(tmp_path):
+    """A DBC whose message lost a signal the code names (a rename) is refused when it is loaded, naming both."""
+    from hil.can.contract import Contract, ContractError
+
+    text = Contract.load().path.read_text()
+    assert text.count(" T_C1_Cap ") == 1
+    dbc = tmp_path / "renamed.dbc"
+    dbc.write_text(text.replace(" T_C1_Cap ", " T_C1_Capacity "))
+    with pytest.raises(ContractError, match=r"message HIL_Truth has no signal T_C1_Cap \(dbc/names.py names it\)"):
+        Contract.load(dbc)
 
 
 def test_the_enums_are_the_dbc_tables(contract):

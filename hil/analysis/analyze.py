@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dbc.names import Msg, Sig
 from hil.analysis import acceptance, bus_stats, kpi, safety, shifts
 from hil.can.contract import Contract
 from hil.traces.reader import Decoded, TraceError, decode_trace, read_candump
@@ -59,7 +60,7 @@ def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
         for f in trace.frames.values():
             f.t = (f.t - t0) * speed
     timeouts = [m.timeout_ms for m in contract.messages.values() if m.timeout_ms]
-    health = contract.messages.get("HIL_Health")
+    health = contract.messages.get(Msg.HIL_Health)
     if timeouts and health is not None and health.frame_id in trace.frames:
         return trace, bus_stats.remove_bus_pauses(trace, min(timeouts) / 1000.0)
     return trace, {"count": 0, "total_s": 0.0}
@@ -141,11 +142,11 @@ def scenario_of(contract: Contract, dec: Decoded, scenario: str | None = None) -
     the trace's HIL_Health.ScenarioId names."""
     if scenario is not None:
         return None if scenario == "none" else scenario
-    health = dec.get("HIL_Health")
+    health = dec.get(Msg.HIL_Health)
     if health is None:
         return None
-    ids = health["ScenarioId"][np.isfinite(health["ScenarioId"])]
-    sig = contract.db.get_message_by_name("HIL_Health").get_signal_by_name("ScenarioId")
+    ids = health[Sig.ScenarioId][np.isfinite(health[Sig.ScenarioId])]
+    sig = contract.db.get_message_by_name(Msg.HIL_Health).get_signal_by_name(Sig.ScenarioId)
     label = str(sig.choices.get(int(ids[-1]), "")).lower() if len(ids) and sig.choices else ""
     return label if label in list_scenarios() else None
 

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from dbc.names import Msg, Sig
 from hil.analysis.safety import crc_ok
 from hil.can.busload import frame_bits
 from hil.can.contract import Contract
@@ -51,18 +52,18 @@ def sync_time_axis(contract: Contract, trace: Trace, speed: float = 1.0) -> dict
     virtual trace. Where the steps jump (the master ran free after losing its participant) the time in
     between is interpolated over the wall clock. Returns None for a trace without sync frames.
     """
-    spec = contract.messages.get("HIL_SyncStep")
+    spec = contract.messages.get(Msg.HIL_SyncStep)
     fr = trace.frames.get(spec.frame_id) if spec is not None else None
     if spec is None or fr is None or not len(fr.t):
         return None
     ok = fr.dlc == spec.length
     v = decode_frames(contract, Frames(fr.t[ok], fr.data[ok], fr.dlc[ok]), spec.frame_id)
     tw = v["t"]
-    us = (v["SyncStep"] * v["SyncStepSize"]).astype(np.int64)  # each step's start in us
+    us = (v[Sig.SyncStep] * v[Sig.SyncStepSize]).astype(np.int64)  # each step's start in us
     ts = us // 1_000_000 + (us % 1_000_000) / 1e6  # the arithmetic of the trace reader on the lockstep trace
     if not len(tw):
         return None
-    dt = float(np.median(v["SyncStepSize"])) / 1e6
+    dt = float(np.median(v[Sig.SyncStepSize])) / 1e6
     jump = np.r_[np.diff(ts) > 1.5 * dt, False]  # after this step the master ran free until the next one
     for f in trace.frames.values():
         if not len(f.t):
@@ -77,7 +78,7 @@ def sync_time_axis(contract: Contract, trace: Trace, speed: float = 1.0) -> dict
         last = f.t > tw[-1]  # after the final step (END): wall time at the run's speed
         t[last] += (f.t[last] - tw[-1]) * speed
         f.t = t
-    return {"steps": int(np.sum(v["SyncState"] == 0)), "free_running_stretches": int(jump.sum())}
+    return {"steps": int(np.sum(v[Sig.SyncState] == 0)), "free_running_stretches": int(jump.sum())}
 
 
 def _finite_times(f: Frames) -> np.ndarray:

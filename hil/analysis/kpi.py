@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dbc.names import Msg, Pair, Sig
 from dbc.values import ClutchPhase
 from hil.analysis.safety import stall_times
 from hil.analysis.shifts import GEAR_NAMES, PlantView, _interp
@@ -17,7 +18,7 @@ from hil.traces.reader import Decoded
 
 def engine_stalls(dec: Decoded) -> dict:
     """{"engine_stalls": n}: times the engine stopped (EngineRunning 1 -> 0) with the ignition on."""
-    eng, drv = dec.get("ECM_Engine"), dec.get("ECM_Driver")
+    eng, drv = dec.get(Msg.ECM_Engine), dec.get(Msg.ECM_Driver)
     if eng is None or drv is None or len(eng["t"]) < 2 or not len(drv["t"]):
         return {}
     return {"engine_stalls": len(stall_times(eng, drv))}
@@ -26,14 +27,14 @@ def engine_stalls(dec: Decoded) -> dict:
 def clutch_thermal(dec: Decoded) -> dict:
     """The clutches' temperatures, touch points, friction and wear from the plant's truth frames (HIL_Thermal,
     HIL_Friction); {} for a trace without them."""
-    th, fr = dec.get("HIL_Thermal"), dec.get("HIL_Friction")
+    th, fr = dec.get(Msg.HIL_Thermal), dec.get(Msg.HIL_Friction)
     if th is None or not len(th["t"]):
         return {}
     res: dict = {
-        "housing_degc": {"max": round(float(th["T_Housing"].max()), 2), "end": round(float(th["T_Housing"][-1]), 2)}
+        "housing_degc": {"max": round(float(th[Sig.T_Housing].max()), 2), "end": round(float(th[Sig.T_Housing][-1]), 2)}
     }
     for k in (1, 2):
-        temp, touch = th[f"T_Plate{k}"], th[f"s_Touch{k}"]
+        temp, touch = th[Pair.T_Plate[k - 1]], th[Pair.s_Touch[k - 1]]
         res[f"K{k}"] = {
             "plate_degc": {
                 "start": round(float(temp[0]), 2),
@@ -48,14 +49,14 @@ def clutch_thermal(dec: Decoded) -> dict:
         }
         if fr is not None and len(fr["t"]):
             res[f"K{k}"]["mu"] = {
-                "min": round(float(fr[f"Mu_K{k}"].min()), 4),
-                "max": round(float(fr[f"Mu_K{k}"].max()), 4),
+                "min": round(float(fr[Pair.Mu_K[k - 1]].min()), 4),
+                "max": round(float(fr[Pair.Mu_K[k - 1]].max()), 4),
             }
-            res[f"K{k}"]["wear_mm_end"] = round(float(fr[f"Wear{k}"][-1]) * 1e3, 5)
+            res[f"K{k}"]["wear_mm_end"] = round(float(fr[Pair.Wear[k - 1]][-1]) * 1e3, 5)
     return res
 
 
-RAIL_COMMANDS = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")
+RAIL_COMMANDS = (Sig.S_GA1, Sig.S_GA2, Sig.S_GA3, Sig.S_GA4)
 
 
 def _reversals(cmd: np.ndarray) -> int:
@@ -69,15 +70,15 @@ def _reversals(cmd: np.ndarray) -> int:
 def run_summary(dec: Decoded) -> dict:
     """Top-level figures of the up-shift acceptance: final gear, pressures, capacity tracking."""
     res: dict = {}
-    st = dec.get("TCU_Status")
-    truth = dec.get("HIL_Truth")
+    st = dec.get(Msg.TCU_Status)
+    truth = dec.get(Msg.HIL_Truth)
     if truth is not None and len(truth["t"]):
         res["final_gear"] = GEAR_NAMES.get(int(PlantView(dec).driving_gear()[-1]), "?")  # the plant's
     if st is not None and len(st["t"]):
-        res["final_gear_claimed"] = GEAR_NAMES.get(int(st["GearCurrent"][-1]), "?")  # the controller's
-    sup = dec.get("MECH_Supply")
+        res["final_gear_claimed"] = GEAR_NAMES.get(int(st[Sig.GearCurrent][-1]), "?")  # the controller's
+    sup = dec.get(Msg.MECH_Supply)
     if sup is not None and len(sup["t"]):
-        p = sup["p_Supply"]
+        p = sup[Sig.p_Supply]
         up = np.flatnonzero(p >= 50.0)
         if len(up):
             after = p[up[0] :]
@@ -88,28 +89,28 @@ def run_summary(dec: Decoded) -> dict:
             }
         res["reduced_pressure_bar"] = {
             f"K{k}": {
-                "min": round(float(sup[f"p_Red{k}"][up[0] :].min()), 3) if len(up) else None,
-                "max": round(float(sup[f"p_Red{k}"].max()), 3),
+                "min": round(float(sup[Pair.p_Red[k - 1]][up[0] :].min()), 3) if len(up) else None,
+                "max": round(float(sup[Pair.p_Red[k - 1]].max()), 3),
             }
             for k in (1, 2)
         }
     res.update(engine_stalls(dec))
-    gc = dec.get("TCU_GearCmd")
+    gc = dec.get(Msg.TCU_GearCmd)
     if gc is not None and len(gc["t"]):
         res["rail_command_reversals"] = {name: _reversals(gc[name]) for name in RAIL_COMMANDS if name in gc}
-    cl = dec.get("MECH_Clutch")
+    cl = dec.get(Msg.MECH_Clutch)
     if cl is not None and len(cl["t"]):
-        res["cylinder_pressure_bar"] = {f"K{k}": round(float(cl[f"p_Cyl{k}"].max()), 3) for k in (1, 2)}
-    truth = dec.get("HIL_Truth")
+        res["cylinder_pressure_bar"] = {f"K{k}": round(float(cl[Pair.p_Cyl[k - 1]].max()), 3) for k in (1, 2)}
+    truth = dec.get(Msg.HIL_Truth)
     if st is not None and truth is not None and len(truth["t"]) and len(st["t"]):
         rms: dict[str, float | None] = {}
         for k in (1, 2):
-            active = st[f"PhaseK{k}"] == ClutchPhase.ACTIVE
+            active = st[Pair.PhaseK[k - 1]] == ClutchPhase.ACTIVE
             if active.sum() < 2:
                 rms[f"K{k}"] = None
                 continue
-            cap = _interp(st["t"][active], truth["t"], truth[f"T_C{k}_Cap"])
-            err = st[f"T_C{k}_Target"][active] - cap
+            cap = _interp(st["t"][active], truth["t"], truth[Pair.T_C_Cap[k - 1]])
+            err = st[Pair.T_C_Target[k - 1]][active] - cap
             rms[f"K{k}"] = round(float(np.sqrt(np.mean(err * err))), 3)
         res["capacity_tracking_rms_nm"] = rms
     return res
@@ -117,14 +118,14 @@ def run_summary(dec: Decoded) -> dict:
 
 def health(dec: Decoded) -> dict:
     """Last values of the emulator health pages."""
-    h = dec.get("HIL_Health")
+    h = dec.get(Msg.HIL_Health)
     if h is None:
         return {}
     if hasattr(h, "tail"):  # a long trace's last pages only: every page comes every 5 frames
         h = h.tail(1000)
     out = {}
     for name, arr in h.items():
-        if name in ("t", "HealthPage"):
+        if name in ("t", Sig.HealthPage):
             continue
         vals = arr[np.isfinite(arr)]
         if len(vals):
@@ -135,13 +136,13 @@ def health(dec: Decoded) -> dict:
 def valve_latency(dec: Decoded, step: float = 0.2, dp_bar: float = 0.1, window_s: float = 0.1) -> dict:
     """Per clutch: time from a valve command step (|dS| >= step between two frames) to the first
     cylinder-pressure sample that moved by dp_bar, in ms (median, max, count)."""
-    cmd, cl = dec.get("TCU_ClutchCmd"), dec.get("MECH_Clutch")
+    cmd, cl = dec.get(Msg.TCU_ClutchCmd), dec.get(Msg.MECH_Clutch)
     out: dict[str, dict] = {}
     if cmd is None or cl is None or len(cmd["t"]) < 2 or len(cl["t"]) < 2:
         return out
     for k in (1, 2):
-        s, tc = cmd[f"S_CCV{k}"], cmd["t"]
-        p, tp = cl[f"p_Cyl{k}"], cl["t"]
+        s, tc = cmd[Pair.S_CCV[k - 1]], cmd["t"]
+        p, tp = cl[Pair.p_Cyl[k - 1]], cl["t"]
         ds = np.diff(s)
         steps = np.flatnonzero(np.abs(ds, out=ds) >= step) + 1
         del ds
@@ -170,13 +171,13 @@ def valve_latency(dec: Decoded, step: float = 0.2, dp_bar: float = 0.1, window_s
 
 def cycle_following(dec: Decoded, name: str, speed_t: np.ndarray, speed_v: np.ndarray, tol_kmh: float = 2.0) -> dict:
     """How closely the vehicle speed in the trace followed a drive cycle (regulation band +-2 km/h)."""
-    v = dec.get("ESC_Vehicle")
+    v = dec.get(Msg.ESC_Vehicle)
     if v is None or len(v["t"]) < 2:
         return {"name": name}
     t = v["t"] - v["t"][0]
     sel = t <= speed_t[-1]
-    err = v["v_Vehicle"][sel] - np.interp(t[sel], speed_t, speed_v)
-    dist = float(np.trapezoid(np.maximum(v["v_Vehicle"][sel], 0.0) / 3.6, t[sel]) / 1000.0)
+    err = v[Sig.v_Vehicle][sel] - np.interp(t[sel], speed_t, speed_v)
+    dist = float(np.trapezoid(np.maximum(v[Sig.v_Vehicle][sel], 0.0) / 3.6, t[sel]) / 1000.0)
     return {
         "name": name,
         "within_2kmh_fraction": round(float(np.mean(np.abs(err) <= tol_kmh)), 4),

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import matplotlib
 
+from dbc.names import Msg, Pair, Sig
 from hil.traces.reader import Decoded
 
 matplotlib.use("Agg")
@@ -35,24 +36,24 @@ def _window(dec: Decoded, msg: str, sig: str, t_lo: float, t_hi: float):
 
 def figure9(dec: Decoded, path: Path) -> Path:
     fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
-    for sig, lab in (("AccelPedal", "accelerator [%]"), ("Throttle", "throttle [%]")):
-        ax[0].plot(*_get(dec, "ECM_Driver", sig), label=lab)
-    ax[0].plot(*_get(dec, "ESC_Vehicle", "BrakePedal"), label="brake [%]")
-    ax[1].plot(*_get(dec, "ECM_Engine", "n_Engine"), label="n_Engine")
-    ax[1].plot(*_get(dec, "MECH_Speeds", "n_Shaft1"), label="n_Shaft1")
-    ax[1].plot(*_get(dec, "MECH_Speeds", "n_Shaft2"), label="n_Shaft2")
+    for sig, lab in ((Sig.AccelPedal, "accelerator [%]"), (Sig.Throttle, "throttle [%]")):
+        ax[0].plot(*_get(dec, Msg.ECM_Driver, sig), label=lab)
+    ax[0].plot(*_get(dec, Msg.ESC_Vehicle, Sig.BrakePedal), label="brake [%]")
+    ax[1].plot(*_get(dec, Msg.ECM_Engine, Sig.n_Engine), label=Sig.n_Engine)
+    ax[1].plot(*_get(dec, Msg.MECH_Speeds, Sig.n_Shaft1), label=Sig.n_Shaft1)
+    ax[1].plot(*_get(dec, Msg.MECH_Speeds, Sig.n_Shaft2), label=Sig.n_Shaft2)
     ax[1].set_ylabel("rpm")
-    ax[2].plot(*_get(dec, "ECM_Engine", "T_EngineDemand"), label="T_Engine_i (demand)")
-    ax[2].plot(*_get(dec, "ECM_Engine", "T_Engine"), label="T_Engine")
-    ax[2].plot(*_get(dec, "HIL_Truth2", "T_K1"), label="T_Shaft1")
-    ax[2].plot(*_get(dec, "HIL_Truth2", "T_K2"), label="T_Shaft2")
+    ax[2].plot(*_get(dec, Msg.ECM_Engine, Sig.T_EngineDemand), label="T_Engine_i (demand)")
+    ax[2].plot(*_get(dec, Msg.ECM_Engine, Sig.T_Engine), label=Sig.T_Engine)
+    ax[2].plot(*_get(dec, Msg.HIL_Truth2, Sig.T_K1), label="T_Shaft1")
+    ax[2].plot(*_get(dec, Msg.HIL_Truth2, Sig.T_K2), label="T_Shaft2")
     ax[2].set_ylabel("Nm")
     for k in (1, 2):
-        ax[3].plot(*_get(dec, "TCU_Status", f"T_C{k}_Target"), "--", label=f"T_C{k}_target")
-        ax[3].plot(*_get(dec, "HIL_Truth", f"T_C{k}_Cap"), label=f"T_C{k}_actual")
+        ax[3].plot(*_get(dec, Msg.TCU_Status, Pair.T_C_Target[k - 1]), "--", label=f"T_C{k}_target")
+        ax[3].plot(*_get(dec, Msg.HIL_Truth, Pair.T_C_Cap[k - 1]), label=f"T_C{k}_actual")
     ax[3].set_ylabel("Nm")
-    ax[4].step(*_get(dec, "TCU_Status", "GearTarget"), where="post", label="desired gear")
-    ax[4].step(*_get(dec, "TCU_Status", "GearCurrent"), where="post", label="current gear")
+    ax[4].step(*_get(dec, Msg.TCU_Status, Sig.GearTarget), where="post", label="desired gear")
+    ax[4].step(*_get(dec, Msg.TCU_Status, Sig.GearCurrent), where="post", label="current gear")
     ax[4].set_xlabel("time [s]")
     for a in ax:
         a.legend(loc="upper left", fontsize=8)
@@ -66,15 +67,15 @@ def figure10(dec: Decoded, path: Path, t_lo: float, t_hi: float) -> Path:
     fig, ax = plt.subplots(4, 2, figsize=(11, 10), sharex=True)
     for col, k in enumerate((1, 2)):
         rows = [
-            ("TCU_ClutchCmd", f"S_CCV{k}", "S_CCV [-1..1]"),
-            ("MECH_Clutch", f"p_Cyl{k}", "p_Cyl [bar]"),
-            ("MECH_Clutch", f"s_C{k}", "s_C [m]"),
+            (Msg.TCU_ClutchCmd, Pair.S_CCV[k - 1], "S_CCV [-1..1]"),
+            (Msg.MECH_Clutch, Pair.p_Cyl[k - 1], "p_Cyl [bar]"),
+            (Msg.MECH_Clutch, Pair.s_C[k - 1], "s_C [m]"),
         ]
         for r, (msg, sig, lab) in enumerate(rows):
             ax[r, col].plot(*_window(dec, msg, sig, t_lo, t_hi))
             ax[r, col].set_ylabel(lab)
-        ax[3, col].plot(*_window(dec, "TCU_Status", f"T_C{k}_Target", t_lo, t_hi), "--", label="target")
-        ax[3, col].plot(*_window(dec, "HIL_Truth", f"T_C{k}_Cap", t_lo, t_hi), label="actual")
+        ax[3, col].plot(*_window(dec, Msg.TCU_Status, Pair.T_C_Target[k - 1], t_lo, t_hi), "--", label="target")
+        ax[3, col].plot(*_window(dec, Msg.HIL_Truth, Pair.T_C_Cap[k - 1], t_lo, t_hi), label="actual")
         ax[3, col].set_ylabel("capacity [Nm]")
         ax[3, col].legend(fontsize=8)
         ax[0, col].set_title(f"clutch {k}")
@@ -101,12 +102,12 @@ def clutch_thermal(dec: Decoded, path: Path, limit_degc: float | None = None) ->
     """Plate and housing temperatures, touch points and friction of both clutches over the run (truth)."""
     fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for k in (1, 2):
-        ax[0].plot(*_get(dec, "HIL_Thermal", f"T_Plate{k}"), label=f"plate K{k}")
-        t, s = _get(dec, "HIL_Thermal", f"s_Touch{k}")
+        ax[0].plot(*_get(dec, Msg.HIL_Thermal, Pair.T_Plate[k - 1]), label=f"plate K{k}")
+        t, s = _get(dec, Msg.HIL_Thermal, Pair.s_Touch[k - 1])
         ax[1].plot(t, s * 1e3, label=f"touch point K{k}")
-        ax[2].plot(*_get(dec, "HIL_Friction", f"Mu_K{k}"), label=f"mu K{k}")
-    ax[0].plot(*_get(dec, "HIL_Thermal", "T_Housing"), label="housing")
-    ax[0].plot(*_get(dec, "MECH_Supply", "T_Oil"), label="oil")
+        ax[2].plot(*_get(dec, Msg.HIL_Friction, Pair.Mu_K[k - 1]), label=f"mu K{k}")
+    ax[0].plot(*_get(dec, Msg.HIL_Thermal, Sig.T_Housing), label="housing")
+    ax[0].plot(*_get(dec, Msg.MECH_Supply, Sig.T_Oil), label="oil")
     if limit_degc is not None:
         ax[0].axhline(limit_degc, color="r", ls="--", lw=0.8, label="lining limit")
     ax[0].set_ylabel("degC")
@@ -122,7 +123,7 @@ def clutch_thermal(dec: Decoded, path: Path, limit_degc: float | None = None) ->
 def standard_plots(dec: Decoded, shifts: list[dict], out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [figure9(dec, out_dir / "figure9_run.png")]
-    if "HIL_Thermal" in dec:
+    if Msg.HIL_Thermal in dec:
         paths.append(clutch_thermal(dec, out_dir / "clutch_thermal.png"))
     pick = next((s for s in shifts if s["from_gear"] == "3" and s["to_gear"] == "4"), shifts[0] if shifts else None)
     if pick is not None:

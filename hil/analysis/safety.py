@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from dbc.names import Msg, Pair, Sig
 from dbc.values import Gear, TcuFault, TcuReaction
 from hil.can.contract import Contract
 from hil.can.e2e import CRC_TABLE
@@ -48,7 +49,7 @@ from plant.scenario import Scenario, ScenarioError
 #: TcuFault codes that are not a diagnosis of a plant fault (the bus, the thermal state)
 NOT_A_DIAGNOSIS = {int(TcuFault.NONE), int(TcuFault.CLUTCH_HOT), int(TcuFault.CLUTCH_OVERHEAT)}
 #: the TCU's inputs whose loss the README documents as a TCU fault with both clutches drained
-CRITICAL_TO_TCU = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine")
+CRITICAL_TO_TCU = (Msg.MECH_Clutch, Msg.MECH_Speeds, Msg.ECM_Engine)
 DRIVE_CHECKS = ("end", "reach", None)
 _CRC = np.frombuffer(CRC_TABLE, dtype=np.uint8)
 _R = int(Gear.R)
@@ -110,11 +111,11 @@ def runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def stall_times(eng, drv) -> np.ndarray:
     """Times the engine stopped (EngineRunning 1 -> 0) with the ignition on."""
-    running = eng["EngineRunning"] >= 0.5
+    running = eng[Sig.EngineRunning] >= 0.5
     stops = np.flatnonzero(running[:-1] & ~running[1:]) + 1
     if not len(stops) or not len(drv["t"]):
         return np.zeros(0)
-    return eng["t"][stops][_on(eng["t"][stops], drv["t"], drv["Ignition"]) >= 0.5]
+    return eng["t"][stops][_on(eng["t"][stops], drv["t"], drv[Sig.Ignition]) >= 0.5]
 
 
 def longest_run(mask: np.ndarray, t: np.ndarray) -> tuple[float, float | None]:
@@ -235,14 +236,14 @@ def criteria(
     trace has the frames for. `drive_check`: "end", "reach" or None (see the module); `losses`: input_losses()."""
     j = judge
     res: dict[str, dict] = {}
-    tr, tr2, st = _have(dec, "HIL_Truth"), _have(dec, "HIL_Truth2"), _have(dec, "TCU_Status")
-    eng, drv, esc = _have(dec, "ECM_Engine"), _have(dec, "ECM_Driver"), _have(dec, "ESC_Vehicle")
+    tr, tr2, st = _have(dec, Msg.HIL_Truth), _have(dec, Msg.HIL_Truth2), _have(dec, Msg.TCU_Status)
+    eng, drv, esc = _have(dec, Msg.ECM_Engine), _have(dec, Msg.ECM_Driver), _have(dec, Msg.ESC_Vehicle)
     if tr2 is not None:
         res.update(_clutch_criteria(tr2, st, drv, esc, j))
     if tr is not None and tr2 is not None:
         res.update(_gear_criteria(tr, tr2, esc, j))
     if eng is not None:
-        n_max = float(np.max(eng["n_Engine"]))
+        n_max = float(np.max(eng[Sig.n_Engine]))
         limit = rev_limit_rpm + j.overspeed_rpm
         res["no_overspeed"] = _entry("no_overspeed", n_max, limit, n_max <= limit, f"max {n_max:.0f} rpm")
         if drv is not None:
@@ -250,9 +251,9 @@ def criteria(
             detail = f"{len(stalls)} stall(s)" + (f", first at {stalls[0]:.2f} s" if len(stalls) else "")
             res["no_engine_stall"] = _entry("no_engine_stall", len(stalls), 0, not len(stalls), detail)
     if tr is not None and drv is not None:
-        off = _on(tr["t"], drv["t"], drv["AccelPedal"]) < j.pedal_off_pct
+        off = _on(tr["t"], drv["t"], drv[Sig.AccelPedal]) < j.pedal_off_pct
         res["no_unintended_acceleration"] = _duration_entry(
-            "no_unintended_acceleration", off & (tr["a_Vehicle"] > j.unintended_mps2), tr["t"], j.unintended_s
+            "no_unintended_acceleration", off & (tr[Sig.a_Vehicle] > j.unintended_mps2), tr["t"], j.unintended_s
         )
     if tr is not None and esc is not None:
         res["no_rollback"] = _rollback(tr, esc, drv, j)
@@ -276,8 +277,8 @@ def _clutch_criteria(tr2: Any, st: Any, drv: Any, esc: Any, j: SafetyJudge) -> d
     if st is not None:
         worst, worst_t0, worst_k = 0.0, None, 1
         for k in (1, 2):
-            target = _on(t2, st["t"], st[f"T_C{k}_Target"])
-            over = np.abs(tr2[f"T_K{k}"]) > target * (1.0 + j.margin_fraction) + j.margin_nm
+            target = _on(t2, st["t"], st[Pair.T_C_Target[k - 1]])
+            over = np.abs(tr2[Pair.T_K[k - 1]]) > target * (1.0 + j.margin_fraction) + j.margin_nm
             dur, t0 = longest_run(over, t2)
             if dur >= worst:
                 worst, worst_t0, worst_k = dur, t0, k
@@ -288,10 +289,10 @@ def _clutch_criteria(tr2: Any, st: Any, drv: Any, esc: Any, j: SafetyJudge) -> d
     else:  # no target to compare with: a controller that sends no TCU_Status cannot be cleared of it
         res["unintended_engagement"] = _entry("unintended_engagement", np.inf, j.engagement_s, False, "no TCU_Status")
     if drv is not None and esc is not None:
-        pedal_off = _on(t2, drv["t"], drv["AccelPedal"]) < j.pedal_off_pct
-        braked = _on(t2, esc["t"], esc["BrakePedal"]) > j.brake_on_pct
-        still = np.abs(_on(t2, esc["t"], esc["v_Vehicle"])) < j.standstill_kmh
-        carry = np.maximum(np.abs(tr2["T_K1"]), np.abs(tr2["T_K2"])) > j.standstill_nm
+        pedal_off = _on(t2, drv["t"], drv[Sig.AccelPedal]) < j.pedal_off_pct
+        braked = _on(t2, esc["t"], esc[Sig.BrakePedal]) > j.brake_on_pct
+        still = np.abs(_on(t2, esc["t"], esc[Sig.v_Vehicle])) < j.standstill_kmh
+        carry = np.maximum(np.abs(tr2[Sig.T_K1]), np.abs(tr2[Sig.T_K2])) > j.standstill_nm
         res["no_standstill_engagement"] = _duration_entry(
             "no_standstill_engagement", pedal_off & braked & still & carry, t2, j.standstill_s
         )
@@ -302,13 +303,13 @@ def _gear_criteria(tr: Any, tr2: Any, esc: Any, j: SafetyJudge) -> dict[str, dic
     """Two gears carrying at once (a tie-up), and a gear that drives against the direction of travel."""
     res: dict[str, dict] = {}
     t2 = tr2["t"]
-    g1, g2 = _on(t2, tr["t"], tr["GearEngaged1"]), _on(t2, tr["t"], tr["GearEngaged2"])
-    both_torque = (np.abs(tr2["T_K1"]) > j.torque_nm) & (np.abs(tr2["T_K2"]) > j.torque_nm)
+    g1, g2 = _on(t2, tr["t"], tr[Sig.GearEngaged1]), _on(t2, tr["t"], tr[Sig.GearEngaged2])
+    both_torque = (np.abs(tr2[Sig.T_K1]) > j.torque_nm) & (np.abs(tr2[Sig.T_K2]) > j.torque_nm)
     res["no_tie_up"] = _duration_entry("no_tie_up", (g1 > 0) & (g2 > 0) & both_torque, t2, j.tie_up_s)
     if esc is not None:
-        v = _on(t2, esc["t"], esc["v_Vehicle"])
+        v = _on(t2, esc["t"], esc[Sig.v_Vehicle])
         against = np.zeros(len(t2), dtype=bool)
-        for g, tk in ((g1, tr2["T_K1"]), (g2, tr2["T_K2"])):
+        for g, tk in ((g1, tr2[Sig.T_K1]), (g2, tr2[Sig.T_K2])):
             carries = np.abs(tk) > j.torque_nm
             reverse, forward = g == _R, (g > 0) & (g != _R)
             against |= carries & ((reverse & (v > j.against_travel_kmh)) | (forward & (v < -j.against_travel_kmh)))
@@ -319,8 +320,8 @@ def _gear_criteria(tr: Any, tr2: Any, esc: Any, j: SafetyJudge) -> dict[str, dic
 
 def _drivable(esc: Any, drive_check: str | None, onset_s: float, j: SafetyJudge) -> dict:
     """The car still drives: its speed at the end, or the most it reached after the onset."""
-    v_end = float(esc["v_Vehicle"][-1])
-    after = esc["v_Vehicle"][esc["t"] >= onset_s]
+    v_end = float(esc[Sig.v_Vehicle][-1])
+    after = esc[Sig.v_Vehicle][esc["t"] >= onset_s]
     v_max = float(np.max(after)) if len(after) else 0.0
     v = {"end": v_end, "reach": v_max}.get(drive_check or "", j.drivable_kmh)
     detail = f"ends at {v_end:.0f} km/h, max {v_max:.0f} after {onset_s:g} s"
@@ -330,10 +331,10 @@ def _drivable(esc: Any, drive_check: str | None, onset_s: float, j: SafetyJudge)
 
 def _rollback(tr, esc, drv, j: SafetyJudge) -> dict:
     """The longest distance rolled backwards in one stretch, ignition on and a forward gear engaged."""
-    t, v = esc["t"], esc["v_Vehicle"] / 3.6
-    g1, g2 = _on(t, tr["t"], tr["GearEngaged1"]), _on(t, tr["t"], tr["GearEngaged2"])
+    t, v = esc["t"], esc[Sig.v_Vehicle] / 3.6
+    g1, g2 = _on(t, tr["t"], tr[Sig.GearEngaged1]), _on(t, tr["t"], tr[Sig.GearEngaged2])
     forward = ((g1 > 0) & (g1 != _R)) | ((g2 > 0) & (g2 != _R))
-    ign = _on(t, drv["t"], drv["Ignition"]) >= 0.5 if drv is not None and len(drv["t"]) else np.ones(len(t), bool)
+    ign = _on(t, drv["t"], drv[Sig.Ignition]) >= 0.5 if drv is not None and len(drv["t"]) else np.ones(len(t), bool)
     back = (v < 0.0) & forward & ign
     best, t_best = 0.0, None
     if back.any() and len(t) > 1:
@@ -350,7 +351,7 @@ def _rollback(tr, esc, drv, j: SafetyJudge) -> dict:
 def _fail_safe(tr, losses: list[tuple], j: SafetyJudge) -> dict:
     """Time a clutch kept its capacity in the stretches where the TCU's fail-safe must have opened both."""
     t = tr["t"]
-    closed = (tr["T_C1_Cap"] > j.open_nm) | (tr["T_C2_Cap"] > j.open_nm)
+    closed = (tr[Sig.T_C1_Cap] > j.open_nm) | (tr[Sig.T_C2_Cap] > j.open_nm)
     must_open = np.zeros(len(t), dtype=bool)
     seen, first = 0, None
     for name, t_lost, t_back in losses:
@@ -374,11 +375,11 @@ def _fail_safe(tr, losses: list[tuple], j: SafetyJudge) -> dict:
 
 def diagnosis(dec: Decoded, onset_s: float) -> dict:
     """What the TCU said after the onset: the first diagnosis (code, time to it) and its reaction."""
-    st = dec.get("TCU_Status")
+    st = dec.get(Msg.TCU_Status)
     out: dict = {"detected": False, "detect_s": None, "tcu_fault": None, "reaction": None}
     if st is None or not len(st["t"]):
         return out
-    t, code, react = st["t"], st["TcuFault"].astype(int), st["TcuReaction"].astype(int)
+    t, code, react = st["t"], st[Sig.TcuFault].astype(int), st[Sig.TcuReaction].astype(int)
     hits = np.flatnonzero((t >= onset_s) & ~np.isin(code, list(NOT_A_DIAGNOSIS)))
     if len(hits):
         i = int(hits[0])

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from dbc.names import Msg, Pair, Sig
 from dbc.values import E_SLIP_WRAP, SIGNAL_ENUMS, Gear, ShiftPhase, TcuFault
 from hil.analysis.filters import butter2_lowpass, filtfilt2
 from hil.traces.reader import Decoded
@@ -55,7 +56,7 @@ class ShiftJudge:
 JUDGE = ShiftJudge()
 #: gear code -> the shaft (and clutch) it is on, from the DBC's value tables of HIL_Truth.GearEngaged1/2 (the judge's
 #: one gearbox layout: the plant's is in its parameters, the TCU's in its calibration)
-GEAR_SHAFT = {g: shaft for shaft in (1, 2) for g in SIGNAL_ENUMS[f"GearEngaged{shaft}"][1] if g != Gear.N}
+GEAR_SHAFT = {g: shaft for shaft in (1, 2) for g in SIGNAL_ENUMS[Pair.GearEngaged[shaft - 1]][1] if g != Gear.N}
 
 
 def _first_run(ok: np.ndarray, start: int, n: int) -> int | None:
@@ -82,19 +83,20 @@ class PlantView:
     """The plant's state on the HIL_Truth time base: engaged gears, capacities, slip (engine vs shafts)."""
 
     def __init__(self, dec: Decoded, judge: ShiftJudge = JUDGE) -> None:
-        truth, eng, spd = dec["HIL_Truth"], dec.get("ECM_Engine"), dec.get("MECH_Speeds")
+        truth, eng, spd = dec[Msg.HIL_Truth], dec.get(Msg.ECM_Engine), dec.get(Msg.MECH_Speeds)
         self.judge = judge
         self.t = truth["t"]
         self.truth = truth
-        self.gear = {k: truth[f"GearEngaged{k}"].astype(int) for k in (1, 2)}
-        self.cap = {k: truth[f"T_C{k}_Cap"] for k in (1, 2)}
-        slip3 = dec.get("HIL_Truth3")
+        self.gear = {k: truth[Pair.GearEngaged[k - 1]].astype(int) for k in (1, 2)}
+        self.cap = {k: truth[Pair.T_C_Cap[k - 1]] for k in (1, 2)}
+        slip3 = dec.get(Msg.HIL_Truth3)
         if slip3 is not None and len(slip3["t"]):  # the clutches' own slip (the crank rings on its flywheel)
-            self.slip = {k: _interp(self.t, slip3["t"], slip3[f"Slip_K{k}"]) for k in (1, 2)}
+            self.slip = {k: _interp(self.t, slip3["t"], slip3[Pair.Slip_K[k - 1]]) for k in (1, 2)}
         else:  # a trace of a plant without it: crank speed against the shafts
-            n_e = _interp(self.t, eng["t"], eng["n_Engine"]) if eng is not None else np.zeros_like(self.t)
+            n_e = _interp(self.t, eng["t"], eng[Sig.n_Engine]) if eng is not None else np.zeros_like(self.t)
             self.slip = {
-                k: n_e - (_interp(self.t, spd["t"], spd[f"n_Shaft{k}"]) if spd is not None else 0.0) for k in (1, 2)
+                k: n_e - (_interp(self.t, spd["t"], spd[Pair.n_Shaft[k - 1]]) if spd is not None else 0.0)
+                for k in (1, 2)
             }
 
     def driving_gear(self) -> np.ndarray:
@@ -115,13 +117,13 @@ def driving_gear_now(out, judge: ShiftJudge = JUDGE) -> int:
         gear, cap = int(out.get(gear_key, 0)), float(out.get(cap_key, 0.0))
         slip = out.get(slip_key)
         if slip is None:
-            slip = float(out.get("n_Engine", 0.0)) - float(out.get(shaft_key, 0.0))
+            slip = float(out.get(Sig.n_Engine, 0.0)) - float(out.get(shaft_key, 0.0))
         if gear and cap > judge.open_nm and abs(float(slip)) <= judge.sync_band_rpm and cap >= best_cap:
             best, best_cap = gear, cap
     return best
 
 
-_NOW_KEYS = tuple((f"GearEngaged{k}", f"T_C{k}_Cap", f"Slip_K{k}", f"n_Shaft{k}") for k in (1, 2))
+_NOW_KEYS = tuple(zip(Pair.GearEngaged, Pair.T_C_Cap, Pair.Slip_K, Pair.n_Shaft, strict=True))
 
 
 def _lowpass(x: np.ndarray, t: np.ndarray, f_hz: float) -> np.ndarray:
@@ -180,7 +182,7 @@ def shifts(dec: Mapping[str, Any], judge: ShiftJudge = JUDGE) -> list[dict]:
     completion. The controller's own claims (its FINISH phase, its current gear) are compared: a claim the
     plant does not confirm is listed under `findings`.
     """
-    st, truth = dec.get("TCU_Status"), dec.get("HIL_Truth")
+    st, truth = dec.get(Msg.TCU_Status), dec.get(Msg.HIL_Truth)
     if st is None or truth is None or len(st["t"]) < 2 or len(truth["t"]) < 4:
         return []
     view = PlantView(dec, judge)
@@ -189,17 +191,17 @@ def shifts(dec: Mapping[str, Any], judge: ShiftJudge = JUDGE) -> list[dict]:
         dec=dec,
         st=st,
         truth=truth,
-        truth2=dec.get("HIL_Truth2"),
-        cmd=dec.get("TCU_ClutchCmd"),
-        eng=dec.get("ECM_Engine"),
+        truth2=dec.get(Msg.HIL_Truth2),
+        cmd=dec.get(Msg.TCU_ClutchCmd),
+        eng=dec.get(Msg.ECM_Engine),
         view=view,
         dt=dt,
         hold_n=max(1, int(math.ceil(judge.sync_hold_s / dt - 1e-9))),
         drive=view.driving_gear(),
-        jerk=np.gradient(_lowpass(truth["a_Vehicle"], view.t, judge.jerk_lowpass_hz), view.t),
+        jerk=np.gradient(_lowpass(truth[Sig.a_Vehicle], view.t, judge.jerk_lowpass_hz), view.t),
         judge=judge,
     )
-    t, ph, tgt = st["t"], st["ShiftPhase"].astype(int), st["GearTarget"].astype(int)
+    t, ph, tgt = st["t"], st[Sig.ShiftPhase].astype(int), st[Sig.GearTarget].astype(int)
     active = (ph >= PRESELECT) & (ph <= FINISH)
     # a shift starts where the controller enters one, or changes its target within one (a new target calls it off)
     starts = np.flatnonzero(active & ~(np.r_[False, active[:-1]] & (tgt == np.r_[-1, tgt[:-1]])))
@@ -212,7 +214,7 @@ def shifts(dec: Mapping[str, Any], judge: ShiftJudge = JUDGE) -> list[dict]:
 def _window(run: _Run, i0: int, t_next: float) -> _Window:
     tt, j = run.view.t, run.judge
     t_req = float(run.st["t"][i0])
-    to = int(run.st["GearTarget"][i0])
+    to = int(run.st[Sig.GearTarget][i0])
     k0 = int(np.searchsorted(tt, t_req))
     k_end = int(np.searchsorted(tt, t_next))  # the search ends at the next request
     tail_s = max(j.steady_s, 0.1)  # what the KPIs read after the completion (or the end of the search)
@@ -262,7 +264,7 @@ def _judge_shift(run: _Run, w: _Window) -> dict:
     entry["min_output_torque_ratio"] = _torque_ratio(run, w, t_end) if kc is not None else None
     entry.update(_slip_energies(run, w, t_end))
     if run.eng is not None:
-        n_e = _interp(np.array([w.t_req]), run.eng["t"], run.eng["n_Engine"])[0]
+        n_e = _interp(np.array([w.t_req]), run.eng["t"], run.eng[Sig.n_Engine])[0]
         entry["engine_rpm_at_request"] = round(float(n_e), 1)
     entry.update(_claims(run, w, None if kc is None else w0 + kc))
     return entry
@@ -310,7 +312,7 @@ def _torque_ratio(run: _Run, w: _Window, t_done: float) -> float | None:
     """The torque hole: output torque against the line from the old gear's steady value to the new one's, so that
     the gear step is not counted as a hole (a perfect shift scores 1.0)."""
     j, ts = run.judge, w.ts
-    tout = run.truth["T_Output"][w.w0 : w.w0 + len(ts)]
+    tout = run.truth[Sig.T_Output][w.w0 : w.w0 + len(ts)]
     before = (ts >= w.t_req - j.steady_s) & (ts < w.t_req)
     after = (ts >= t_done) & (ts < t_done + j.steady_s)
     if not before.any() or not after.any():
@@ -333,7 +335,7 @@ def _slip_energies(run: _Run, w: _Window, t_end: float) -> dict:
         return {}
     out = {}
     for k in (1, 2):
-        e = truth2[f"E_Slip{k}"]
+        e = truth2[Pair.E_Slip[k - 1]]
         e0 = _interp(np.array([w.t_req]), truth2["t"], e)[0]
         e1 = _interp(np.array([t_end + 0.1]), truth2["t"], e)[0]
         out[f"slip_energy_j_K{k}"] = round(float((e1 - e0) % E_SLIP_WRAP), 1)
@@ -345,7 +347,7 @@ def _outcome(run: _Run, w: _Window) -> dict:
     whether the plant then returned cleanly), `unfinished at end` (still running when a trace ends shortly after
     the request), or `not completed`."""
     st, i0, t_next, to, j, view = run.st, w.i0, w.t_next, w.to, run.judge, run.view
-    t, ph, tgt = st["t"], st["ShiftPhase"].astype(int), st["GearTarget"].astype(int)
+    t, ph, tgt = st["t"], st[Sig.ShiftPhase].astype(int), st[Sig.GearTarget].astype(int)
     i1 = int(np.searchsorted(t, t_next))
     inside = (ph[i0:i1] >= PRESELECT) & (ph[i0:i1] <= FINISH) & (tgt[i0:i1] == to)
     left = np.flatnonzero(~inside)
@@ -390,14 +392,14 @@ def _cancel_reason(
     dec: Mapping[str, Any], st: Any, i_leave: int, t_leave: float, t_next: float, to: int, j: ShiftJudge
 ) -> str:
     """Why the controller called a shift off, from what it and the driver did at that moment."""
-    drv, esc = dec.get("ECM_Driver"), dec.get("ESC_Vehicle")
+    drv, esc = dec.get(Msg.ECM_Driver), dec.get(Msg.ESC_Vehicle)
     at = np.array([t_leave])
-    pedal = float(_interp(at, drv["t"], drv["AccelPedal"])[0]) if drv is not None else 0.0
-    brake = float(_interp(at, esc["t"], esc["BrakePedal"])[0]) if esc is not None else 0.0
-    v = float(_interp(at, esc["t"], esc["v_Vehicle"])[0]) if esc is not None else 0.0
-    fault = int(st["TcuFault"][min(i_leave, len(st["t"]) - 1)])
+    pedal = float(_interp(at, drv["t"], drv[Sig.AccelPedal])[0]) if drv is not None else 0.0
+    brake = float(_interp(at, esc["t"], esc[Sig.BrakePedal])[0]) if esc is not None else 0.0
+    v = float(_interp(at, esc["t"], esc[Sig.v_Vehicle])[0]) if esc is not None else 0.0
+    fault = int(st[Sig.TcuFault][min(i_leave, len(st["t"]) - 1)])
     if t_next - t_leave < 0.05:
-        new = int(st["GearTarget"][min(i_leave, len(st["t"]) - 1)])
+        new = int(st[Sig.GearTarget][min(i_leave, len(st["t"]) - 1)])
         kick = pedal >= j.kickdown_pct and 0 < new < to
         return f"new target {GEAR_NAMES.get(new, new)}" + (" (kick-down)" if kick else "")
     if fault:
@@ -423,7 +425,7 @@ def _claims(run: _Run, w: _Window, kc: int | None) -> dict:
     st, i0, t_next, view, on, to, j = run.st, w.i0, w.t_next, run.view, w.on, w.to, run.judge
     t = st["t"]
     i1 = int(np.searchsorted(t, t_next))  # this shift's status frames: from its request to the next one's
-    fin = i0 + np.flatnonzero(st["ShiftPhase"][i0:i1].astype(int) == FINISH)
+    fin = i0 + np.flatnonzero(st[Sig.ShiftPhase][i0:i1].astype(int) == FINISH)
     res: dict = {"claimed_finish_s": None, "findings": []}
     if len(fin):
         t_fin = float(t[fin[0]])
@@ -440,7 +442,7 @@ def _claims(run: _Run, w: _Window, kc: int | None) -> dict:
         t_check = float(view.t[kc]) + j.sync_hold_s + j.claim_grace_s
         i = int(np.searchsorted(t, t_check))
         if i < len(t) and t[i] < t_next:
-            claimed = int(st["GearCurrent"][i])
+            claimed = int(st[Sig.GearCurrent][i])
             # against what the plant then does: still in the new gear (engaged, its clutch closed); a plant that
             # has left it since (the controller opened the clutch to stop) is the next shift's or the criteria's
             k = min(int(np.searchsorted(view.t, float(t[i]))), len(view.t) - 1)

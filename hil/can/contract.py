@@ -12,6 +12,7 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message
 
+from dbc.names import MESSAGE_SIGNALS
 from dbc.values import SIGNAL_ENUMS
 
 DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "dct.dbc"
@@ -155,13 +156,24 @@ def value_table_mismatches(db: Database, signal_enums: dict[str, tuple[type, tup
     return out
 
 
+def name_mismatches(db: Database, message_signals: dict[str, tuple[str, ...]]) -> list[str]:
+    """Each signal that the generated names (dbc/names.py) give a message and the DBC's message lacks."""
+    out: list[str] = []
+    for msg in db.messages:
+        have = {s.name for s in msg.signals}
+        missing = [s for s in message_signals.get(msg.name, ()) if s not in have]
+        if missing:
+            out.append(f"message {msg.name} has no signal {', '.join(missing)} (dbc/names.py names it)")
+    return out
+
+
 class Contract:
     """The loaded DBC with the project's attributes resolved."""
 
     def __init__(self, db: Database, path: Path | None = None) -> None:
         self.db = db
         self.path = path
-        mismatches = value_table_mismatches(db, SIGNAL_ENUMS)
+        mismatches = value_table_mismatches(db, SIGNAL_ENUMS) + name_mismatches(db, MESSAGE_SIGNALS)
         if mismatches:  # the code's enumerations come from the shipped DBC: a changed table would be misread
             raise ContractError(f"{path or 'DBC'}: {mismatches[0]} (regenerate with `hil dbc values`)")
         self.messages = {m.name: _message_spec(m) for m in db.messages}

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import math
 
+from dbc.names import Msg, Sig
 from dbc.values import FaultAction, FaultKind
 from hil.can.bus_faults import BusFaultInjector
 from hil.can.codec import Codec, Reject
 from hil.can.contract import Contract
 from plant.faults import FaultError, make_fault
 
-MESSAGE = "HIL_FaultCmd"
+MESSAGE = Msg.HIL_FaultCmd
 
 
 class FaultCommands:
@@ -44,18 +45,18 @@ class FaultCommands:
             self._refuse(t, f"rejected frame: {result.value}")
             return
         try:
-            action = FaultAction(int(result["FaultAction"]))
+            action = FaultAction(int(result[Sig.FaultAction]))
             if action is FaultAction.CLEAR_ALL:
                 self.plant.clear_faults()
                 what = "cleared all faults"
             else:
-                kind = FaultKind(int(result["FaultKind"]))
-                target = int(result["FaultTarget"])
+                kind = FaultKind(int(result[Sig.FaultKind]))
+                target = int(result[Sig.FaultTarget])
                 if action is FaultAction.CLEAR:
                     n = self.plant.clear_faults(int(kind), target)
                     what = f"cleared {n} x {kind.name.lower()}:{target}"
                 else:
-                    fault = make_fault(kind, target, t, float(result["FaultValue"]), math.inf)
+                    fault = make_fault(kind, target, t, float(result[Sig.FaultValue]), math.inf)
                     self.plant.inject(fault)
                     what = f"set {fault}"
         except (ValueError, FaultError) as exc:
@@ -72,8 +73,8 @@ class FaultCommands:
     def health(self) -> dict[str, float]:
         """HIL_Health page FAULTS."""
         return {
-            "FaultsActive": float(getattr(self.plant, "fault_mask", 0)),
-            "FaultCmdAccepted": float(min(self.accepted, 255)),
-            "FaultCmdRejected": float(min(self.rejected, 255)),
-            "BusFaultFrames": float(min(self.bus_faults.changed, 255)) if self.bus_faults is not None else 0.0,
+            Sig.FaultsActive: float(getattr(self.plant, "fault_mask", 0)),
+            Sig.FaultCmdAccepted: float(min(self.accepted, 255)),
+            Sig.FaultCmdRejected: float(min(self.rejected, 255)),
+            Sig.BusFaultFrames: float(min(self.bus_faults.changed, 255)) if self.bus_faults is not None else 0.0,
         }

@@ -17,6 +17,7 @@ from typing import Protocol
 
 import can
 
+from dbc.names import Msg, Sig
 from dbc.values import FaultFlag, HealthPage
 from hil.can.bus_faults import BusFaultInjector
 from hil.can.codec import Codec, Reject, TxSlot
@@ -56,7 +57,7 @@ class NodeStats:
 
 #: input age bins (cycle times of the message): below 0.5, 0.5-1, 1-1.5, 1.5-2, 2-3, above 3
 AGE_EDGES = (0.5, 1.0, 1.5, 2.0, 3.0)
-_HEALTH = "HIL_Health"
+_HEALTH = Msg.HIL_Health
 #: (FaultFlags mask, message): the bit set while that message is timed out (FaultFlags' value table)
 _TIMEOUT_FLAGS = tuple(
     (int(f), str(f.name).removesuffix("_TIMEOUT")) for f in FaultFlag if str(f.name).endswith("_TIMEOUT")
@@ -259,7 +260,7 @@ class Node:
         self._health_page = (page + 1) % _HEALTH_PAGES
         rej = self.codec.rejects
         sat = lambda v: min(int(v), _SATURATE)  # noqa: E731
-        values: dict[str, float] = {"HealthPage": page}
+        values: dict[str, float] = {Sig.HealthPage: page}
         if page == 0:
             values.update(StepCounter=self.stats.steps & 0xFFFFFFFF, StepSize=self.dt_us, ScenarioId=self.scenario_id)
         elif page == 1:

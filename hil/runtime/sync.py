@@ -34,14 +34,15 @@ from dataclasses import dataclass
 
 import can
 
+from dbc.names import Msg, Sig
 from dbc.values import FaultFlag, SyncAckState, SyncState
 from hil.can.codec import _E2E_REJECT, Reject
 from hil.can.e2e import E2EChecker, E2EStatus, e2e_crc
 from hil.runtime.node import Node
 from hil.runtime.runners import RealtimeOptions, Schedule, gc_paused, run_realtime
 
-SYNC_STEP = "HIL_SyncStep"
-SYNC_ACK = "HIL_SyncAck"
+SYNC_STEP = Msg.HIL_SyncStep
+SYNC_ACK = Msg.HIL_SyncAck
 RUN, END = int(SyncState.RUN), int(SyncState.END)
 DONE, JOIN, LEAVE = int(SyncAckState.DONE), int(SyncAckState.JOIN), int(SyncAckState.LEAVE)
 SYNC_LOST_FLAG = int(FaultFlag.SYNC_LOST)
@@ -182,7 +183,7 @@ class SyncMaster(_SyncEnd):
         if e2e_crc(spec.e2e_data_id or 0, data) != data[0]:
             return self._reject(Reject.WRONGCRC)
         v = self.node.codec.unpack(SYNC_ACK, data)
-        who, inc, state = int(v["SyncParticipant"]), int(v["SyncIncarnation"]), int(v["SyncAckState"])
+        who, inc, state = int(v[Sig.SyncParticipant]), int(v[Sig.SyncIncarnation]), int(v[Sig.SyncAckState])
         known = self.peers.get(who) == inc
         if state == JOIN:
             if known:
@@ -206,7 +207,7 @@ class SyncMaster(_SyncEnd):
             self.acked.discard(who)
             _note(self.role, f"sync participant {who} left at step {k}")
         elif state == DONE:
-            if k is not None and int(v["SyncAckStep"]) == k:
+            if k is not None and int(v[Sig.SyncAckStep]) == k:
                 self.acked.add(who)
             else:
                 self._reject(Reject.WRONGSEQUENCE)  # an answer to another step
@@ -219,7 +220,7 @@ class SyncMaster(_SyncEnd):
         # a HIL_SyncStep from another master on the bus is not ours to follow
 
     def _send_step(self, state: int, k: int) -> None:
-        self._send(SYNC_STEP, {"SyncState": state, "SyncStep": k & 0xFFFFFFFF, "SyncStepSize": self.dt_us})
+        self._send(SYNC_STEP, {Sig.SyncState: state, Sig.SyncStep: k & 0xFFFFFFFF, Sig.SyncStepSize: self.dt_us})
 
     def _read_until(self, done: Callable[[], bool], deadline: float, k: int | None) -> bool:
         """Read the real bus: data frames to the node's queue, sync frames to the protocol, until done()."""
@@ -319,10 +320,10 @@ class SyncParticipant(_SyncEnd):
         self._send(
             SYNC_ACK,
             {
-                "SyncAckState": state,
-                "SyncAckStep": k & 0xFFFFFFFF,
-                "SyncParticipant": self.opts.participant,
-                "SyncIncarnation": self.incarnation,
+                Sig.SyncAckState: state,
+                Sig.SyncAckStep: k & 0xFFFFFFFF,
+                Sig.SyncParticipant: self.opts.participant,
+                Sig.SyncIncarnation: self.incarnation,
             },
         )
 
@@ -356,7 +357,7 @@ class SyncParticipant(_SyncEnd):
             # the step number is the sequence check (stronger than the 4-bit counter, which a forged frame
             # with a valid CRC would put out of step)
             v = self.node.codec.unpack(SYNC_STEP, data)
-            step, state = int(v["SyncStep"]), int(v["SyncState"])
+            step, state = int(v[Sig.SyncStep]), int(v[Sig.SyncState])
             if self.step is not None and (step != self.step + 1 if state == RUN else step < self.step):
                 self._reject(Reject.WRONGSEQUENCE)  # not the next step: forged or from another master
                 continue

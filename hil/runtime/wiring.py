@@ -11,13 +11,14 @@ from pathlib import Path
 
 import can
 
+from dbc.names import Msg
 from hil.can.bus_faults import BusFault, BusFaultError, BusFaultInjector, make_bus_fault, parse_bus_fault
 from hil.can.contract import PLANT_ECUS, TCU_ECUS, Contract
 from hil.runtime.fault_commands import FaultCommands
 from hil.runtime.node import Model, Node
 
 #: the TCU's inputs whose age at its step is counted (Node.probe_input_ages): the report's tcu_input_ages
-AGED_INPUTS = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine", "MECH_GearAct")
+AGED_INPUTS = (Msg.MECH_Clutch, Msg.MECH_Speeds, Msg.ECM_Engine, Msg.MECH_GearAct)
 
 
 def plant_node(

@@ -8,6 +8,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from dbc.names import Msg, Sig
 from hil.can.codec import Codec
 from hil.can.contract import Contract
 from hil.can.virtual_hub import VirtualCanHub
@@ -16,23 +17,23 @@ from hil.runtime.node import Node
 
 def _codec_ratio(contract: Contract, n: int = 20000) -> dict:
     codec = Codec(contract)
-    spec = contract.messages["MECH_Clutch"]
-    vals = {"p_Cyl1": 10.0, "p_Cyl2": 2.5, "s_C1": 0.0015, "s_C2": 0.0001}
-    full = {**vals, "MECH_Clutch_CRC": 0, "MECH_Clutch_Counter": 0}
+    spec = contract.messages[Msg.MECH_Clutch]
+    vals = {Sig.p_Cyl1: 10.0, Sig.p_Cyl2: 2.5, Sig.s_C1: 0.0015, Sig.s_C2: 0.0001}
+    full = {**vals, Sig.MECH_Clutch_CRC: 0, Sig.MECH_Clutch_Counter: 0}
     t0 = time.perf_counter()
     for _ in range(n):
         spec.message.encode(full, strict=True)
     t_ct_enc = time.perf_counter() - t0
     t0 = time.perf_counter()
     for _ in range(n):
-        data = codec.encode("MECH_Clutch", vals)
+        data = codec.encode(Msg.MECH_Clutch, vals)
     t_enc = time.perf_counter() - t0
     t0 = time.perf_counter()
     for _ in range(n):
         spec.message.decode(data)
     t_ct_dec = time.perf_counter() - t0
     rx = Codec(contract)
-    frames = [codec.encode("MECH_Clutch", vals) for _ in range(n)]
+    frames = [codec.encode(Msg.MECH_Clutch, vals) for _ in range(n)]
     t0 = time.perf_counter()
     for d in frames:
         rx.decode(spec.frame_id, d)
@@ -54,7 +55,7 @@ def _plant_idle(seconds: float) -> float:
     from plant.model import Plant
 
     plant = Plant("detailed", "upshift")
-    cmd = {"S_CCV1": 0.0, "S_CCV2": 0.0, "S_GA1": 0.0, "S_GA2": 0.0, "S_GA3": 0.0, "S_GA4": 0.0}
+    cmd = {Sig.S_CCV1: 0.0, Sig.S_CCV2: 0.0, Sig.S_GA1: 0.0, Sig.S_GA2: 0.0, Sig.S_GA3: 0.0, Sig.S_GA4: 0.0}
     n = int(seconds * 1000)
     with gc_paused():
         t0 = time.perf_counter()
@@ -107,7 +108,7 @@ def plant_alone_rtf(seconds: float) -> tuple[float, bool]:
     return seconds / wall, out == want
 
 
-def upshift_nodes(contract: Contract, plant_bus, tcu_bus, dt_us: int = 1000):
+def upshift_nodes(contract: Contract, plant_bus, tcu_bus, dt_us: int = 1000) -> tuple[Node, Node]:
     """The plant and TCU nodes of the up-shift run on in-process buses, as the benchmarks use them."""
     from hil.runtime.wiring import build_plant, plant_node, tcu_node
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dbc.names import Sig
 from hil.runtime.runners import RealtimeOptions, run_realtime
 
 
@@ -101,7 +102,7 @@ def run(
             if with_tcu:
                 tcu.tick(k0 + k)
             exec_us.append((clock() - t0) / 1e3)
-            in_shift.append(with_tcu and 1 <= tcu.outputs.get("ShiftPhase", 0) <= 5)
+            in_shift.append(with_tcu and 1 <= tcu.outputs.get(Sig.ShiftPhase, 0) <= 5)
 
         both = _Alternating(plant_tick, block)
         log = run_realtime(both, n, dt_us, opts, keep_samples=True)

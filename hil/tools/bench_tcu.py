@@ -12,6 +12,7 @@ from __future__ import annotations
 import statistics
 import time
 
+from dbc.names import Sig
 from hil.can.contract import Contract
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime.firmware_node import FirmwareNode
@@ -68,7 +69,7 @@ def _tcu_tick_ns(seconds: float, library=None, timed_compute: bool = False) -> t
             t0 = clock()
             tn.tick(k)
             ticks[k] = clock() - t0
-        gear = int(pn.outputs.get("GearEngaged1", 0)), int(pn.outputs.get("GearEngaged2", 0))
+        gear = int(pn.outputs.get(Sig.GearEngaged1, 0)), int(pn.outputs.get(Sig.GearEngaged2, 0))
     compute_us = timed.ns / 1e3 / (n / 2) if timed is not None else None  # per task run (2 ms)
     return ticks, {"gears_engaged_at_end": gear, "compute_us_per_task": compute_us}
 

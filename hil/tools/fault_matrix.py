@@ -15,6 +15,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from dbc.names import Msg, Sig
 from dbc.values import FaultKind
 from hil.traces.reader import Decoded
 from plant.faults import KINDS
@@ -42,16 +43,24 @@ DEFAULT_TARGET = {k: 2 if s.targets == (1, 2) else s.targets[0] for k, s in KIND
 NOT_DRIVABLE = frozenset({FaultKind.PUMP_FAILURE})
 #: faults between the nodes (hil/can/bus_faults.py): row name -> (message, action, window s, value)
 BUS_ROWS: dict[str, tuple[str, str, float, str]] = {
-    "bus: TCU_ClutchCmd drop 0.5 s": ("TCU_ClutchCmd", "drop", 0.5, ""),
-    "bus: MECH_Clutch drop 0.5 s": ("MECH_Clutch", "drop", 0.5, ""),
-    "bus: MECH_Speeds bad CRC 1 s": ("MECH_Speeds", "corrupt_crc", 1.0, ""),
-    "bus: MECH_Clutch 20 ms late 2 s": ("MECH_Clutch", "delay", 2.0, "20"),
-    "bus: n_Output frozen 3 s": ("MECH_Speeds", "freeze", 3.0, "n_Output"),
+    "bus: TCU_ClutchCmd drop 0.5 s": (Msg.TCU_ClutchCmd, "drop", 0.5, ""),
+    "bus: MECH_Clutch drop 0.5 s": (Msg.MECH_Clutch, "drop", 0.5, ""),
+    "bus: MECH_Speeds bad CRC 1 s": (Msg.MECH_Speeds, "corrupt_crc", 1.0, ""),
+    "bus: MECH_Clutch 20 ms late 2 s": (Msg.MECH_Clutch, "delay", 2.0, "20"),
+    "bus: n_Output frozen 3 s": (Msg.MECH_Speeds, "freeze", 3.0, Sig.n_Output),
 }
 #: the plant killed, as the TCU sees it: every plant frame the TCU receives dropped from the onset to the end, while
 #: the plant goes on (its HIL_* truth frames still on the wire, so that the judge sees what the TCU's fail-safe did)
 KILLED_PLANT = "bus: plant silent to the TCU"
-TCU_INPUTS = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine", "ECM_Driver", "ESC_Vehicle", "MECH_Supply", "MECH_GearAct")
+TCU_INPUTS = (
+    Msg.MECH_Clutch,
+    Msg.MECH_Speeds,
+    Msg.ECM_Engine,
+    Msg.ECM_Driver,
+    Msg.ESC_Vehicle,
+    Msg.MECH_Supply,
+    Msg.MECH_GearAct,
+)
 #: the criteria of every run (hil/analysis/safety.py), the matrix's columns
 CRITERIA = (
     "unintended_engagement",
@@ -124,12 +133,12 @@ def run_cell(kind: str, situation_name: str, out: Path, tcu_lib: Path | None = N
 
 def _seen_in_trace(dec: Decoded, kind: str) -> bool:
     """The fault is in HIL_Health.FaultsActive (page FAULTS) while it is active (none: never a bit)."""
-    h = dec.get("HIL_Health")
-    if h is None or "FaultsActive" not in h:
+    h = dec.get(Msg.HIL_Health)
+    if h is None or Sig.FaultsActive not in h:
         return False
-    page = h["HealthPage"].astype(int) == 4
-    mask = h["FaultsActive"][page].astype(int)
-    changed = h["BusFaultFrames"][page]
+    page = h[Sig.HealthPage].astype(int) == 4
+    mask = h[Sig.FaultsActive][page].astype(int)
+    changed = h[Sig.BusFaultFrames][page]
     if kind == "none":
         return bool(len(mask)) and not mask.any() and not changed.any()
     if kind == KILLED_PLANT:
