@@ -83,6 +83,7 @@ def test_ten_hill_starts_fade_the_clutch_unless_the_protection_acts(tmp_path):
     and pulls away at the base engine speed, with the ESC holding a car that rolls back (and would open the
     clutch past its overheat threshold), and the lining stays below its limit."""
     from hil.can.contract import Contract
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import decode_trace, read_candump
     from plant.params import load_params
@@ -95,7 +96,7 @@ def test_ten_hill_starts_fade_the_clutch_unless_the_protection_acts(tmp_path):
         cal = load_tcu_params()
         cal["thermal_protection"]["enabled"] = on
         out = tmp_path / ("on" if on else "off")
-        rep = run_in_virtual_time("hillstarts", out, plots=on, tcu_factory=lambda cal=cal: Tcu(cal))
+        rep = run_in_virtual_time(RunSpec("hillstarts", out, plots=on), tcu_factory=lambda cal=cal: Tcu(cal))
         runs[on] = (rep, decode_trace(Contract.load(), read_candump(out / "trace.log")))
     rep_off, dec_off = runs[False]
     assert rep_off["clutch_thermal"]["K1"]["plate_degc"]["max"] > limit  # ten starts: past the limit ...

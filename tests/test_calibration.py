@@ -119,10 +119,11 @@ class _ModeLog:
 
 @pytest.mark.slow
 def test_an_upshift_run_goes_through_the_drive_modes_in_order(tmp_path):
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
     log = _ModeLog()
-    run_in_virtual_time("upshift", tmp_path, plots=False, duration=12.0, tcu_factory=lambda: log)
+    run_in_virtual_time(RunSpec("upshift", tmp_path, plots=False, duration=12.0), tcu_factory=lambda: log)
     m = log.modes
     # SAFE until the plant's frames are in, then the launch, and the first shift back to DRIVE
     assert m[:5] == [DriveMode.SAFE, DriveMode.STANDSTILL, DriveMode.LAUNCH, DriveMode.DRIVE, DriveMode.SHIFT], m

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hil.analysis.analyze import analyze
+from hil.runtime.run_spec import RunSpec
 from hil.runtime.session import run_in_virtual_time
 
 pytestmark = pytest.mark.xdist_group("test_closed_loop")  # its module fixture runs once: keep its tests on one worker
@@ -21,7 +22,7 @@ def _decoded(out):
 @pytest.fixture(scope="module")
 def upshift(tmp_path_factory):
     out = tmp_path_factory.mktemp("upshift")
-    report = run_in_virtual_time("upshift", out, plots=True)
+    report = run_in_virtual_time(RunSpec("upshift", out, plots=True))
     return out, report
 
 
@@ -67,7 +68,7 @@ def test_the_same_kpis_from_the_lockstep_bus_trace(upshift, tmp_path):
     nodes see the same frames in both); the KPIs from either trace agree within that (a 10 ms frame's transmission
     time, < 1 ms), and `hil analyze` gives the run's verdict."""
     out, rep = upshift
-    sync = run_in_virtual_time("upshift", tmp_path, plots=False, sync=True)
+    sync = run_in_virtual_time(RunSpec("upshift", tmp_path, plots=False, sync=True))
     assert sync["duration_s"] == rep["duration_s"] and len(sync["shifts"]) == len(rep["shifts"])
     for a, b in zip(sync["shifts"], rep["shifts"], strict=True):
         assert a.keys() == b.keys()
@@ -89,8 +90,8 @@ def test_the_same_kpis_from_the_lockstep_bus_trace(upshift, tmp_path):
 
 
 def test_trace_is_complete_and_deterministic(tmp_path):
-    a = run_in_virtual_time("upshift", tmp_path / "a", plots=False, duration=3.0)
-    b = run_in_virtual_time("upshift", tmp_path / "b", plots=False, duration=3.0)
+    a = run_in_virtual_time(RunSpec("upshift", tmp_path / "a", plots=False, duration=3.0))
+    b = run_in_virtual_time(RunSpec("upshift", tmp_path / "b", plots=False, duration=3.0))
     ta, tb = (tmp_path / "a" / "trace.log").read_bytes(), (tmp_path / "b" / "trace.log").read_bytes()
     assert ta == tb
     assert a["frames"] == b["frames"] == ta.count(b"\n")
@@ -102,7 +103,7 @@ def test_nedc_first_ece_segment_follows_the_cycle(tmp_path):
     """First 100 s of the NEDC (two hills of the ECE, to 15 and 32 km/h): launches, up-shifts, the coast
     down-shifts of the second hill, stops; the report's cycle block. (Whether the 15 km/h hill shifts to 2nd
     at all is on the map's edge: the synchroniser rings' drag tipped it.)"""
-    rep = run_in_virtual_time("nedc", tmp_path, plots=False, duration=100.0)
+    rep = run_in_virtual_time(RunSpec("nedc", tmp_path, plots=False, duration=100.0))
     cyc = rep["cycle"]
     assert cyc["name"] == "nedc"
     assert cyc["within_2kmh_fraction"] == 1.0  # the regulation band, everywhere
@@ -212,7 +213,7 @@ def test_tcu_restarted_while_the_car_rolls_starts_from_the_plant_state():
 
 def test_a_shift_open_at_the_end_of_the_trace_is_a_failed_row(tmp_path):
     """Cut in the middle of the 1->2 shift (requested at 4.19 s): the row is there, not completed."""
-    rep = run_in_virtual_time("upshift", tmp_path, plots=False, duration=4.4)
+    rep = run_in_virtual_time(RunSpec("upshift", tmp_path, plots=False, duration=4.4))
     last = rep["shifts"][-1]
     assert (last["from_gear"], last["to_gear"], last["completed"]) == ("1", "2", False)
     assert last["duration_s"] is None and "never" in last["failure"]
@@ -233,7 +234,7 @@ def test_a_shift_open_at_the_end_of_the_trace_is_a_failed_row(tmp_path):
 def test_every_scenario_and_the_ideal_clutch_run_clean(tmp_path, scenario, params, seconds):
     """Each scenario (shortened to its first seconds) and the ideal clutch: every requested shift completed
     from the plant's side, no claim the plant contradicts, no E2E error, timeout, NaN or engine stall."""
-    rep = run_in_virtual_time(scenario, tmp_path, params=params, plots=False, duration=seconds)
+    rep = run_in_virtual_time(RunSpec(scenario, tmp_path, params=params, plots=False, duration=seconds))
     assert rep["duration_s"] == pytest.approx(seconds, abs=0.002)
     for s in rep["shifts"][:-1]:  # (the last may be cut by the shortened run)
         assert s["completed"] and s["findings"] == [], s

@@ -10,6 +10,7 @@ import pytest
 
 from dbc.values import TcuFault as Fault
 from hil.analysis.safety import diagnosis as trace_diagnosis
+from hil.runtime.run_spec import RunSpec
 from hil.runtime.session import run_in_virtual_time
 from tcu_stub.calibration import calibration, load_tcu_params
 from tcu_stub.clutch_control import ClutchController, Phase
@@ -127,7 +128,7 @@ def test_a_healthy_half_gives_no_diagnosis():
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario, duration", [("cruise5", 30.0)])  # up-shift, launch: tests/test_jitter.py
 def test_the_stub_diagnoses_nothing_on_a_nominal_drive(tmp_path, scenario, duration):
-    rep = run_in_virtual_time(scenario, tmp_path, plots=False, duration=duration)
+    rep = run_in_virtual_time(RunSpec(scenario, tmp_path, plots=False, duration=duration))
     from hil.can.contract import Contract
     from hil.traces.reader import decode_trace, read_candump
 

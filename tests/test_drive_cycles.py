@@ -2,6 +2,7 @@
 
 import pytest
 
+from hil.runtime.run_spec import RunSpec
 from hil.runtime.session import run_in_virtual_time
 
 
@@ -16,7 +17,7 @@ def _decoded(out):
 @pytest.mark.long
 def test_whole_nedc_stays_in_the_2kmh_band(tmp_path):
     """All 1180 s of the NEDC (four ECE segments and the EUDC up to 120 km/h) within +-2 km/h of the trace."""
-    rep = run_in_virtual_time("nedc", tmp_path, plots=False)
+    rep = run_in_virtual_time(RunSpec("nedc", tmp_path, plots=False))
     cyc = rep["cycle"]
     assert rep["duration_s"] == pytest.approx(1180.0)
     assert cyc["within_2kmh_fraction"] == 1.0, cyc
@@ -46,7 +47,7 @@ def test_every_shipped_scenario_is_covered_here():
 @pytest.mark.parametrize("scenario", SHORT)
 def test_every_shipped_scenario_passes_its_acceptance_with_the_stub(tmp_path, scenario):
     """Its own [acceptance], every safety criterion, no finding, cancelled shifts returning cleanly."""
-    rep = run_in_virtual_time(scenario, tmp_path, plots=False)
+    rep = run_in_virtual_time(RunSpec(scenario, tmp_path, plots=False))
     assert rep["acceptance"]["passed"], rep["acceptance"]["failures"]
     assert all(c["ok"] for c in rep["safety"].values())
 
@@ -55,6 +56,6 @@ def test_every_shipped_scenario_passes_its_acceptance_with_the_stub(tmp_path, sc
 @pytest.mark.long
 @pytest.mark.parametrize("cycle", ("nedc", "wltc"))
 def test_the_drive_cycles_pass_their_acceptance_with_the_stub(tmp_path, cycle):
-    rep = run_in_virtual_time(cycle, tmp_path, plots=False)
+    rep = run_in_virtual_time(RunSpec(cycle, tmp_path, plots=False))
     assert rep["acceptance"]["passed"], rep["acceptance"]["failures"]
     assert rep["cycle"]["within_2kmh_fraction"] == 1.0

@@ -207,10 +207,11 @@ def test_a_valve_stuck_open_on_the_idle_half_ends_in_limp_home_on_the_other_with
     from hil.analysis import safety
     from hil.analysis.analyze import read_in_sim_time
     from hil.can.contract import Contract
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import decode_trace
 
-    rep = run_in_virtual_time("cruise5", tmp_path, plots=False, faults=("valve_stuck:2@20=0.5",))
+    rep = run_in_virtual_time(RunSpec("cruise5", tmp_path, plots=False, faults=("valve_stuck:2@20=0.5",)))
     assert rep["faults_injected"][0] == {"t_s": 20.0, "event": "on", "fault": "valve_stuck:2@20=0.5"}
     contract = Contract.load()
     dec = decode_trace(contract, read_in_sim_time(tmp_path / "trace.log", contract)[0])
@@ -278,15 +279,18 @@ def test_bus_faults_in_a_run_show_what_was_sent_and_what_was_delivered(tmp_path)
     import csv
 
     from hil.can.contract import Contract
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import read_candump
 
     rep = run_in_virtual_time(
-        "cruise5",
-        tmp_path,
-        plots=False,
-        duration=21.0,
-        bus_faults=("TCU_ClutchCmd:drop@20-20.5", "MECH_Clutch:drop@20.2-20.3"),
+        RunSpec(
+            "cruise5",
+            tmp_path,
+            plots=False,
+            duration=21.0,
+            bus_faults=("TCU_ClutchCmd:drop@20-20.5", "MECH_Clutch:drop@20.2-20.3"),
+        )
     )
     rows = list(csv.DictReader(open(tmp_path / "bus_faults.csv")))
     rx = [r for r in rows if r["message"] == "TCU_ClutchCmd"]
@@ -307,6 +311,7 @@ def test_the_safety_criteria_catch_a_stuck_valve_when_the_tcu_does_not_react(tmp
     from hil.analysis import safety
     from hil.analysis.analyze import read_in_sim_time
     from hil.can.contract import Contract
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import decode_trace
     from tcu_stub.tcu import Tcu, load_tcu_params
@@ -314,7 +319,8 @@ def test_the_safety_criteria_catch_a_stuck_valve_when_the_tcu_does_not_react(tmp
     prm = load_tcu_params()
     prm["diagnosis"]["enabled"] = False
     run_in_virtual_time(
-        "cruise5", tmp_path, plots=False, duration=24.0, faults=("valve_stuck:2@20=0.5",), tcu_factory=lambda: Tcu(prm)
+        RunSpec("cruise5", tmp_path, plots=False, duration=24.0, faults=("valve_stuck:2@20=0.5",)),
+        tcu_factory=lambda: Tcu(prm),
     )
     contract = Contract.load()
     dec = decode_trace(contract, read_in_sim_time(tmp_path / "trace.log", contract)[0])

@@ -13,6 +13,7 @@ import pytest
 
 from hil.analysis.acceptance import acceptance
 from hil.analysis.shifts import FINISH, INERTIA, PREFILL, TORQUE
+from hil.runtime.run_spec import RunSpec
 from hil.runtime.session import run_in_virtual_time
 from tcu_stub.calibration import load_tcu_params
 from tcu_stub.tcu import Tcu
@@ -104,9 +105,12 @@ def _fails(rep: dict, reason: str) -> bool:
 def test_each_double_fails_with_its_own_reason_and_the_stub_passes_it(tmp_path, name):
     factory, duration, bus_faults, reason = DOUBLES[name]
     bad = run_in_virtual_time(
-        "upshift", tmp_path / "double", plots=False, duration=duration, tcu_factory=factory, bus_faults=bus_faults
+        RunSpec("upshift", tmp_path / "double", plots=False, duration=duration, bus_faults=bus_faults),
+        tcu_factory=factory,
     )
-    good = run_in_virtual_time("upshift", tmp_path / "stub", plots=False, duration=duration, bus_faults=bus_faults)
+    good = run_in_virtual_time(
+        RunSpec("upshift", tmp_path / "stub", plots=False, duration=duration, bus_faults=bus_faults)
+    )
     assert _fails(bad, reason), (name, bad["safety"], acceptance(bad, UPSHIFT_TWO)["failures"])
     assert not bad["acceptance"]["passed"] or reason.startswith("kpi")
     assert not _fails(good, reason), (name, good["safety"], acceptance(good, UPSHIFT_TWO)["failures"])

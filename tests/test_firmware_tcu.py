@@ -126,9 +126,10 @@ def test_tcu_c_without_a_compiler_says_so_in_one_line(tmp_path, monkeypatch, cap
 
 @pytest.mark.slow
 def test_the_c_tcu_passes_the_upshift_acceptance_in_process(fw, tmp_path):
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
-    rep = run_in_virtual_time("upshift", tmp_path, plots=False, tcu_lib=fw.library)
+    rep = run_in_virtual_time(RunSpec("upshift", tmp_path, plots=False, tcu_lib=fw.library))
     assert rep["acceptance"]["passed"], rep["acceptance"]["failures"]
     assert [s["to_gear"] for s in rep["shifts"] if s["completed"]] == ["2", "3", "4", "5", "6", "7"]
     assert all(s["duration_s"] < 1.0 and s["prefill_s"] < 0.3 for s in rep["shifts"])
@@ -159,8 +160,9 @@ def test_the_c_tcu_passes_the_safety_criteria_of_fault_matrix_cells(fw, tmp_path
 
 @pytest.mark.long
 def test_the_c_tcu_follows_the_nedc_within_2_kmh_without_a_stall(fw, tmp_path):
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
-    rep = run_in_virtual_time("nedc", tmp_path, plots=False, tcu_lib=fw.library)
+    rep = run_in_virtual_time(RunSpec("nedc", tmp_path, plots=False, tcu_lib=fw.library))
     assert rep["cycle"]["within_2kmh_fraction"] == 1.0 and rep["engine_stalls"] == 0, rep["cycle"]
     assert rep["acceptance"]["passed"], rep["acceptance"]["failures"]

@@ -11,6 +11,7 @@ import random
 import pytest
 
 from hil.can.jitter import JitterSpec, parse_jitter
+from hil.runtime.run_spec import RunSpec
 from hil.runtime.session import run_in_virtual_time
 from tcu_stub.tcu import Tcu
 
@@ -25,7 +26,9 @@ def _md5(path) -> str:
 def test_a_seed_gives_the_same_run_bit_for_bit_and_another_seed_another(tmp_path):
     runs = {}
     for name, seed in (("a", 3), ("b", 3), ("c", 4)):
-        rep = run_in_virtual_time("upshift", tmp_path / name, plots=False, duration=6.0, jitter=JitterSpec(seed))
+        rep = run_in_virtual_time(
+            RunSpec("upshift", tmp_path / name, plots=False, duration=6.0, jitter=JitterSpec(seed))
+        )
         runs[name] = (_md5(tmp_path / name / "trace.log"), rep["jitter"])
     assert runs["a"] == runs["b"]
     assert runs["a"][0] != runs["c"][0]
@@ -79,7 +82,7 @@ def _diagnosed(trace) -> bool:
 def test_the_closed_loop_passes_under_a_benchs_timing_for_20_seeds(tmp_path, scenario, seed):
     """Its whole acceptance (every safety criterion, no finding), no rail hunting, and no false diagnosis: the
     monitors stay silent on a nominal drive whatever the phase (tests/test_diagnosis.py fires each of them)."""
-    rep = run_in_virtual_time(scenario, tmp_path, plots=False, jitter=JitterSpec(seed))
+    rep = run_in_virtual_time(RunSpec(scenario, tmp_path, plots=False, jitter=JitterSpec(seed)))
     assert rep["acceptance"]["passed"], rep["acceptance"]["failures"]
     assert sum(rep["rail_command_reversals"].values()) <= MAX_REVERSALS, rep["rail_command_reversals"]
     assert not _diagnosed(tmp_path / "trace.log")

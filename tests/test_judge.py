@@ -14,6 +14,7 @@ import pytest
 from hil.analysis.acceptance import acceptance
 from hil.analysis.analyze import analyze
 from hil.analysis.shifts import FINISH, INERTIA, PREFILL, TORQUE, driving_gear_now
+from hil.runtime.run_spec import RunSpec
 from hil.runtime.session import run_in_virtual_time
 from tcu_stub.tcu import Tcu
 
@@ -52,7 +53,7 @@ def never_fills(out: dict) -> None:
 @pytest.fixture(scope="module")
 def stub_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("stub")
-    return out, run_in_virtual_time("upshift", out, plots=False, duration=TWO_SHIFTS_S)
+    return out, run_in_virtual_time(RunSpec("upshift", out, plots=False, duration=TWO_SHIFTS_S))
 
 
 def _two_shift_criteria() -> dict:
@@ -82,7 +83,8 @@ def test_the_stub_passes_from_the_plants_side(stub_run):
 
 def test_a_tcu_that_claims_finish_without_synchronising_fails(tmp_path, stub_run):
     rep = run_in_virtual_time(
-        "upshift", tmp_path, plots=False, duration=TWO_SHIFTS_S, tcu_factory=lambda: FirmwareDouble(claims_finish_early)
+        RunSpec("upshift", tmp_path, plots=False, duration=TWO_SHIFTS_S),
+        tcu_factory=lambda: FirmwareDouble(claims_finish_early),
     )
     s12 = rep["shifts"][0]
     assert s12["completed"]  # the stub underneath still shifts: the plant completes it ...
@@ -97,7 +99,8 @@ def test_a_tcu_that_claims_finish_without_synchronising_fails(tmp_path, stub_run
 
 def test_a_tcu_that_never_fills_fails(tmp_path):
     rep = run_in_virtual_time(
-        "upshift", tmp_path, plots=False, duration=TWO_SHIFTS_S, tcu_factory=lambda: FirmwareDouble(never_fills)
+        RunSpec("upshift", tmp_path, plots=False, duration=TWO_SHIFTS_S),
+        tcu_factory=lambda: FirmwareDouble(never_fills),
     )
     s12 = rep["shifts"][0]
     assert not s12["completed"] and s12["duration_s"] is None and s12["prefill_s"] is None
@@ -132,7 +135,8 @@ def test_driving_gear_needs_engaged_gear_closed_clutch_and_synchronised_engine()
 def test_upshift_scenario_stops_on_the_plants_seventh_gear(tmp_path):
     """The run ends 3 s after the plant drives in 7th (RunEnd), not when the controller says so."""
     rep = run_in_virtual_time(
-        "upshift", tmp_path, plots=False, tcu_factory=lambda: FirmwareDouble(lambda out: out.update(GearCurrent=7))
+        RunSpec("upshift", tmp_path, plots=False),
+        tcu_factory=lambda: FirmwareDouble(lambda out: out.update(GearCurrent=7)),
     )
     assert rep["final_gear"] == "7" and rep["final_gear_claimed"] == "7"
     assert rep["duration_s"] == pytest.approx(rep["shifts"][-1]["t_request_s"] + 0.36 + 3.0, abs=0.1)

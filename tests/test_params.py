@@ -108,7 +108,8 @@ def test_bad_parameters_end_hil_run_with_one_line(tmp_path):
 
 
 def test_set_reaches_the_plant_in_a_run(tmp_path):
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
-    rep = run_in_virtual_time("idle", tmp_path, plots=False, duration=0.5, sets=("vehicle.mass_kg=1700.0",))
+    rep = run_in_virtual_time(RunSpec("idle", tmp_path, plots=False, duration=0.5, sets=("vehicle.mass_kg=1700.0",)))
     assert rep["params_set"] == ["vehicle.mass_kg=1700.0"]

@@ -16,6 +16,7 @@ import pytest
 from hil.can.codec import Reject
 from hil.can.contract import PLANT_ECUS, TCU_ECUS, Contract
 from hil.runtime.node import Node
+from hil.runtime.run_spec import RunSpec
 from hil.runtime.runners import RealtimeOptions
 from hil.runtime.session import run_in_virtual_time
 from hil.runtime.sync import JOIN, SyncError, SyncMaster, SyncOptions, SyncParticipant
@@ -96,7 +97,7 @@ def test_two_threads_in_sync_give_the_lockstep_virtual_trace(tmp_path, contract)
         pt.join(30)
         assert not pt.is_alive() and "error" not in pbox, pbox
     got = rec.close()
-    run_in_virtual_time("upshift", tmp_path, plots=False, duration=steps / 1000, sync=True)
+    run_in_virtual_time(RunSpec("upshift", tmp_path, plots=False, duration=steps / 1000, sync=True))
     want = [line.split()[2] for line in (tmp_path / "trace.log").read_text().splitlines()]
     assert without_sync(got) == want
     # the sync frames themselves: JOINs, then per step one SyncStep and one DONE, then the END step
@@ -110,8 +111,8 @@ def test_two_threads_in_sync_give_the_lockstep_virtual_trace(tmp_path, contract)
 def test_lockstep_bus_changes_only_the_interleaving_not_what_each_node_sends(tmp_path):
     """Every frame sent in a step arrives before the next step on the arbitrated bus too, so the nodes behave
     the same on both: per ID, the same payloads in the same order."""
-    run_in_virtual_time("upshift", tmp_path / "arb", plots=False, duration=6.0)
-    run_in_virtual_time("upshift", tmp_path / "sync", plots=False, duration=6.0, sync=True)
+    run_in_virtual_time(RunSpec("upshift", tmp_path / "arb", plots=False, duration=6.0))
+    run_in_virtual_time(RunSpec("upshift", tmp_path / "sync", plots=False, duration=6.0, sync=True))
 
     def per_id(path):
         out: dict[str, list[str]] = {}

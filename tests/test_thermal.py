@@ -84,10 +84,11 @@ def test_the_touch_point_moves_earlier_when_hot_and_later_when_worn():
 
 def test_a_launch_heats_clutch_1_and_the_plant_publishes_it(tmp_path):
     from hil.can.contract import Contract
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import decode_trace, read_candump
 
-    run_in_virtual_time("launch", tmp_path, plots=False, duration=6.0)
+    run_in_virtual_time(RunSpec("launch", tmp_path, plots=False, duration=6.0))
     th = decode_trace(Contract.load(), read_candump(tmp_path / "trace.log"))["HIL_Thermal"]
     start = PRM["clutch_thermal"]["start_degc"]
     assert th["T_Plate1"][0] == pytest.approx(start, abs=0.25)
@@ -131,13 +132,14 @@ def test_the_oil_warms_towards_its_steady_state_and_sets_the_hydraulics():
 def test_cold_oil_fills_slower_than_hot(tmp_path):
     """Pre-fill times at -20, 80 and 110 degC: cold visibly slower, all within what fill sources give (parameters.md:
     120-260 ms for a warm wet unit; a cold fill may take longer, and the TCU's timeout factor allows 2.5x)."""
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
     prefill = {}
     for temp in (-20.0, 80.0, 110.0):
         amb = min(temp, 40.0)
         sets = (f"oil.temperature_degc={temp}", f"environment.ambient_degc={amb}", f"clutch_thermal.start_degc={temp}")
-        rep = run_in_virtual_time("upshift", tmp_path / str(temp), plots=False, duration=10.0, sets=sets)
+        rep = run_in_virtual_time(RunSpec("upshift", tmp_path / str(temp), plots=False, duration=10.0, sets=sets))
         prefill[temp] = np.mean([s["prefill_s"] for s in rep["shifts"] if s["completed"]])
     assert prefill[-20.0] > 1.4 * prefill[80.0] and prefill[110.0] <= prefill[80.0] * 1.05
     assert 0.08 < prefill[110.0] and prefill[-20.0] < 0.3

@@ -114,6 +114,7 @@ def test_sync_two_processes_over_udp_multicast_equal_virtual_time(tmp_path):
     """`hil run --sync` on a real multi-process bus: the recorded frames equal the lockstep in-process run's
     byte for byte (timestamps and the sync pair aside), and so do the KPIs, however busy the machine is."""
     from hil.analysis.analyze import analyze
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
     out = tmp_path / "sync"
@@ -123,7 +124,7 @@ def test_sync_two_processes_over_udp_multicast_equal_virtual_time(tmp_path):
     assert r.returncode == 0, r.stderr
     rep = json.loads((out / "report.json").read_text())
     assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]
-    ref = run_in_virtual_time(QUICK, tmp_path / "virtual", plots=False, sync=True)
+    ref = run_in_virtual_time(RunSpec(QUICK, tmp_path / "virtual", plots=False, sync=True))
 
     def frames(path):
         lines = (path / "trace.log").read_text().splitlines()
@@ -239,12 +240,13 @@ def _run_cmd(
 def test_tcu_cmd_runs_the_python_stub_in_synchronised_time_as_hil_run_does(tmp_path):
     """`--tcu-cmd` with the stub as any external TCU (the bus and sync mode from the placeholders): in synchronised
     time its frames equal the lockstep in-process run's byte for byte, and the verdict is the same."""
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
     r, rep = _run_cmd(tmp_path, STUB_CMD.format(py=sys.executable), "--sync")
     assert r.returncode == 0 and rep["acceptance"]["passed"], (r.stderr[-2000:], rep["acceptance"])
     assert rep["tcu_cmd"]["good_frames"] > 1000 and rep["tcu_cmd"]["end"] in ("exited with 0", "stopped by SIGTERM")
-    ref = run_in_virtual_time(QUICK, tmp_path / "virtual", plots=False, sync=True)
+    ref = run_in_virtual_time(RunSpec(QUICK, tmp_path / "virtual", plots=False, sync=True))
 
     def frames(path):
         lines = (path / "trace.log").read_text().splitlines()

@@ -3,15 +3,15 @@ statistics) against the scenario's criteria, plus what every run must show (hil.
 
 from __future__ import annotations
 
+from hil.analysis.report import Acceptance, Report
 from hil.analysis.safety import failures as safety_failures
 
 
-def _stall_note(report: dict) -> str:
+def _stall_note(report: Report) -> str:
     """What broke the timing margin in a run of two processes: the first timeout, each process's worst lateness
     and its stalls (from their statistics), so that a failure on a loaded host names its cause."""
     parts = []
-    for role in ("plant", "tcu"):
-        st = report.get(f"{role}_stats") or {}
+    for role, st in (("plant", report.get("plant_stats") or {}), ("tcu", report.get("tcu_stats") or {})):
         if not st:
             continue
         first = st.get("timeout_events") or []
@@ -22,7 +22,7 @@ def _stall_note(report: dict) -> str:
     return f" ({'; '.join(parts)})" if parts else ""
 
 
-def acceptance(report: dict, criteria: dict, judge_shifts: bool = True) -> dict:
+def acceptance(report: Report, criteria: dict, judge_shifts: bool = True) -> Acceptance:
     """Pass/fail of a run from its plant-side figures: the scenario's [acceptance] criteria, plus what every run
     must show (no failed safety criterion, E2E error, timeout, non-finite plant output, missing statistics or
     unconfirmed claim). `judge_shifts` False: a shift that did not complete is no failure by itself (a run with a
@@ -60,9 +60,14 @@ def acceptance(report: dict, criteria: dict, judge_shifts: bool = True) -> dict:
                 fails.append(f"shift {s['from_gear']}->{s['to_gear']}: {field} {v} against {criteria[key]}")
     if "final_gear" in criteria and report.get("final_gear") != str(criteria["final_gear"]):
         fails.append(f"final gear {report.get('final_gear')} (the plant's), wanted {criteria['final_gear']}")
-    for key in ("e2e_errors", "timeouts", "plant_nonfinite", "held_nan"):
-        if report.get(key):
-            fails.append(f"{key}: {report[key]}" + (_stall_note(report) if key == "timeouts" else ""))
+    for key, count in (
+        ("e2e_errors", report.get("e2e_errors")),
+        ("timeouts", report.get("timeouts")),
+        ("plant_nonfinite", report.get("plant_nonfinite")),
+        ("held_nan", report.get("held_nan")),
+    ):
+        if count:
+            fails.append(f"{key}: {count}" + (_stall_note(report) if key == "timeouts" else ""))
     fails.extend(report.get("run_failures", []))
     fails.extend(safety_failures(report.get("safety", {})))
     return {"passed": not fails, "failures": fails}

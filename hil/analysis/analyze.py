@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
 from dbc.names import Msg, Sig
 from hil.analysis import acceptance, bus_stats, kpi, safety, shifts
+from hil.analysis.report import Report
 from hil.can.contract import Contract
 from hil.traces.reader import Decoded, TraceError, decode_trace, read_candump
 from plant.params import load_params
@@ -119,7 +121,10 @@ def analyze(
     sc = load_scenario(name) if name else None
     res["safety"] = safety.run_criteria(contract, trace, dec, sc, rev_limit_rpm)
     dec.release()
-    res["verdict"] = {"scenario": name, **acceptance.acceptance(res, sc.acceptance if sc is not None else {})}
+    res["verdict"] = {
+        "scenario": name,
+        **acceptance.acceptance(cast(Report, res), sc.acceptance if sc is not None else {}),
+    }
     if plots_dir:
         from hil.analysis.plots import bus_load_figure, standard_plots
         from hil.analysis.plots import signals as plot_signals

@@ -11,12 +11,13 @@ import numpy as np
 
 from dbc.names import Msg, Pair, Sig
 from dbc.values import ClutchPhase
+from hil.analysis.report import Report
 from hil.analysis.safety import stall_times
 from hil.analysis.shifts import GEAR_NAMES, PlantView, _interp
 from hil.traces.reader import Decoded
 
 
-def engine_stalls(dec: Decoded) -> dict:
+def engine_stalls(dec: Decoded) -> Report:
     """{"engine_stalls": n}: times the engine stopped (EngineRunning 1 -> 0) with the ignition on."""
     eng, drv = dec.get(Msg.ECM_Engine), dec.get(Msg.ECM_Driver)
     if eng is None or drv is None or len(eng["t"]) < 2 or not len(drv["t"]):
@@ -67,9 +68,9 @@ def _reversals(cmd: np.ndarray) -> int:
     return int(np.sum(s[1:] != s[:-1]))
 
 
-def run_summary(dec: Decoded) -> dict:
+def run_summary(dec: Decoded) -> Report:
     """Top-level figures of the up-shift acceptance: final gear, pressures, capacity tracking."""
-    res: dict = {}
+    res: Report = {}
     st = dec.get(Msg.TCU_Status)
     truth = dec.get(Msg.HIL_Truth)
     if truth is not None and len(truth["t"]):

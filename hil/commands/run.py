@@ -7,6 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from hil.analysis.report import Acceptance, Report
 from hil.commands.common import add_fault_argument, add_set_argument, list_scenarios
 
 
@@ -95,6 +96,7 @@ def register(sub) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from hil.can.buses import resolve
+    from hil.runtime.run_spec import BusSpec, RunSpec
     from hil.runtime.runners import install_sigterm
     from hil.runtime.session import run_in_virtual_time, run_on_bus
 
@@ -128,50 +130,56 @@ def main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         rep = run_in_virtual_time(
-            args.scenario,
-            out,
-            args.params,
+            RunSpec(
+                args.scenario,
+                out,
+                params=args.params,
+                dbc=args.dbc,
+                plots=not args.no_plots,
+                duration=args.duration,
+                sync=args.sync,
+                sets=tuple(args.set),
+                tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
+                tcu_sets=tuple(args.tcu_set),
+                faults=tuple(args.fault),
+                bus_faults=tuple(args.bus_fault),
+                jitter=jitter,
+                tcu_lib=tcu_lib,
+            ),
             progress=True,
-            dbc=args.dbc,
-            plots=not args.no_plots,
-            duration=args.duration,
-            sync=args.sync,
-            sets=tuple(args.set),
-            tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
-            tcu_sets=tuple(args.tcu_set),
-            faults=tuple(args.fault),
-            bus_faults=tuple(args.bus_fault),
-            jitter=jitter,
-            tcu_lib=tcu_lib,
         )
     else:
         mode = "synchronised time" if args.sync else f"speed {args.speed}"
         who = f"the TCU command {tcu_cmd!r}" if tcu_cmd else "hil tcu"
         print(f"hil run: bus {iface}:{chan}, the plant and {who}, {mode}", file=sys.stderr)
         rep = run_on_bus(
-            args.scenario,
-            out,
-            iface,
-            chan,
-            args.speed,
-            args.params,
-            args.dbc,
-            not args.no_plots,
-            duration=args.duration,
-            rt_args=shlex.split(args.rt_args),
-            sync=args.sync,
-            sets=tuple(args.set),
-            tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
-            tcu_sets=tuple(args.tcu_set),
-            faults=tuple(args.fault),
-            bus_faults=tuple(args.bus_fault),
-            allow_fault_commands=args.allow_fault_commands,
-            tcu_cmd=tcu_cmd,
-            tcu_start_timeout_s=args.tcu_start_timeout,
+            RunSpec(
+                args.scenario,
+                out,
+                params=args.params,
+                dbc=args.dbc,
+                plots=not args.no_plots,
+                duration=args.duration,
+                sync=args.sync,
+                sets=tuple(args.set),
+                tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
+                tcu_sets=tuple(args.tcu_set),
+                faults=tuple(args.fault),
+                bus_faults=tuple(args.bus_fault),
+                tcu_cmd=tcu_cmd,
+                tcu_start_timeout_s=args.tcu_start_timeout,
+            ),
+            BusSpec(
+                iface,
+                chan,
+                speed=args.speed,
+                rt_args=tuple(shlex.split(args.rt_args)),
+                allow_fault_commands=args.allow_fault_commands,
+            ),
         )
     _summary(rep, out)
     if rep.get("interrupted"):
-        return {"KeyboardInterrupt": 130}.get(rep["interrupted"], 143)
+        return 130 if rep["interrupted"] == "KeyboardInterrupt" else 143
     return 0 if rep["acceptance"]["passed"] else 1
 
 
@@ -211,7 +219,7 @@ def _s(v: float | None) -> str:
     return "-" if v is None else f"{v:.3f} s"
 
 
-def _summary(rep: dict, out: Path) -> None:
+def _summary(rep: Report, out: Path) -> None:
     from hil.analysis.safety import table as safety_table
     from hil.analysis.shifts import shift_outcome_text
 
@@ -243,7 +251,7 @@ def _summary(rep: dict, out: Path) -> None:
         print("safety criteria (from the plant's side):")
         for line in safety_table(rep["safety"]):
             print(line)
-    acc = rep.get("acceptance", {"passed": True, "failures": []})
+    acc = rep.get("acceptance") or Acceptance(passed=True, failures=[])
     print("acceptance: passed" if acc["passed"] else "acceptance: FAILED")
     for f in acc["failures"]:
         print(f"  - {f}")

@@ -14,20 +14,21 @@ from pathlib import Path
 from typing import cast
 
 from hil.analysis import acceptance, bus_stats, kpi, safety, shifts
+from hil.analysis.report import Report
 from hil.can.contract import Contract
-from hil.can.jitter import BusJitter, JitterSpec
+from hil.can.jitter import BusJitter
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
 from hil.runtime import external_tcu
 from hil.runtime.firmware_node import FirmwareNode
 from hil.runtime.node import Model, Node
+from hil.runtime.run_spec import BusSpec, RunSpec
 from hil.runtime.runners import Terminated, run_virtual
 from hil.runtime.stats import E2E_KINDS, ProcessStats
 from hil.runtime.wiring import AGED_INPUTS, build_plant, bus_faults_of, plant_node, save_adaptation, tcu_node
 from hil.traces.reader import DecodedTrace, decode_trace, read_candump
 from hil.traces.writer import CandumpWriter
 from plant.params import load_params
-from plant.scenario import Scenario, load_scenario
-from tcu_stub.calibration import load_calibration
+from plant.scenario import Scenario
 
 HOLD_AFTER_TARGET_GEAR_S = 3.0
 PLANT_GRACE_S = 5.0  # wall s a plant may take to end by itself after its TCU ended
@@ -56,8 +57,8 @@ class RunEnd:
 
 
 def build_report(
-    contract: Contract, trace_path: Path, base: dict, scenario: Scenario | None = None, speed: float | None = None
-) -> tuple[dict, DecodedTrace]:
+    contract: Contract, trace_path: Path, base: Report, scenario: Scenario | None = None, speed: float | None = None
+) -> tuple[Report, DecodedTrace]:
     """`speed`: a trace recorded from a real bus, read in simulated time as `hil analyze --speed` reads it."""
     if speed is None:
         trace = read_candump(trace_path)
@@ -66,7 +67,7 @@ def build_report(
 
         trace, _pauses = read_in_sim_time(trace_path, contract, speed)
     dec = decode_trace(contract, trace)
-    report = dict(base)
+    report = base.copy()
     if scenario is not None and scenario.speed_kmh is not None:
         report["cycle"] = kpi.cycle_following(dec, scenario.name, scenario.speed_kmh.t, scenario.speed_kmh.v)
     report["frames"] = trace.n_frames
@@ -93,12 +94,12 @@ def build_report(
 def write_report(
     contract: Contract,
     trace_path: Path,
-    base: dict,
+    base: Report,
     sc: Scenario,
     out_dir: Path,
     plots: bool,
     speed: float | None = None,
-) -> dict:
+) -> Report:
     """KPIs from the run's own trace (so `hil analyze` on it agrees), plots, and report.json."""
     report, dec = build_report(contract, trace_path, base, sc, speed)
     if plots:
@@ -115,37 +116,25 @@ def _progress(t: float, total: float, gear) -> None:
 
 
 def run_in_virtual_time(
-    scenario_name: str,
-    out_dir: Path,
-    params: str = "detailed",
+    spec: RunSpec,
     progress: bool = False,
-    dbc: str | None = None,
-    plots: bool = True,
-    duration: float | None = None,
-    sync: bool = False,
     tcu_factory: Callable[[], object] | None = None,
-    sets: tuple[str, ...] = (),
-    tcu_adapt: Path | None = None,
-    tcu_sets: tuple[str, ...] = (),
-    faults: tuple[str, ...] = (),
-    bus_faults: tuple[str, ...] = (),
     wall_limit_s: float | None = None,
-    jitter: JitterSpec | None = None,
-    tcu_lib: Path | None = None,
-) -> dict:
-    """Both nodes on one in-process bus. `tcu_lib`: the TCU is a vECU library (firmware/hal/vecu_abi.h) that packs
-    and checks its own frames, instead of a Python model behind a Node.
-    `sync`: the lockstep bus of synchronised time (hil.runtime.sync), which a
-    two-process `--sync` run on a real bus reproduces frame for frame; otherwise the arbitrated bus.
+) -> Report:
+    """Both nodes on one in-process bus. `spec.tcu_lib`: the TCU is a vECU library (firmware/hal/vecu_abi.h) that
+    packs and checks its own frames, instead of a Python model behind a Node. `spec.sync`: the lockstep bus of
+    synchronised time (hil.runtime.sync), which a two-process `--sync` run on a real bus reproduces frame for
+    frame; otherwise the arbitrated bus. `tcu_factory`: other firmware than the stub (a test's).
     `wall_limit_s`: stop with WallTimeout once the run has taken this long (a campaign's limit per case); the
     trace written so far is flushed."""
-    contract = Contract.load(dbc)
-    plant, sc = build_plant(scenario_name, params, sets, faults)
-    safety.judge_for(sc)  # a bad [safety] table: one error now, not after the run
-    if tcu_factory is None and tcu_lib is None:
-        load_calibration(sets=tcu_sets)  # the stub's calibration and --tcu-set: one error now as well
-    if duration:
-        sc.duration_s = min(sc.duration_s, duration)
+    if spec.tcu_cmd is not None:
+        raise ValueError("a TCU command runs as its own process: run_on_bus, not run_in_virtual_time")
+    spec.check(stub=tcu_factory is None)
+    contract = Contract.load(spec.dbc)
+    plant, sc = build_plant(spec.scenario, spec.params, spec.sets, spec.faults)
+    if spec.duration:
+        sc.duration_s = min(sc.duration_s, spec.duration)
+    out_dir, sync, jitter, tcu_lib = spec.out_dir, spec.sync, spec.jitter, spec.tcu_lib
     out_dir.mkdir(parents=True, exist_ok=True)
     dt_us = 1000
     hub = VirtualCanHub(bitrate=contract.bitrate, channel="vcan0", lockstep=sync)
@@ -155,13 +144,15 @@ def run_in_virtual_time(
     hub.taps.append(writer)
     interrupted = None
     with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
-        pn = plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id, bus_faults=bus_faults_of(sc, bus_faults))
+        pn = plant_node(
+            contract, plant_bus, plant, dt_us, sc.scenario_id, bus_faults=bus_faults_of(sc, spec.bus_faults)
+        )
         tn: Node | FirmwareNode
         if tcu_lib is not None:
             tn = FirmwareNode("tcu", tcu_lib, tcu_bus, dt_us)
             task_s = tn.task_period_s
         else:
-            tn = tcu_node(contract, tcu_bus, dt_us, cast(Model | None, tcu), tcu_adapt, tcu_sets)
+            tn = tcu_node(contract, tcu_bus, dt_us, cast(Model | None, tcu), spec.tcu_adapt, spec.tcu_sets)
             tn.probe_input_ages(AGED_INPUTS, wall_clock=False)
             task_s = float(getattr(tn.model, "task_period_s", dt_us / 1e6))
         bench = None
@@ -200,12 +191,12 @@ def run_in_virtual_time(
                 sys.stderr.write("\n")
         wall = time.perf_counter() - wall0
     sim = steps * dt_us / 1e6
-    base = {
+    base: Report = {
         "scenario": sc.name,
         "bus": "virtual",
         "sync": sync,
-        "params": params,
-        "params_set": list(sets),
+        "params": spec.params,
+        "params_set": list(spec.sets),
         "duration_s": round(sim, 4),
         "wall_s": round(wall, 3),
         "rtf": round(sim / wall, 3) if wall > 0 else None,
@@ -221,7 +212,7 @@ def run_in_virtual_time(
     }
     if pn.bus_faults is not None:
         pn.bus_faults.write_log(out_dir / "bus_faults.csv")
-    return write_report(contract, trace_path, base, sc, out_dir, plots)
+    return write_report(contract, trace_path, base, sc, out_dir, spec.plots)
 
 
 def _tcu_figures(pn: Node, tn: Node | FirmwareNode) -> dict:
@@ -326,51 +317,32 @@ def _process_figures(stats: ProcessStats | None, tstats: ProcessStats | None, ex
     }
 
 
-def run_on_bus(
-    scenario_name: str,
-    out_dir: Path,
-    interface: str,
-    channel: str,
-    speed: float,
-    params: str = "detailed",
-    dbc: str | None = None,
-    plots: bool = True,
-    duration: float | None = None,
-    rt_args: list[str] | None = None,
-    sync: bool = False,
-    sets: tuple[str, ...] = (),
-    tcu_adapt: Path | None = None,
-    tcu_sets: tuple[str, ...] = (),
-    faults: tuple[str, ...] = (),
-    bus_faults: tuple[str, ...] = (),
-    allow_fault_commands: bool = False,
-    tcu_cmd: str | None = None,
-    tcu_start_timeout_s: float = external_tcu.DEFAULT_START_TIMEOUT_S,
-) -> dict:
-    """Start `hil plant` and `hil tcu` (or `tcu_cmd`: any TCU, hil.runtime.external_tcu) as processes on a real
-    bus, record it, stop them cleanly."""
-    contract = Contract.load(dbc)
+def run_on_bus(spec: RunSpec, bus: BusSpec) -> Report:
+    """Start `hil plant` and `hil tcu` (or `spec.tcu_cmd`: any TCU, hil.runtime.external_tcu) as processes on a
+    real bus, record it, stop them cleanly."""
+    if spec.tcu_lib is not None or spec.jitter is not None:
+        raise ValueError("a vECU library and a bench's jitter run in-process: run_in_virtual_time, not run_on_bus")
+    sc = spec.check()  # one error here, before any process starts
+    contract = Contract.load(spec.dbc)
+    interface, channel, speed, sync, out_dir = bus.interface, bus.channel, bus.speed, spec.sync, spec.out_dir
     argv = env = None
-    if tcu_cmd is not None:
+    if spec.tcu_cmd is not None:
         dbc_path = str(contract.path)
-        argv = external_tcu.command_line(tcu_cmd, interface, channel, sync, speed, dbc_path)
+        argv = external_tcu.command_line(spec.tcu_cmd, interface, channel, sync, speed, dbc_path)
         env = external_tcu.environment(interface, channel, sync, speed, dbc_path)
-    sc = load_scenario(scenario_name)
-    safety.judge_for(sc)
-    load_params(params, sets)  # a bad file or --set: one error here, before any process starts
-    if tcu_cmd is None:
-        load_calibration(sets=tcu_sets)  # and for the stub's calibration and --tcu-set
     out_dir.mkdir(parents=True, exist_ok=True)
     trace_path = out_dir / "trace.log"
-    common = ["--interface", interface, "--channel", channel, "--speed", str(speed), *(rt_args or [])]
+    common = ["--interface", interface, "--channel", channel, "--speed", str(speed), *bus.rt_args]
     common += ["--sync"] if sync else []
-    common += ["--dbc", dbc] if dbc else []
-    plant_args = ["--scenario", scenario_name, "--params", params, *[a for item in sets for a in ("--set", item)]]
-    plant_args += ["--duration", str(duration)] if duration else []
-    plant_args += [a for item in faults for a in ("--fault", item)]
-    plant_args += [a for item in bus_faults for a in ("--bus-fault", item)]
-    plant_args += ["--allow-fault-commands"] if allow_fault_commands else []
-    plant_args += ["--bus-fault-log", str(out_dir / "bus_faults.csv")] if bus_faults or sc.bus_faults else []
+    common += ["--dbc", spec.dbc] if spec.dbc else []
+    plant_args = ["--scenario", spec.scenario, "--params", spec.params]
+    plant_args += [a for item in spec.sets for a in ("--set", item)]
+    plant_args += ["--duration", str(spec.duration)] if spec.duration else []
+    plant_args += [a for item in spec.faults for a in ("--fault", item)]
+    plant_args += [a for item in spec.bus_faults for a in ("--bus-fault", item)]
+    plant_args += ["--allow-fault-commands"] if bus.allow_fault_commands else []
+    if spec.bus_faults or sc.bus_faults:
+        plant_args += ["--bus-fault-log", str(out_dir / "bus_faults.csv")]
     t_start = time.time()
     watch = external_tcu.TcuWatch(contract) if argv is not None else None
     recorder = _Recorder(interface, channel, trace_path, watch)
@@ -380,8 +352,8 @@ def run_on_bus(
     tcu_end = None
     wall0 = time.perf_counter()
     try:
-        adapt = ["--adapt", str(tcu_adapt)] if tcu_adapt else []
-        adapt += [a for item in tcu_sets for a in ("--set", item)]
+        adapt = ["--adapt", str(spec.tcu_adapt)] if spec.tcu_adapt else []
+        adapt += [a for item in spec.tcu_sets for a in ("--set", item)]
         if argv is not None and env is not None:
             procs.append(external_tcu.start(argv, env, out_dir / "tcu_cmd.log"))
         else:
@@ -391,7 +363,7 @@ def run_on_bus(
         while procs[1].poll() is None and (watch is not None or procs[0].poll() is None):
             time.sleep(0.1)
             if watch is not None:
-                why = external_tcu.early_end(procs[0], procs[1], watch, started, tcu_start_timeout_s)
+                why = external_tcu.early_end(procs[0], procs[1], watch, started, spec.tcu_start_timeout_s)
                 if why is not None:
                     early.append(why)
                     break
@@ -420,12 +392,12 @@ def run_on_bus(
         log = out_dir / "tcu_cmd.log"
         errors["tcu_cmd"] = log.read_text(errors="replace")[-2000:] if log.exists() else ""
     sim_s = stats.sim_s if stats else None
-    base = {
+    base: Report = {
         "scenario": sc.name,
         "bus": f"{interface}:{channel}",
         "sync": sync,
-        "params": params,
-        "params_set": list(sets),
+        "params": spec.params,
+        "params_set": list(spec.sets),
         "speed": speed,
         "duration_s": sim_s,
         "wall_s": round(wall, 3),
@@ -442,4 +414,4 @@ def run_on_bus(
     if argv is not None and watch is not None:
         base["tcu_cmd"] = {"argv": argv, "end": tcu_end, "frames": watch.frames, "good_frames": watch.good}
         base["run_failures"] = base["run_failures"] + early
-    return write_report(contract, trace_path, base, sc, out_dir, plots, speed)
+    return write_report(contract, trace_path, base, sc, out_dir, spec.plots, speed)

@@ -200,10 +200,11 @@ def _pure_python_rtf(seconds: float) -> float:
 
 
 def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
     contract = Contract.load()
-    rep = run_in_virtual_time("upshift", out, plots=False, duration=duration)
+    rep = run_in_virtual_time(RunSpec("upshift", out, plots=False, duration=duration))
     compiled = is_compiled()
     loop_s = min(duration, 10.0)
     # the plant alone and the closed loop measured in turns, three rounds; each figure is its best round (the

@@ -26,10 +26,11 @@ def make_trace(path: Path, n_frames: int = 1_000_000) -> Path:
     counters and the run restart, as on a bench where the emulator is restarted."""
     import tempfile
 
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
     with tempfile.TemporaryDirectory() as tmp:
-        run_in_virtual_time("upshift", Path(tmp), plots=False)
+        run_in_virtual_time(RunSpec("upshift", Path(tmp), plots=False))
         lines = (Path(tmp) / "trace.log").read_text().splitlines()
     times = [float(line[1 : line.index(")")]) for line in lines]
     rests = [line[line.index(")") :] for line in lines]

@@ -152,17 +152,18 @@ def two_process(bus: str, seconds: float | None = None, out: str = "out/bench/re
     import sys
     from pathlib import Path
 
+    from hil.runtime.run_spec import BusSpec, RunSpec
     from hil.runtime.session import run_on_bus
 
     iface, _, chan = bus.partition(":")
     est = seconds or 50.0  # the up-shift runs ~43 s
     bare = subprocess.Popen([sys.executable, "-P", "-c", BARE_LOOP, str(est)], stdout=subprocess.PIPE, text=True)
-    rep = run_on_bus("upshift", Path(out), iface, chan, 1.0, plots=False, duration=seconds)
+    rep = run_on_bus(RunSpec("upshift", Path(out), plots=False, duration=seconds), BusSpec(iface, chan, speed=1.0))
     bare_res = json.loads(bare.communicate(timeout=est + 30)[0] or "{}")
     res: dict = {"bus": bus, "sim_s": rep["duration_s"], "acceptance": rep["acceptance"]["passed"]}
     res["bare_sleep_loop"] = bare_res
     for role in ("plant", "tcu"):
-        res[role] = rep.get(f"{role}_stats", {}).get("timing", {})
+        res[role] = ((rep.get("plant_stats") if role == "plant" else rep.get("tcu_stats")) or {}).get("timing", {})
         p99 = res[role].get("lateness_us", {}).get("p99")
         b99 = bare_res.get("lateness_us", {}).get("p99")
         res[role]["p99_lateness_ratio_to_bare"] = round(p99 / b99, 2) if p99 and b99 else None

@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.analysis.report import Report
+
 CODE_PACKAGES = ("plant", "tcu_stub", "dbc", "hil")
 
 
@@ -150,7 +152,7 @@ def case_key(case: dict, version: str) -> str:
     return hashlib.sha256((json.dumps(case, sort_keys=True) + version).encode()).hexdigest()[:16]
 
 
-def _kpis(rep: dict) -> dict:
+def _kpis(rep: Report) -> dict:
     shifts = rep.get("shifts", [])
     done = [s for s in shifts if s["completed"]]
     ratios = [s["min_output_torque_ratio"] for s in done if s.get("min_output_torque_ratio") is not None]
@@ -186,6 +188,7 @@ def run_case(case: dict, out: str, limit_s: float | None = DEFAULT_CASE_LIMIT_S)
     from hil.analysis.analyze import read_in_sim_time
     from hil.can.contract import Contract
     from hil.can.jitter import JitterSpec
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import decode_trace
     from plant.faults import parse_fault
@@ -198,14 +201,16 @@ def run_case(case: dict, out: str, limit_s: float | None = DEFAULT_CASE_LIMIT_S)
     t0 = time.perf_counter()
     try:
         rep = run_in_virtual_time(
-            case["scenario"],
-            work,
-            plots=False,
-            duration=case["duration_s"],
-            sets=tuple(case["sets"]),
-            faults=tuple(case["faults"]),
+            RunSpec(
+                case["scenario"],
+                work,
+                plots=False,
+                duration=case["duration_s"],
+                sets=tuple(case["sets"]),
+                faults=tuple(case["faults"]),
+                jitter=JitterSpec(int(case["seed"])) if case.get("jitter") else None,
+            ),
             wall_limit_s=limit_s,
-            jitter=JitterSpec(int(case["seed"])) if case.get("jitter") else None,
         )
         row.update(_kpis(rep))
         # a campaign's [criteria] replace the scenario's own acceptance (a fault makes the up-shift fail its own);

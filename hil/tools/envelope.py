@@ -48,16 +48,18 @@ def _diagnosis(trace: Path) -> str | None:
 
 def run_corner(name: str, sets: tuple[str, ...], out: Path, scenario: str = "upshift") -> dict:
     from hil.analysis.acceptance import acceptance
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
     from plant.scenario import load_scenario
 
     out.mkdir(parents=True, exist_ok=True)
     adapt = out / "tcu_adapt.json"
     adapt.unlink(missing_ok=True)
-    first = run_in_virtual_time(scenario, out / "learning", plots=False, sets=sets, tcu_adapt=adapt)
-    second = run_in_virtual_time(scenario, out / "adapted", plots=False, sets=sets, tcu_adapt=adapt)
+    first = run_in_virtual_time(RunSpec(scenario, out / "learning", plots=False, sets=sets, tcu_adapt=adapt))
+    second = run_in_virtual_time(RunSpec(scenario, out / "adapted", plots=False, sets=sets, tcu_adapt=adapt))
     criteria = load_scenario(scenario).acceptance
-    after = dict(first, shifts=first["shifts"][ADAPTATION_SHIFTS:])
+    after = first.copy()
+    after["shifts"] = first["shifts"][ADAPTATION_SHIFTS:]
     crit_after = {k: v for k, v in criteria.items() if k not in ("shifts", "final_gear")}
     return {
         "corner": name,

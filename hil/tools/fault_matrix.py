@@ -95,6 +95,7 @@ def run_cell(kind: str, situation_name: str, out: Path, tcu_lib: Path | None = N
     from hil.analysis import safety
     from hil.analysis.analyze import read_in_sim_time
     from hil.can.contract import Contract
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
     from hil.traces.reader import decode_trace
     from plant.params import load_params
@@ -106,13 +107,15 @@ def run_cell(kind: str, situation_name: str, out: Path, tcu_lib: Path | None = N
     row: dict = {"fault": kind, "situation": situation_name, "injected": " ".join(faults + bus_faults) or None}
     try:
         rep = run_in_virtual_time(
-            sit.scenario,
-            cell_dir,
-            plots=False,
-            duration=sit.duration_s,
-            faults=faults,
-            bus_faults=bus_faults,
-            tcu_lib=tcu_lib,
+            RunSpec(
+                sit.scenario,
+                cell_dir,
+                plots=False,
+                duration=sit.duration_s,
+                faults=faults,
+                bus_faults=bus_faults,
+                tcu_lib=tcu_lib,
+            )
         )
         contract = Contract.load()
         trace, _ = read_in_sim_time(cell_dir / "trace.log", contract)

@@ -254,9 +254,10 @@ def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
         stop(dump)
     # the reference on this machine, in this process: a plant computed on another CPU model (the host's) differs in
     # the last bit of libm's results (FMA or not), and a quantised signal can flip
+    from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
-    run_in_virtual_time(QUICK, ref, plots=False, sync=True, tcu_lib=c_tcu_library())
+    run_in_virtual_time(RunSpec(QUICK, ref, plots=False, sync=True, tcu_lib=c_tcu_library()))
     skip = ("3F0#", "3F1#", "3E0#")
     got, want = _frames_without(log, skip), _frames_without(ref / "trace.log", skip)
     assert len(got) == len(want) > 6000
