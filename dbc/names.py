@@ -127,8 +127,10 @@ class Sig:
     T_C1_Target: Final = "T_C1_Target"
     T_C2_Cap: Final = "T_C2_Cap"
     T_C2_Target: Final = "T_C2_Target"
+    T_Case: Final = "T_Case"
     T_Engine: Final = "T_Engine"
     T_EngineDemand: Final = "T_EngineDemand"
+    T_EngineTrue: Final = "T_EngineTrue"
     T_Housing: Final = "T_Housing"
     T_K1: Final = "T_K1"
     T_K2: Final = "T_K2"
@@ -285,6 +287,8 @@ MESSAGE_SIGNALS: Final[dict[str, tuple[str, ...]]] = {
     "HIL_Truth3": (
         "Slip_K1",
         "Slip_K2",
+        "T_Case",
+        "T_EngineTrue",
     ),
     "MECH_Clutch": (
         "MECH_Clutch_CRC",

@@ -156,7 +156,7 @@ class HydromechanicalClutch:
         self.mass = float(cyl["mass_kg"])
         self.f_c = float(cyl["seal_coulomb_n"])
         self.c_v = float(cyl["seal_viscous_n_s_per_m"])
-        self.v_s = float(cyl["seal_velocity_scale_m_per_s"])
+        self.s_pre = float(cyl["friction_presliding_m"])
         self.c_leak = float(cyl["leakage_m3_per_s_pa"])
         self.beta = float(oil["bulk_modulus_pa"])
         self.air = float(oil["air_fraction"])
@@ -166,6 +166,10 @@ class HydromechanicalClutch:
         self.p = 0.0  # cylinder pressure, Pa gauge
         self.s = 0.0  # piston position, m
         self.v = 0.0  # piston velocity, m/s
+        # direction of the seal's and the disc spring's friction, -1 (releasing) .. +1 (engaging): a Dahl
+        # element, it turns over a piston travel of ~s_pre and holds where it is at rest, so that the
+        # hysteresis band holds on a slow ramp and at a standstill (a tanh(v) friction vanishes there)
+        self.dahl = 0.0
         self.q_in = 0.0
         self.dq_in_dpred = 0.0
 
@@ -182,25 +186,25 @@ class HydromechanicalClutch:
         return capacity(self.clamp_force, self.mu, self.z, self.r_m)
 
     def rhs(
-        self, p: float, s: float, v: float, p_red: float
-    ) -> tuple[float, float, float, float, float, float, float, float, float, float, float]:
-        """Right-hand side and the Jacobian entries the implicit step needs."""
+        self, p: float, s: float, v: float, p_red: float, z: float
+    ) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float, float, float]:
+        """Right-hand side of (p, s, v, z) and the Jacobian entries the implicit step needs."""
         q, dq_dp, q_in, dq_in = self.valve.flow(p_red, p)
         beta = effective_bulk_modulus(p, self.beta, self.air)
         vol = self.v_dead + self.area * s
         q_net = q - self.c_leak * p - self.area * v
-        th = math.tanh(v / self.v_s)
         r = self.r
         f_el, k_el = self.spring.elastic(s * r)
         hy = self.spring.hyst
-        f_load = r * f_el * (1.0 + hy * th)
-        k_load = r * r * k_el * (1.0 + hy * th)
-        sech2 = 1.0 - th * th
-        c_load = r * f_el * hy * sech2 / self.v_s
-        f_fric = self.f_c * th + self.c_v * v
-        c_fric = self.f_c * sech2 / self.v_s + self.c_v
+        f_band = r * f_el * hy + self.f_c  # the friction's amplitude: disc spring (at the piston) and seal
+        f_load = r * f_el * (1.0 + hy * z)
+        k_load = r * r * k_el * (1.0 + hy * z)
+        f_fric = self.f_c * z + self.c_v * v
         bv = beta / vol
         m = self.mass
+        # Dahl: dz/dt = (v - |v| z) / s_pre; its slope in v, taken on the side of the motion
+        f_z = (v - abs(v) * z) / self.s_pre
+        a_zv = (1.0 - math.copysign(1.0, v) * z) / self.s_pre
         return (
             bv * q_net,
             v,
@@ -210,14 +214,34 @@ class HydromechanicalClutch:
             -bv * self.area,
             self.area / m,
             -k_load / m,
-            -(c_load + c_fric) / m,
+            -self.c_v / m,
             q_in,
             dq_in,
+            f_z,
+            a_zv,
+            -f_band / m,
         )
 
     def step(self, h: float, command: float, p_red: float) -> None:
         self.valve.spool.step(h, command)
-        f_p, f_s, f_v, a11, a12, a13, a31, a32, a33, q_in, dq_in = self.rhs(self.p, self.s, self.v, p_red)
+        f_p, f_s, f_v, a11, a12, a13, a31, a32, a33, q_in, dq_in, f_z, a_zv, a34 = self.rhs(
+            self.p, self.s, self.v, p_red, self.dahl
+        )
+        if (self.s <= 0.0 and self.v <= 0.0 and f_v <= 0.0) or (self.s >= self.stroke and self.v >= 0.0 and f_v >= 0.0):
+            # pressed against an end stop: the piston cannot move, the chamber is a fixed volume (with the piston
+            # in the solve, its blocked motion would stand in for the drain flow and hold the pressure up) ...
+            p_held = max(0.0, self.p + h * (f_p - a13 * self.v) / (1.0 - h * a11))
+            f_held = f_v + a31 * (p_held - self.p)
+            if (f_held <= 0.0) if self.s <= 0.0 else (f_held >= 0.0):
+                self.p, self.v = p_held, 0.0
+                self.q_in, self.dq_in_dpred = q_in, dq_in
+                return
+            # ... unless the new pressure lifts it off: then the coupled step below
+        # the friction direction, backward Euler linearised in v: dz = h (f_z + a_zv dv) / (1 + h |v| / s_pre);
+        # put into the velocity equation, it is a force on the piston and a term of its damping
+        d_z = 1.0 + h * abs(self.v) / self.s_pre
+        f_v += a34 * h * f_z / d_z
+        a33 += a34 * h * a_zv / d_z
         # (I - h J) d = h f with ds = h f_s + h dv eliminated: a 2x2 system in (dp, dv).
         m11 = 1.0 - h * a11
         m12 = -h * (a13 + h * a12)
@@ -229,6 +253,7 @@ class HydromechanicalClutch:
         dp = (r1 * m22 - m12 * r2) / det
         dv = (m11 * r2 - m21 * r1) / det
         self.p = max(0.0, self.p + dp)
+        self.dahl = max(-1.0, min(1.0, self.dahl + h * (f_z + a_zv * dv) / d_z))
         self.v += dv
         self.s += h * (f_s + dv)
         if self.s <= 0.0:

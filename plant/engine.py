@@ -17,6 +17,12 @@ class Engine:
         self.f0 = float(prm["friction_offset_nm"])
         self.f1 = float(prm["friction_per_rpm_nm"])
         self.tau = float(prm["torque_time_constant_s"])
+        # turbo: the torque above what the engine makes unboosted builds with the charger's spool-up (slow at
+        # low engine speed, where the exhaust has little energy), fading to the manifold's lag at full boost speed
+        self.na_fraction = float(prm["turbo_unboosted_fraction"])
+        self.tau_turbo = float(prm["turbo_time_constant_s"])
+        self.boost_rpm = float(prm["turbo_full_boost_rpm"])
+        self.t_boost = 0.0  # the boosted part of the combustion torque, after its lag, Nm
         self.tau_iv = float(prm["intervention_time_constant_s"])
         self.idle_rpm = float(prm["idle_rpm"])
         self.kp = float(prm["idle_kp_per_rpm"])
@@ -65,8 +71,15 @@ class Engine:
             comb_target = 0.0  # fuel cut
         self.t_demand = comb_target - fric
         self.throttle = comb_target / (full + fric) if full + fric > 0 else 0.0
-        self.t_comb += (comb_target - self.t_comb) * h / (self.tau + h)
-        t_comb = self.t_comb
+        # unboosted part: the manifold's lag; the boosted part: the charger's (slower below full boost speed)
+        na_max = self.na_fraction * (full + fric)
+        na_target = min(comb_target, na_max)
+        self.t_comb += (na_target - self.t_comb) * h / (self.tau + h)
+        boost_target = comb_target - na_target
+        lag = self.tau + (self.tau_turbo - self.tau) * min(max(1.0 - rpm / self.boost_rpm, 0.0), 1.0)
+        rising = boost_target > self.t_boost
+        self.t_boost += (boost_target - self.t_boost) * h / ((lag if rising else self.tau) + h)
+        t_comb = self.t_comb + self.t_boost
         self.intervention_active = bool(limit_active) and self.running
         # spark retard: a fast torque cut that still takes a few firings (first order, tau_iv) to act and to end
         cut = max(t_comb - max(limit_nm + fric, 0.0), 0.0) if self.intervention_active else 0.0

@@ -95,8 +95,10 @@ class ShiftRail:
 class GearActuators:
     def __init__(self, prm: dict) -> None:
         self.rails = [ShiftRail(prm, g) for g in RAIL_GEARS]
-        cone = prm["sync_friction"] * prm["sync_cone_radius_m"] * prm["sync_cones"]
-        self.sync_gain = float(cone) / math.sin(math.radians(prm["sync_cone_angle_deg"]))  # Nm per N
+        # cone torque per N of actuator force, per gear (its number of cones): T = F mu r_c n / sin(alpha)
+        per_cone = float(prm["sync_friction"]) * float(prm["sync_cone_radius_m"])
+        per_cone /= math.sin(math.radians(prm["sync_cone_angle_deg"]))
+        self.sync_gain = {g: per_cone * int(n) for g, n in prm["sync_cones"].items()}  # Nm per N at the cone
 
     def engaged(self, shaft: int) -> str | None:
         for rail, s in zip(self.rails, RAIL_SHAFT):
@@ -105,12 +107,12 @@ class GearActuators:
         return None
 
     def syncing(self, shaft: int) -> tuple[str | None, float]:
-        """(gear being synchronised on this shaft, synchroniser torque capacity Nm)."""
+        """(gear being synchronised on this shaft, its cone's torque capacity in Nm, between idler and hub)."""
         for rail, s in zip(self.rails, RAIL_SHAFT):
             if s == shaft:
                 g = rail.syncing()
                 if g is not None:
-                    return g, 0.0 if rail.sync_failed else self.sync_gain * rail.force
+                    return g, 0.0 if rail.sync_failed else self.sync_gain[g] * rail.force
         return None, 0.0
 
     def step(

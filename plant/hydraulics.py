@@ -35,6 +35,30 @@ class Orifice:
         return ka * dp * r, ka * r * (0.5 * dp * dp + self.p_cr2) / s
 
 
+def passage_resistance(length_m: float, diameter_m: float, density: float, nu_m2_s: float) -> float:
+    """Hagen-Poiseuille: the laminar pressure drop per flow of a round passage, 128 mu L / (pi d^4) (Pa s/m^3)."""
+    return 128.0 * density * nu_m2_s * length_m / (math.pi * diameter_m**4)
+
+
+def series_flow(k_area: float, r_line: float, dp: float) -> tuple[float, float]:
+    """Flow (m^3/s) and d flow / d dp through a turbulent orifice (q = K sqrt(dp), K = Cd A sqrt(2 / rho)) in
+    series with a laminar passage (dp = R q): dp = R q + (q / K)^2 solved for q, q = 2 dp / (R + sqrt(R^2 +
+    4 |dp| / K^2)). Laminar (q = dp / R) near dp = 0, so no smoothing is needed there; R > 0."""
+    if k_area <= 0.0:
+        return 0.0, 0.0
+    a = abs(dp)
+    s = math.sqrt(r_line * r_line + 4.0 * a / (k_area * k_area))
+    den = r_line + s
+    return 2.0 * dp / den, 2.0 / den * (1.0 - 2.0 * a / (k_area * k_area * s * den))
+
+
+def laminar_transition_pa(nu_m2_s: float, rho: float, cd: float, d_h: float, re_cr: float) -> float:
+    """The pressure drop at which an orifice's jet reaches the critical Reynolds number: Re = u d_h / nu with
+    u = Cd sqrt(2 dp / rho) gives dp_cr = rho/2 (Re_cr nu / (Cd d_h))^2 (the Simscape Fluids orifice's form)."""
+    u = re_cr * nu_m2_s / (cd * d_h)
+    return 0.5 * rho * u * u
+
+
 def implicit_node_step(p: float, h: float, capacitance: float, flow: float, dflow_dp: float) -> float:
     """One linearised backward Euler step of C dp/dt = q(p); dflow_dp <= 0 keeps it stable for any h."""
     return p + h * flow / (capacitance - h * min(dflow_dp, 0.0))
@@ -152,12 +176,10 @@ class Spool:
             if abs(drive) <= w2 * self.f_static:
                 return self.x
             self.stuck = False
-        a = (
-            drive
-            - 2.0 * self.zeta * self.w * self.v
-            - w2 * self.f_coulomb * math.copysign(1.0, drive if self.v == 0.0 else self.v)
-        )
-        v_new = self.v + h * a
+        # backward Euler on the linear part (spring and viscous damping), the Coulomb force explicit: stable for
+        # any step and damping (2 zeta w h reaches 3.3 in oil at -40 degC, where an explicit step chatters)
+        fric = w2 * self.f_coulomb * math.copysign(1.0, drive if self.v == 0.0 else self.v)
+        v_new = (self.v + h * (drive - fric)) / (1.0 + h * (2.0 * self.zeta * self.w + h * w2))
         if self.v != 0.0 and v_new * self.v < 0.0 and abs(drive) <= w2 * self.f_static:
             self.v = 0.0  # velocity reversal with too little force: stick
             self.stuck = True
@@ -180,6 +202,11 @@ class ClutchValve:
         self.a_leak_pa = float(prm["leak_area_pa_m2"])
         self.a_leak_at = float(prm["leak_area_at_m2"])
         self.orifice = orifice
+        # the channel-plate passages from the reduced gallery to the valve and from the valve to the cylinder:
+        # laminar, so their resistance grows with the viscosity (set by the plant for the oil's temperature)
+        self.length = float(prm["passage_length_m"])
+        self.diameter = float(prm["passage_diameter_m"])
+        self.r_line = 0.0
 
     def areas(self) -> tuple[float, float]:
         """(P->A, A->T) open areas for the current spool position."""
@@ -192,6 +219,11 @@ class ClutchValve:
     def flow(self, p_red: float, p_cyl: float) -> tuple[float, float, float, float]:
         """(net flow into the cylinder, d/dp_cyl, inflow drawn from the reduced line, d inflow/dp_red)."""
         a_pa, a_at = self.areas()
-        q_in, dq_in = self.orifice.flow(a_pa, p_red - p_cyl)
-        q_out, dq_out = self.orifice.flow(a_at, p_cyl)
+        if self.r_line > 0.0:
+            k = self.orifice.k
+            q_in, dq_in = series_flow(k * a_pa, self.r_line, p_red - p_cyl)
+            q_out, dq_out = series_flow(k * a_at, self.r_line, p_cyl)
+        else:
+            q_in, dq_in = self.orifice.flow(a_pa, p_red - p_cyl)
+            q_out, dq_out = self.orifice.flow(a_at, p_cyl)
         return q_in - q_out, -dq_in - dq_out, q_in, dq_in

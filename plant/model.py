@@ -17,11 +17,13 @@ from .clutch import HydromechanicalClutch, IdealClutch
 from .driveline import GROUND, OUT, S1, S2, Driveline, E, Link, P, W
 from .driver import Driver
 from .engine import RPM_PER_RAD_S, Engine
+from .engine_ecu import TorqueEstimate
 from .faults import Fault, FaultError
 from .friction import LiningFriction
 from .gear_actuators import GearActuators
-from .hydraulics import Orifice, ReducingValve, Supply
-from .oil import Oil
+from .gearbox_thermal import GearboxCase
+from .hydraulics import Orifice, ReducingValve, Supply, laminar_transition_pa, passage_resistance
+from .oil import Oil, viscosity
 from .params import load_params
 from .scenario import Scenario, load_scenario
 from .thermal import ClutchThermal
@@ -73,6 +75,9 @@ class Plant:
         self.n_sub = int(prm["solver"]["hydraulic_substeps"])
         oil, ori = prm["oil"], prm["orifice"]
         orifice = Orifice(ori["discharge_coefficient"], oil["density_kg_m3"], ori["p_critical_pa"])
+        self.p_smooth = float(ori["p_critical_pa"])
+        self.laminar = (float(oil["density_kg_m3"]), float(ori["discharge_coefficient"]))
+        self.laminar_geometry = (float(ori["hydraulic_diameter_m"]), float(ori["critical_reynolds"]))
         self.orifice = orifice
         self.supply = Supply(prm["supply"], oil)
         self.reducers = (
@@ -87,10 +92,13 @@ class Plant:
             g: r * (gb["final_drive_a"] if g in gb["final_drive_a_gears"] else gb["final_drive_b"])
             for g, r in gb["ratios"].items()
         }
+        self.gear_ratio = {g: float(r) for g, r in gb["ratios"].items()}  # i_g, without the final drive
         self.eff = float(gb["efficiency"])
         self.p_nom = float(prm["reducing_valve"]["set_pressure_pa"])
         self.sync_slip = float(gb["sync_slip_rad_s"])
         self.engine = Engine(prm["engine"])
+        self.torque_estimate = TorqueEstimate(prm["engine_ecu"], self.h)
+        self.t_engine_bus = 0.0  # T_Engine as the ECU reports it
         self.vehicle = Vehicle(prm["vehicle"])
         co = prm["compliance"]
         j_primary = float(co["dmf_primary_inertia_kg_m2"])
@@ -103,6 +111,8 @@ class Plant:
         self.open_drag = float(lo["open_clutch_drag_nm"])
         self.loss_c0, self.loss_c1 = float(lo["shaft_drag_nm"]), float(lo["shaft_viscous_nm_s_per_rad"])
         self.loss_w0 = float(lo["shaft_drag_smoothing_rad_s"])
+        self.loss_c1_ref = self.loss_c1
+        self.churn_exponent = float(lo["churning_viscosity_exponent"])
         # synchroniser rings of the idlers not engaged: an oil film in each cone drags the idler towards its hub
         self.ring_drag_ref = float(lo["sync_ring_drag_nm_s_per_rad"])
         self.ring_drag_exponent = float(lo["sync_ring_drag_viscosity_exponent"])
@@ -144,6 +154,10 @@ class Plant:
         self.quant = (float(sen["quant_pressure_pa"]), float(sen["quant_position_m"]), float(sen["quant_speed_rpm"]))
         self.p_offset = float(sen["offset_pressure_pa"])
         self.oil = Oil(prm["oil"], float(prm["environment"]["ambient_degc"]))
+        # a transmission at rest has one temperature: the case starts at the oil's
+        self.case = GearboxCase(prm["gearbox_thermal"], self.oil.temp, float(prm["environment"]["ambient_degc"]))
+        self.p_gearbox = 0.0  # W: mesh, bearing, churning and synchroniser-ring losses of the last step
+        self.q_housing = 0.0  # W: from the clutch housing into the case, last step
         self._oil_refs = self._hydraulic_references()
         self._init_faults([*(self.scenario.faults if self.scenario is not None else []), *faults])
         self._apply_oil_temperature()
@@ -272,7 +286,6 @@ class Plant:
     def _hydraulic_references(self) -> dict[str, float]:
         """The parameters that depend on the oil's temperature, as given (at oil.reference_degc)."""
         ref = {
-            "p_cr": math.sqrt(self.orifice.p_cr2),
             "supply_leak": self.supply.c_leak,
             "supply_beta": self.supply.beta,
             "red_leak": self.reducers[0].c_leak,
@@ -290,15 +303,24 @@ class Plant:
         r = self.oil.viscosity_ratio()
         damping = r**self.oil.damping_exponent
         beta = self.oil.bulk_modulus_factor()
-        p_cr = ref["p_cr"] * r * r
-        self.ring_drag = self.ring_drag_ref * r**self.ring_drag_exponent
+        rho, cd = self.laminar
+        d_h, re_cr = self.laminar_geometry
+        # laminar below the critical Reynolds number of the jet; never below the smoothing value
+        p_cr = max(self.p_smooth, laminar_transition_pa(self.oil.viscosity_m2_s(), rho, cd, d_h, re_cr))
+        # churning and the synchroniser rings' film run in the gearbox's oil, at the case's temperature
+        r_case = viscosity(self.case.temp, self.oil.a, self.oil.b) / self.oil.nu_ref
+        self.ring_drag = self.ring_drag_ref * r_case**self.ring_drag_exponent
+        self.loss_c1 = self.loss_c1_ref * r_case**self.churn_exponent
         self.orifice.p_cr2 = p_cr * p_cr
         self.supply.c_leak = ref["supply_leak"] / r
         self.supply.beta = ref["supply_beta"] * beta
         for red in self.reducers:
             red.c_leak, red.tau, red.beta = ref["red_leak"] / r, ref["red_tau"] * damping, ref["red_beta"] * beta
+        nu = self.oil.viscosity_m2_s()
         for n, c in enumerate(self.clutches):
             if isinstance(c, HydromechanicalClutch):
+                v = c.valve
+                v.r_line = passage_resistance(v.length, v.diameter, rho, nu) if v.length > 0.0 else 0.0
                 c.c_leak = ref["cyl_leak"] / r * self.leak_factor[n]
                 c.beta, c.c_v = ref["cyl_beta"] * beta, ref["seal_c_v"] * damping
                 c.valve.spool.zeta = ref["spool_zeta"] * damping
@@ -343,7 +365,8 @@ class Plant:
         self._mechanics(t, h, iv_active, iv_limit)
         sup = self.supply
         q_pump = sup.q_pump * max(0.0, 1.0 - sup.loss * sup.p) if sup.pump_on else 0.0
-        self.oil.step(h, sup.p * q_pump)
+        q_oil = self.oil.step(h, sup.p * q_pump, self.case.temp)
+        self.case.step(h, self.p_gearbox, self.q_housing + q_oil, self.driveline.w[W] * self.vehicle.r)
         self._oil_steps += 1
         if self._oil_steps % 10 == 0:  # the oil's temperature changes over seconds: every 10 ms is exact enough
             self._apply_oil_temperature()
@@ -412,7 +435,9 @@ class Plant:
             if sync_gear is not None and gear is None:
                 if sl.ratio != self.ratio[sync_gear]:
                     sl.stuck = False
-                sl.ratio, sl.capacity = self.ratio[sync_gear], t_sync
+                # the cone slips between the idler (shaft speed / i_g) and its hub: referred to the input shaft,
+                # where the link acts, its torque is divided by the gear's own ratio i_g
+                sl.ratio, sl.capacity = self.ratio[sync_gear], t_sync / abs(self.gear_ratio[sync_gear])
             else:
                 sl.capacity, sl.stuck = 0.0, False
 
@@ -424,26 +449,35 @@ class Plant:
         brake = self.brake
         if self.hold and abs(w[W] * self.vehicle.r * 3.6) < self.vehicle.hold_max_kmh:
             brake = max(brake, self.vehicle.hold_brake)  # the ESC holds the car at standstill (HoldReq)
-        self.ground.capacity = self.vehicle.friction_capacity(brake, grade)
+        self.ground.capacity = self.vehicle.friction_capacity(brake)
         t_eng = self.engine.step(h, w[P], self.ignition, self.pedal, iv_active, iv_limit)
-        t_wheel = -self.vehicle.drag_torque(w[W]) - self.vehicle.grade_torque(grade)
+        self.t_engine_bus = self.torque_estimate.step(t_eng, self.engine.running)
+        veh = self.vehicle
+        t_wheel = -veh.drag_torque(w[W]) - veh.rolling_torque(w[W], grade) - veh.grade_torque(grade)
         # dual-mass flywheel and half-shafts: spring-dampers, explicit (symplectic: the twist below uses the new
         # speeds); both modes resolve with >= 30 steps per period at 1 ms
         self.t_dmf = self.k_dmf * self.twist_dmf + self.c_dmf * (w[P] - w[E])
         self.t_halfshaft = self.k_hs * self.twist_hs + self.c_hs * (w[OUT] - w[W])
+        p_mesh = 0.0
         if self.eff < 1.0 and w[W] != 0.0:
             # lossy gear pair: mesh loss (1 - eta) of the torque each engaged gear carried in the last step,
             # as a drag at the wheels (keeps the rigid constraints exact)
             carried = sum(abs(gl.torque * gl.ratio) for gl in self.gear_links if gl.rigid)
             t_wheel -= math.copysign((1.0 - self.eff) * carried, w[W])
+            p_mesh = (1.0 - self.eff) * carried * abs(w[W])
         links = [*self.k_links, *self.sync_links, *self.gear_links, self.ground]
         w_old_wheel = w[W]
         ring1, out1 = self.ring_drag_torques(0, w[S1], w[OUT])
         ring2, out2 = self.ring_drag_torques(1, w[S2], w[OUT])
+        loss1, loss2 = self._shaft_loss(w[S1]), self._shaft_loss(w[S2])
+        # the gearbox's losses as heat (W): what the drags take from the shafts and the output
+        self.p_gearbox = (
+            p_mesh - loss1 * w[S1] - loss2 * w[S2] - (ring1 * w[S1] + ring2 * w[S2] + (out1 + out2) * w[OUT])
+        )
         tau = [
             self.t_dmf,
-            self._shaft_loss(w[S1]) + ring1,
-            self._shaft_loss(w[S2]) + ring2,
+            loss1 + ring1,
+            loss2 + ring2,
             t_wheel + self.t_halfshaft,
             out1 + out2 - self.t_halfshaft,
             t_eng - self.t_dmf,
@@ -459,7 +493,7 @@ class Plant:
             if not self.k_links[i].stuck:
                 power[i] = abs(self.k_links[i].torque * (w[E] - w[k]))
             self.e_slip[i] += power[i] * h
-        self.thermal.step(h, (power[0], power[1]), w[E])
+        self.q_housing = self.thermal.step(h, (power[0], power[1]), w[E], self.case.temp)
 
     def _shaft_loss(self, w_shaft: float) -> float:
         """Bearing and churning losses of an input shaft with its idler gears (Nm, against its rotation)."""
@@ -512,7 +546,7 @@ class Plant:
             "EngineRunning": float(eng.running),
             "TrqIntervActive": float(eng.intervention_active),
             "n_Engine": sensor(w[P] * RPM_PER_RAD_S, noise_n, q_n),  # the crank sensor, on the primary
-            "T_Engine": eng.t_net,
+            "T_Engine": self.t_engine_bus,  # the ECU's estimate (plant/engine_ecu.py)
             "T_EngineDemand": eng.t_demand,
             "Ignition": float(self.ignition),
             "AccelPedal": self.pedal * 100.0,
@@ -546,6 +580,8 @@ class Plant:
             "Wear2": self.thermal.wear[1],
             "Slip_K1": (w[E] - w[S1]) * RPM_PER_RAD_S,
             "Slip_K2": (w[E] - w[S2]) * RPM_PER_RAD_S,
+            "T_Case": self.case.temp,
+            "T_EngineTrue": eng.t_net,
         }
         for name, rail in zip(_RAIL_SIGNALS, self.actuators.rails):
             out[name] = rail.x * 1000.0

@@ -1,16 +1,18 @@
 """Oil temperature as a state, its viscosity, and what both do to the hydraulics.
 
 Temperature: one lump (the oil of the hydraulic circuit), heated by the pump (all hydraulic power it delivers
-is throttled to heat in the valves, and its own losses go into the oil too: P = p Q / eta) and cooled to
-the ambient through the housing (G). Backward Euler.
+is throttled to heat in the valves, and its own losses go into the oil too: P = p Q / eta), exchanging heat
+with the gearbox case it is mounted on (plant/gearbox_thermal.py) and cooled to the ambient through the
+mechatronic's own housing. Backward Euler.
 
 Viscosity over temperature: Walther's equation (ASTM D341), log10(log10(nu + 0.7)) = A - B log10(T [K]),
 through the oil's two data-sheet points (40 and 100 degC).
 
 Effects, each a law of the viscosity ratio r = nu(T) / nu(T_ref) at the temperature the hydraulic
 parameters are given at:
-- orifices: the laminar-turbulent transition pressure p_cr at a fixed critical Reynolds number scales with
-  nu^2 (Re = d_h sqrt(2 dp / rho) / nu), so a cold orifice is laminar up to far higher pressure drops;
+- orifices: laminar below the critical Reynolds number Re_cr of the jet (Re = u d_h / nu, u = Cd sqrt(2 dp /
+  rho)), i.e. below dp_cr = rho/2 (Re_cr nu / (Cd d_h))^2 (plant/hydraulics.py laminar_transition_pa): a cold
+  orifice is laminar up to a higher pressure drop (0.3 bar at -20 degC, 3 bar at -40 degC for a 0.3 mm slot);
 - leakage through clearances is laminar gap flow: proportional to 1/nu;
 - spool damping, the reducing valve's lag and the seals' viscous friction grow with r^n (n given: the
   damping of a solenoid valve is only partly viscous, so n < 1);
@@ -48,15 +50,22 @@ class Oil:
         self.damping_exponent = float(prm["damping_viscosity_exponent"])
         self.capacity = float(prm["mass_kg"]) * float(prm["specific_heat_j_per_kg_k"])
         self.g_ambient = float(prm["to_ambient_w_per_k"])
+        self.g_case = float(prm["to_case_w_per_k"])
         self.pump_efficiency = float(prm["pump_efficiency"])
         self.ambient = ambient_c
 
-    def step(self, h: float, hydraulic_power_w: float) -> None:
-        """Advance by h with the hydraulic power the pump delivers (W)."""
+    def step(self, h: float, hydraulic_power_w: float, case_c: float) -> float:
+        """Advance by h with the hydraulic power the pump delivers (W), next to the gearbox case at case_c;
+        returns the heat that went from the oil into the case (W)."""
         heat = hydraulic_power_w / self.pump_efficiency
-        self.temp = (self.capacity * self.temp + h * (heat + self.g_ambient * self.ambient)) / (
-            self.capacity + h * self.g_ambient
+        g = self.g_ambient + self.g_case
+        self.temp = (self.capacity * self.temp + h * (heat + self.g_ambient * self.ambient + self.g_case * case_c)) / (
+            self.capacity + h * g
         )
+        return self.g_case * (self.temp - case_c)
+
+    def viscosity_m2_s(self) -> float:
+        return viscosity(self.temp, self.a, self.b) * 1e-6
 
     def viscosity_ratio(self) -> float:
         """nu(T) / nu(T_ref)."""

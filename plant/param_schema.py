@@ -55,10 +55,13 @@ SCHEMA: dict[str, Param] = {
     "oil.mass_kg": Param("kg", 0.1, 20, "E", "fluid in the mechatronic's circuit"),
     "oil.specific_heat_j_per_kg_k": Param("J/(kg K)", 1500, 2500, "Q", "oils 1.8-2.1 kJ/(kg K)"),
     "oil.to_ambient_w_per_k": Param("W/K", 0.01, 100, "E", "the mechatronic's housing to the air"),
+    "oil.to_case_w_per_k": Param("W/K", 0, 100, "E", "the mechatronic bolted to the gearbox case"),
     "oil.pump_efficiency": Param("-", 0.1, 1.0, "E", "electric gear pump overall"),
     "oil.p_atm_pa": Param("Pa", 0.5e5, 1.1e5, "S", ""),
     "orifice.discharge_coefficient": Param("-", 0.5, 1.0, "Q", "Modelica hydraulics default"),
-    "orifice.p_critical_pa": Param("Pa", 1e3, 1e6, "E", "laminar-turbulent transition at 0.2 bar"),
+    "orifice.p_critical_pa": Param("Pa", 1e3, 1e6, "E", "smoothing of q(dp) at dp = 0, not a physical transition"),
+    "orifice.critical_reynolds": Param("-", 5.0, 2000.0, "Q", "Simscape Fluids orifice default 12; Merritt 1967"),
+    "orifice.hydraulic_diameter_m": Param("m", 1e-5, 1e-2, "E", "metering slot: 2x a 0.15 mm mean radial opening"),
     "supply.pump_displacement_m3_per_rev": Param("m^3/rev", 1e-7, 1e-4, "E", "small electric gear pump, 1 cm^3/rev"),
     "supply.pump_speed_rpm": Param("rpm", 0, 10000, "E", "brushless motor at rated speed"),
     "supply.pump_volumetric_loss_per_pa": Param("1/Pa", 0, 2e-8, "E", "10 % volumetric loss at 50 bar"),
@@ -88,6 +91,8 @@ SCHEMA: dict[str, Param] = {
         "m^2", 0, 1e-5, "E", "larger A->T clearance: a centred spool vents the clutch (normally open)"
     ),
     "clutch_valve.spool_freq_hz": Param("Hz", 5, 1000, "Q", "Modelica spool default, 2nd order"),
+    "clutch_valve.passage_length_m": Param("m", 0, 1, "E", "channel-plate passages, gallery-valve-cylinder; 0: none"),
+    "clutch_valve.passage_diameter_m": Param("m", 5e-4, 0.02, "E", "4 mm bores: laminar (Hagen-Poiseuille)"),
     "clutch_valve.spool_damping": Param("-", 0.05, 5, "Q", "Modelica spool default, 2nd order"),
     "clutch_valve.spool_velocity_limit_per_s": Param("1/s", 1, 10000, "E", "full travel (-1..1) in 20 ms"),
     "clutch_valve.hysteresis": Param("-", 0, 0.2, "E", "magnetic hysteresis of the solenoid, 2 % of full scale"),
@@ -95,11 +100,15 @@ SCHEMA: dict[str, Param] = {
     "clutch_valve.coulomb_friction": Param("-", 0, 0.3, "E", "sliding friction 3 % of full scale"),
     "cylinder.area_m2": Param("m^2", 1e-5, 1e-2, "E", "32 mm piston"),
     "cylinder.dead_volume_m3": Param("m^3", 1e-7, 1e-3, "E", "line and chamber dead volume"),
-    "cylinder.stroke_m": Param("m", 1e-3, 0.1, "E", "gives 2.3 mm at the pressure plate through 1/7 levers"),
+    "cylinder.stroke_m": Param("m", 1e-3, 0.1, "E", "2.64 mm at the plate: touch, cushion and 0.5 mm reserve"),
     "cylinder.mass_kg": Param("kg", 0.01, 10, "E", "piston and rod with the reflected lever and plate masses"),
     "cylinder.seal_coulomb_n": Param("N", 0, 1000, "E", "O-ring seal of a 32 mm piston, ~1 % of the 3 kN at 40 bar"),
-    "cylinder.seal_viscous_n_s_per_m": Param("N s/m", 0, 1e5, "E", "seal and oil shear, a few N at the fill speed"),
-    "cylinder.seal_velocity_scale_m_per_s": Param("m/s", 1e-5, 0.1, "E", "tanh smoothing of the Coulomb friction"),
+    "cylinder.seal_viscous_n_s_per_m": Param(
+        "N s/m", 0, 1e5, "E", "seal and oil shear: 17 N at the 0.06 m/s peak fill speed at 80 degC"
+    ),
+    "cylinder.friction_presliding_m": Param(
+        "m", 1e-6, 1e-3, "E", "piston travel over which the seal and disc-spring friction turn over (Dahl model)"
+    ),
     "cylinder.leakage_m3_per_s_pa": Param("m^3/(s Pa)", 0, 1e-10, "E", "past a lip seal: 0.2 cm^3/s at 20 bar"),
     "lever1.top_l_ab_m": Param("m", 1e-3, 0.3, "E", "lever arms sized for the 1/7 stroke ratio (paper fig. 5)"),
     "lever1.top_l_bc_m": Param("m", 1e-3, 0.3, "E", "lever arms sized for the 1/7 stroke ratio (paper fig. 5)"),
@@ -113,7 +122,9 @@ SCHEMA: dict[str, Param] = {
     "disc_spring.inner_diameter_m": Param(
         "m", 0.02, 0.45, "E", "D/d = 1.54, within DIN 2092's 1.75-2 family scaled to the housing"
     ),
-    "disc_spring.thickness_m": Param("m", 2e-4, 0.01, "E", "gives ~4 kN clamp load near the touch point"),
+    "disc_spring.thickness_m": Param(
+        "m", 2e-4, 0.01, "E", "a return force of 0.83-1.12 kN at the plate; the clamp load comes through the cushion"
+    ),
     "disc_spring.cone_height_m": Param(
         "m", 1e-4, 0.02, "E", "h/t = 1.6: rises to a maximum near the touch point, then falls"
     ),
@@ -143,6 +154,13 @@ SCHEMA: dict[str, Param] = {
     "clutch_thermal.plate_to_housing_w_per_k": Param("W/K", 0.1, 200, "E", "conduction and radiation"),
     "clutch_thermal.housing_to_air_w_per_k": Param("W/K", 0.1, 200, "E", "natural convection"),
     "clutch_thermal.housing_to_air_w_per_k_per_rad_s": Param("W s/(K rad)", 0, 1, "E", "forced convection"),
+    "clutch_thermal.housing_to_case_w_per_k": Param("W/K", 0, 100, "E", "bell housing flange into the gearbox case"),
+    "gearbox_thermal.mass_kg": Param("kg", 1, 200, "E", "gears, shafts and case walls that warm with the gear oil"),
+    "gearbox_thermal.specific_heat_j_per_kg_k": Param("J/(kg K)", 300, 2500, "E", "steel, aluminium and oil, mixed"),
+    "gearbox_thermal.to_air_w_per_k": Param("W/K", 0, 100, "E", "natural convection of ~0.5 m^2 of case"),
+    "gearbox_thermal.to_air_w_per_k_per_speed": Param(
+        "W/K per (m/s)^0.8", 0, 10, "E", "underbody airflow, h ~ v^0.8 (Incropera eq. 7.38)"
+    ),
     "clutch_thermal.start_degc": Param("degC", -40, 300, "E", "a warm transmission"),
     "clutch_thermal.touch_point_expansion_m_per_k": Param("m/K", 0, 5e-6, "E", "cast iron over the plate stack"),
     "clutch_thermal.touch_point_reference_degc": Param("degC", -40, 200, "E", "where clutch.touch_point_m holds"),
@@ -158,6 +176,7 @@ SCHEMA: dict[str, Param] = {
         "Nm s/rad", 0, 2000, "E", "about 25 % of critical in 1st (tyres)"
     ),
     "losses.open_clutch_drag_nm": Param("N m", 0, 5, "E", "residual drag of an open dry clutch, 0.2-1 Nm"),
+    "losses.churning_viscosity_exponent": Param("-", 0, 1, "E", "churning and windage ~ (nu/nu_ref)^n of the gear oil"),
     "losses.shaft_drag_nm": Param("N m", 0, 5, "E", "bearings and seals of a shaft"),
     "losses.shaft_viscous_nm_s_per_rad": Param("N m s/rad", 0, 0.05, "E", "churning and windage"),
     "losses.shaft_drag_smoothing_rad_s": Param("rad/s", 0.01, 10, "S", "tanh smoothing around standstill"),
@@ -180,7 +199,30 @@ SCHEMA: dict[str, Param] = {
     "gear_actuator.sync_friction": Param("-", 0.05, 0.2, "Q", "typical cone friction"),
     "gear_actuator.sync_cone_radius_m": Param("m", 0.01, 0.15, "E", "cone of a mid-size passenger-car synchroniser"),
     "gear_actuator.sync_cone_angle_deg": Param("deg", 3, 15, "Q", "typical cone angle"),
-    "gear_actuator.sync_cones": Param("-", 1, 3, "E", "triple-cone synchroniser on 1st/2nd, used for all", "integer"),
+    "gear_actuator.sync_cones.1": Param(
+        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
+    ),
+    "gear_actuator.sync_cones.2": Param(
+        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
+    ),
+    "gear_actuator.sync_cones.3": Param(
+        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
+    ),
+    "gear_actuator.sync_cones.4": Param(
+        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
+    ),
+    "gear_actuator.sync_cones.5": Param(
+        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
+    ),
+    "gear_actuator.sync_cones.6": Param(
+        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
+    ),
+    "gear_actuator.sync_cones.7": Param(
+        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
+    ),
+    "gear_actuator.sync_cones.R": Param(
+        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
+    ),
     "gear_actuator.release_torque_limit_nm": Param(
         "N m", 0, 500, "E", "dog teeth cannot be pulled out under more torque"
     ),
@@ -204,6 +246,15 @@ SCHEMA: dict[str, Param] = {
     "engine.friction_offset_nm": Param("N m", 0, 100, "E", "static friction of a 1.4 l petrol engine"),
     "engine.friction_per_rpm_nm": Param("N m/rpm", 0, 0.02, "E", "~23 Nm drag at 6000 rpm"),
     "engine.torque_time_constant_s": Param("s", 1e-3, 1, "E", "manifold filling"),
+    "engine.turbo_unboosted_fraction": Param("-", 0, 1, "E", "full-load torque without boost (1: no turbo)"),
+    "engine.turbo_time_constant_s": Param("s", 1e-3, 3, "E", "charger spool-up at low engine speed"),
+    "engine.turbo_full_boost_rpm": Param("rpm", 500, 8000, "E", "where the boost builds as fast as the manifold"),
+    "engine_ecu.gain_error": Param("-", -0.2, 0.2, "E", "production torque models: +-5 % or +-10 Nm"),
+    "engine_ecu.offset_nm": Param("N m", -50, 50, "E", "production torque models: +-5 % or +-10 Nm"),
+    "engine_ecu.noise_nm": Param("N m", 0, 50, "E", "scatter of the estimate (standard deviation)"),
+    "engine_ecu.latency_s": Param("s", 0, 0.2, "E", "10-20 ms from combustion to the bus"),
+    "engine_ecu.task_s": Param("s", 1e-3, 0.1, "E", "the ECU's torque task"),
+    "engine_ecu.seed": Param("-", 0, 4294967295, "S", "the estimate's noise", "integer"),
     "engine.intervention_time_constant_s": Param("s", 1e-4, 0.5, "E", "spark retard acts within a few firings"),
     "engine.idle_rpm": Param("rpm", 400, 1500, "E", "warm idle of a petrol engine"),
     "engine.idle_kp_per_rpm": Param("1/rpm", 0, 0.1, "E", "idle PI (throttle fraction per rpm)"),
@@ -217,8 +268,11 @@ SCHEMA: dict[str, Param] = {
     "vehicle.drag_area_m2": Param("m^2", 0.2, 3, "E", "Cd 0.30 x A 2.2 m^2"),
     "vehicle.air_density_kg_m3": Param("kg/m^3", 0.9, 1.4, "Q", "ISA sea level, 15 degC"),
     "vehicle.rolling_resistance": Param("-", 0.005, 0.05, "E", "passenger tyre"),
+    "vehicle.rolling_resistance_speed_m_s": Param(
+        "m/s", 1e-3, 1.0, "E", "the speed below which rolling resistance fades to zero (tanh)"
+    ),
     "vehicle.wheel_inertia_kg_m2": Param("kg m^2", 0.5, 20, "E", "four wheels and half-shafts"),
-    "vehicle.max_brake_torque_nm": Param("N m", 0, 20000, "E", "~1 g at full pedal"),
+    "vehicle.max_brake_torque_nm": Param("N m", 0, 20000, "E", "1.0 g at full pedal (mass x g x wheel radius)"),
     "vehicle.hold_brake": Param("-", 0, 1, "E", "ESC hold on HoldReq, fraction of the full brake"),
     "vehicle.hold_max_speed_kmh": Param("km/h", 0, 20, "E", "the ESC's hold brakes a car up to crawling speed"),
     "vehicle.gravity_m_s2": Param("m/s^2", 9.7, 9.9, "S", ""),
@@ -226,9 +280,13 @@ SCHEMA: dict[str, Param] = {
     "sensors.noise_position_m": Param("m", 0, 1e-3, "S", "sensor model: 0 = ideal"),
     "sensors.noise_speed_rpm": Param("rpm", 0, 100, "S", "sensor model: 0 = ideal"),
     "sensors.offset_pressure_pa": Param("Pa", -5e5, 5e5, "S", "sensor model: 0 = ideal"),
-    "sensors.quant_pressure_pa": Param("Pa", 0, 1e5, "S", "0 = off; e.g. 2000 for a 12-bit 0-80 bar sensor"),
+    "sensors.quant_pressure_pa": Param(
+        "Pa", 0, 1e5, "S", "0 = off; the DBC's p_Cyl carries 1000 Pa (0.01 bar) per bit, 12 bits, 0-40.95 bar"
+    ),
     "sensors.quant_position_m": Param("m", 0, 1e-3, "S", "0 = off"),
-    "sensors.quant_speed_rpm": Param("rpm", 0, 100, "S", "0 = off; e.g. 15 for a 60-tooth wheel at 1 ms"),
+    "sensors.quant_speed_rpm": Param(
+        "rpm", 0, 100, "S", "0 = off; the DBC carries 0.25 rpm per bit; 100 for 60 teeth counted over 10 ms"
+    ),
     "sensors.seed": Param("-", 0, 4294967295, "S", "sensor model: 0 = ideal", "integer"),
 }
 

@@ -12,6 +12,7 @@ class Vehicle:
         self.cda = float(prm["drag_area_m2"])
         self.rho = float(prm["air_density_kg_m3"])
         self.crr = float(prm["rolling_resistance"])
+        self.v_roll = float(prm["rolling_resistance_speed_m_s"])
         self.j_wheels = float(prm["wheel_inertia_kg_m2"])
         self.t_brake_max = float(prm["max_brake_torque_nm"])
         self.g = float(prm["gravity_m_s2"])
@@ -31,7 +32,13 @@ class Vehicle:
         theta = math.atan(grade_pct / 100.0)
         return self.m * self.g * math.sin(theta) * self.r
 
-    def friction_capacity(self, brake: float, grade_pct: float) -> float:
-        """Brakes plus rolling resistance: friction to ground, opposing motion (Nm at the wheels)."""
+    def rolling_torque(self, w: float, grade_pct: float) -> float:
+        """Rolling resistance (Nm at the wheels, against the motion): crr m g cos(theta) r, signed by the speed
+        through tanh(v / v_roll). A tyre resists rolling, not standing: on a grade below crr the car released at
+        a standstill rolls back (slowly), where a friction to ground would hold it."""
         theta = math.atan(grade_pct / 100.0)
-        return self.t_brake_max * brake + self.crr * self.m * self.g * math.cos(theta) * self.r
+        return self.crr * self.m * self.g * math.cos(theta) * self.r * math.tanh(w * self.r / self.v_roll)
+
+    def friction_capacity(self, brake: float) -> float:
+        """The brakes: friction to ground, holding or opposing motion (Nm at the wheels)."""
+        return self.t_brake_max * brake

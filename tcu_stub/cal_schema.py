@@ -47,6 +47,10 @@ SCHEMA: dict[str, CalParam] = {
     "inner_loop.fill_kp_per_bar": CalParam(
         "1/bar", 0, 2, "E", "PREFILL and EMPTYING: the piston moves, the volume is soft, full flow wanted"
     ),
+    "inner_loop.oil_temperature_degc": CalParam("degC", -40, 150, "E", "tuned on cold bench runs", "numbers"),
+    "inner_loop.active_gain_factor": CalParam(
+        "-", 0.2, 5.0, "E", "ACTIVE gain over T_Oil: the cold valve is slower and its loop gain lower", "numbers"
+    ),
     "outer_loop.kp_bar_per_m": CalParam(
         "bar/m", 0, 1000000.0, "C", "T-sigma method on the linearised loop (`hil tune`)"
     ),
@@ -160,7 +164,7 @@ SCHEMA: dict[str, CalParam] = {
         "km/h", 0, 50, "E", "a launch rolling backwards faster than this: ESC hold (HoldReq), latched ..."
     ),
     "launch.hold_release_nm": CalParam(
-        "Nm", 0, 1000, "E", "... until the launch clutch's capacity (its own estimate) holds the car on a 30 % grade"
+        "Nm", 0, 1000, "E", "the nominal car on a 30 % grade: 82 Nm at the clutch in 1st, +10 %"
     ),
     "launch.relaunch_below_rpm": CalParam(
         "rpm", 0, 8000, "E", "in 1st, slip the clutch again (a new launch) when the engine falls below this"

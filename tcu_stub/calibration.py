@@ -46,6 +46,8 @@ class InnerLoopCal:
     kp_per_bar: float
     ki_per_bar_s: float
     fill_kp_per_bar: float
+    oil_temperature_degc: tuple[float, ...]
+    active_gain_factor: tuple[float, ...]
 
 
 @dataclass(frozen=True)
@@ -408,6 +410,12 @@ def _cross_checks(raw: dict[str, Any]) -> list[str]:
     for k in ("fill_pressure_factor", "timeout_factor"):
         if len(pf[k]) != n:
             out.append(f"prefill.{k}: {len(pf[k])} values for {n} oil temperatures")
+    il = raw["inner_loop"]
+    if len(il["active_gain_factor"]) != len(il["oil_temperature_degc"]):
+        out.append(
+            f"inner_loop.active_gain_factor: {len(il['active_gain_factor'])} values for "
+            f"{len(il['oil_temperature_degc'])} oil temperatures"
+        )
     ch = raw["clutch_characteristic"]
     if len(ch["position_m"]) != len(ch["capacity_nm"]):
         out.append("clutch_characteristic: position_m and capacity_nm differ in length")

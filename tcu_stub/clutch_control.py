@@ -82,6 +82,9 @@ class ClutchController:
         il, ol = cal.inner_loop, cal.outer_loop
         self.inner = PI(il.kp_per_bar, il.ki_per_bar_s, -1.0, 1.0)
         self.kp_active, self.kp_fill = float(il.kp_per_bar), float(il.fill_kp_per_bar)
+        self.kp_active_cal = self.kp_active
+        self.gain_temps = [float(x) for x in il.oil_temperature_degc]
+        self.gain_factors = [float(x) for x in il.active_gain_factor]
         self.outer = PI(ol.kp_bar_per_m, ol.kp_bar_per_m / ol.ti_s, 0.0, float(ol.max_pressure_bar))
         pf, em = cal.prefill, cal.emptying
         self.p_fill_cal = float(pf.fill_pressure_bar)
@@ -119,12 +122,14 @@ class ClutchController:
         self.s_touch = self.s_touch_cal + touch_offset_m
 
     def set_oil_temperature(self, oil_degc: float) -> None:
-        """Cold oil fills slower (laminar orifices, stiffer spools): a higher fill pressure, a longer timeout."""
+        """Cold oil fills slower (laminar passages, stiffer spools): a higher fill pressure, a longer timeout, and a
+        higher pressure-loop gain once the clutch is clamped."""
         if oil_degc == self._oil_degc:
             return  # T_Oil arrives in whole degrees: the tables are interpolated only when it changes
         self._oil_degc = oil_degc
         self.p_fill = self.p_fill_cal * _interp(oil_degc, self.fill_temps, self.fill_pressure_factors)
         self.fill_timeout = self.fill_timeout_cal * _interp(oil_degc, self.fill_temps, self.fill_timeout_factors)
+        self.kp_active = self.kp_active_cal * _interp(oil_degc, self.gain_temps, self.gain_factors)
 
     def characteristic_at(self, s_m: float) -> float:
         """The calibrated characteristic at s, shifted by the learnt touch point (no friction factor)."""

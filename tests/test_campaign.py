@@ -216,7 +216,9 @@ def test_safety_true_still_applies_what_every_run_must_show(tmp_path, monkeypatc
         ({"tie_up": True}, False, "safety no_tie_up"),
     ):
         monkeypatch.setattr(
-            session, "run_in_virtual_time", lambda sc, work, kw=kwargs, **k: fake_run(sc, work, **kw, **k)
+            session,
+            "run_in_virtual_time",
+            lambda spec, kw=kwargs, **k: fake_run(spec.scenario, spec.out_dir, **kw, **k),
         )
         row = run_case(case, str(tmp_path / str(len(kwargs)) / why.replace(" ", "_")))
         assert row["error"] == "" and row["passed"] is passed, row

@@ -59,11 +59,13 @@ def torque_hole(d: Double, t: float, inp: Mapping[str, float], out: dict) -> Non
 
 
 def wrong_downshift_line(d: Double, t: float, inp: Mapping[str, float], out: dict) -> None:
-    """From 6.5 s its down-shift line is 7000 rpm at any pedal (above the rev limit: a calibration error), and it
-    closes the on-coming clutch of a down-shift at once instead of letting the engine flare up to its speed: 3->2,
-    then 2->1 at a speed where 1st drags the engine past its limit."""
+    """From 6.5 s its down-shift line is 7000 rpm at any pedal (above the rev limit: a calibration error): 3->2 with
+    the off-going clutch let go at once (the engine flares up to 2nd's speed under its rev limit), then 2->1 with the
+    on-coming clutch closed at once instead of letting the engine flare up: 1st drags it past its limit."""
     if t >= 6.5:
         d.inner.map.dn_base, d.inner.map.dn_slope = 7000.0, 0.0
+    if out["ShiftPhase"] == INERTIA and int(out["GearTarget"]) == 2:
+        out["S_CCV1"] = -1.0
     if out["ShiftPhase"] == INERTIA and int(out["GearTarget"]) == 1:
         out["S_CCV1"], out["S_CCV2"] = 1.0, -1.0
 

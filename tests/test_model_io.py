@@ -63,4 +63,17 @@ def test_a_renamed_dbc_signal_stops_start_up_with_one_line(tmp_path):
     )
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
-    assert lines[-1].startswith("hil: error: plant: the model reads S_CCV1,") and "Traceback" not in r.stderr
+    # the contract refuses it first (dbc/names.py names the signal); the node's own check follows below
+    assert "message TCU_ClutchCmd has no signal S_CCV1 (dbc/names.py names it)" in lines[-1]
+    assert lines[-1].startswith("hil: error: ") and "Traceback" not in r.stderr
+
+
+def test_a_model_reading_a_signal_no_received_message_carries_is_refused(contract):
+    """The node's check of a model's declared inputs against what its node receives (a DBC may pass the names
+    check and still route a signal elsewhere): here the plant is given the TCU's side of the bus."""
+    from plant.model import Plant
+    from plant.scenario import load_scenario
+
+    hub = VirtualCanHub()
+    with VirtualBus(hub) as a, pytest.raises(ContractError, match=r"plant: the model reads .*S_CCV1"):
+        Node("plant", contract, TCU_ECUS, Plant("detailed", load_scenario("idle")), a)

@@ -157,16 +157,16 @@ def test_implicit_clutch_step_matches_stiff_reference():
     cl.valve.spool.f_static = 10.0
 
     def f(t, y):
-        r = cl.rhs(max(y[0], 0.0), max(y[1], 0.0), y[2], 16e5)
-        return [r[0], r[1], r[2]]
+        r = cl.rhs(max(y[0], 0.0), max(y[1], 0.0), y[2], 16e5, min(max(y[3], -1.0), 1.0))
+        return [r[0], r[1], r[2], r[11]]
 
     ref = solve_ivp(
         f,
         (0, 0.15),
-        [0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0, 0.0],
         method="Radau",
         rtol=1e-7,
-        atol=[1.0, 1e-9, 1e-6],
+        atol=[1.0, 1e-9, 1e-6, 1e-6],
         t_eval=np.arange(0.0, 0.15, 0.001),
     )
     n_sub = P["solver"]["hydraulic_substeps"]
@@ -218,7 +218,9 @@ def test_no_commands_clutches_stay_open_and_car_does_not_move():
     for k in range(8000):
         out = plant.step(k * 1e-3, NO_CMD)
     assert out["T_C1_Cap"] == 0.0 and out["T_C2_Cap"] == 0.0
-    assert abs(out["v_Vehicle"]) < 1e-9
+    # no gear: only the synchroniser rings' oil film drags the output (rolling resistance fades at rest, so a
+    # crawl of millimetres per second is what it gives; brakes or a grade of 0.03 % would hold or undo it)
+    assert abs(out["v_Vehicle"]) < 0.02
     assert out["n_Engine"] == pytest.approx(800.0, abs=30.0)  # idling
     assert 44.0 <= out["p_Supply"] <= 56.0
 
@@ -273,15 +275,17 @@ def test_synchroniser_blocks_until_speeds_match():
     assert np.all(np.abs(xs[:first_match]) <= x_sync + 1e-9)
     assert rail.engaged == "1"
     assert plant.driveline.w[S1] == pytest.approx(ratio * plant.driveline.w[OUT], abs=1e-9)  # in mesh: rigid
-    # sync time against the analytic J dw / T_sync (T_sync from the actuator force at 16 bar)
+    # sync time against the analytic J dw / T_sync: T_sync from the actuator force at 16 bar on 1st's three
+    # cones, referred to the input shaft through 1st's own ratio (the cone slips between idler and hub)
     ga = P["gear_actuator"]
     t_sync = (
         ga["sync_friction"]
         * ga["sync_cone_radius_m"]
-        * ga["sync_cones"]
+        * ga["sync_cones"]["1"]
         / math.sin(math.radians(ga["sync_cone_angle_deg"]))
         * 16e5
         * ga["area_m2"]
+        / P["gearbox"]["ratios"]["1"]
     )
     # sync time against J dw / T_sync: the shaft is braked against the gearbox output, which sits on the
     # half-shafts' spring. Held by the car, J is the shaft's; free, J is the shaft and the output reflected in

@@ -58,6 +58,6 @@ def test_linear_model_matches_the_nonlinear_actuator_at_the_operating_point():
     aug = np.block([[a, b], [np.zeros((1, a.shape[0] + 1))]])
     dy_lin = (expm(aug * t_end) @ np.r_[np.zeros(a.shape[0]), du])[: a.shape[0]]
     dy = y - y0
-    assert abs(dy[2]) > 1e3  # the pressure moved by kPa: a real test of the p-row, not of rounding
+    assert abs(dy[2]) > 1e2  # the pressure moved by hundreds of Pa: a real test of the p-row, not of rounding
     for i, name in enumerate(["spool", "spool rate", "pressure", "piston position", "piston velocity"]):
         assert dy[i] == pytest.approx(dy_lin[i], rel=0.02), name

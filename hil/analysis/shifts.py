@@ -278,7 +278,7 @@ def _fill_start(run: _Run, w: _Window, t_touch: float) -> float:
         return w.t_req
     c0 = int(np.searchsorted(cmd["t"], w.t_req))
     c1 = int(np.searchsorted(cmd["t"], t_touch, side="right"))
-    kf = _first(_rows(cmd, f"S_CCV{w.on}", c0, c1) > 0.0, 0)
+    kf = _first(_rows(cmd, Pair.S_CCV[w.on - 1], c0, c1) > 0.0, 0)
     return float(cmd["t"][c0 + kf]) if kf is not None else w.t_req
 
 
@@ -287,7 +287,10 @@ def _handover(run: _Run, w: _Window, kt: int | None, k_stop: int) -> float | Non
     truth2 = run.truth2
     if kt is None or truth2 is None or not len(truth2["t"]):
         return None
-    handed = np.abs(_interp(w.ts, truth2["t"], truth2[f"T_K{w.off}"])) <= run.judge.handover_nm
+    torque = _interp(w.ts, truth2["t"], truth2[Pair.T_K[w.off - 1]])
+    # within the band, or through zero between two samples (a 10 ms truth frame can step over the band: which
+    # sample lands in it then depends on a frame's stamp)
+    handed = (np.abs(torque) <= run.judge.handover_nm) | (torque * np.sign(torque[kt]) < 0.0)
     handed[k_stop + 1 :] = False
     kh = _first(handed, kt)
     return float(w.ts[kh]) if kh is not None else None

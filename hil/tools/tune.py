@@ -44,7 +44,7 @@ def actuator_rhs(cl: HydromechanicalClutch):
     def f(y, u):
         x, xd, p, s, v = y
         cl.valve.spool.x = x
-        r = cl.rhs(p, s, v, P_RED)
+        r = cl.rhs(p, s, v, P_RED, 0.0)  # the friction direction at 0: hysteresis left out (above)
         return np.array([xd, w * w * (u - x) - 2 * z * w * xd, r[0], r[1], r[2]])
 
     return f
