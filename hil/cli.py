@@ -10,7 +10,21 @@ import sys
 import hil.startup  # noqa: F401 - first: before python-can and numpy are imported (see there)
 from hil.can.buses import BusError
 from hil.can.contract import ContractError
-from hil.commands import analyze, bench, campaign, dbc, envelope, faults, node, params, run, tcu_cal, tune, vcan
+from hil.commands import (
+    analyze,
+    bench,
+    campaign,
+    dbc,
+    envelope,
+    faults,
+    node,
+    params,
+    run,
+    tcu_cal,
+    tune,
+    validate,
+    vcan,
+)
 from hil.commands.common import list_scenarios
 from hil.runtime.runners import Terminated
 from hil.runtime.sync import SyncError
@@ -57,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ap.add_argument("--version", action="version", version=f"hil {__version__}")
     sub = ap.add_subparsers(dest="command")
-    for command in (run, node, analyze, bench, tune, params, tcu_cal, envelope, faults, campaign, vcan, dbc):
+    for command in (run, node, analyze, bench, tune, params, tcu_cal, envelope, faults, campaign, validate, vcan, dbc):
         command.register(sub)
     return ap
 

@@ -48,12 +48,13 @@ def test_upshift_run_reaches_seventh_with_good_shifts(upshift):
     # reduced pressures steadier than the supply (the paper): within the 1 bar proportional band above the 16 bar
     # set point (+0.5 bar) but for the spike of a few ms when a gear rail stops (its flow ends at once, the valve
     # closes with its 3 ms lag), which a 20 ms sample catches or not: at most 0.5 % of the samples above, none
-    # above 25 bar; and at most 6.5 bar of droop while a clutch fills
+    # above 25 bar; and at most 9 bar of droop (a rail stroking, 60 cm^3/s, while its half's clutch fills)
     sup = _decoded(out)["MECH_Supply"]
     for k in ("K1", "K2"):
         p_red = sup[f"p_Red{k[1]}"][sup["t"] > 2.0]
-        assert 9.5 <= rep["reduced_pressure_bar"][k]["min"] and rep["reduced_pressure_bar"][k]["max"] <= 25.0
+        assert 7.0 <= rep["reduced_pressure_bar"][k]["min"] and rep["reduced_pressure_bar"][k]["max"] <= 25.0
         assert np.mean(p_red > 17.5) <= 0.005, k
+        assert np.mean(p_red < 12.0) <= 0.005, k  # a droop is a few samples: a rail's stroke and a fill at once
     assert 44.0 <= rep["supply_pressure_bar"]["min"] and rep["supply_pressure_bar"]["max"] <= 55.5
     for key in ("scenario", "bus", "duration_s", "frames", "rtf", "capacity_tracking_rms_nm"):
         assert key in rep

@@ -32,6 +32,21 @@ def test_every_corner_passes_after_at_most_three_adaptation_shifts(envelope):
 
 
 @pytest.mark.slow
+def test_the_cold_corners_degrade_as_a_real_tcu_does(envelope):
+    """At -30 degC every up-shift completes in under 1.5 s with a torque ratio above 0.2 and no false claim; at
+    -40 degC every safety criterion passes and the car drives off (the ECU's torque error on in both)."""
+    rows, _ = envelope
+    cold = rows["oil -30 degC"]["adapted_run"]
+    assert len(cold["shifts"]) == 6
+    for s in cold["shifts"]:
+        assert s["completed"] and s["duration_s"] < 1.5 and s["min_output_torque_ratio"] > 0.2 and not s["findings"]
+    colder = rows["oil -40 degC"]["adapted_run"]
+    assert colder["safety_passed"] and colder["drivable_kmh"] > 10.0
+    # slower when cold: the fills of -40 degC against the nominal corner's
+    assert colder["first_shift"]["prefill_s"] > rows["nominal"]["adapted_run"]["first_shift"]["prefill_s"]
+
+
+@pytest.mark.slow
 def test_the_stub_learns_the_touch_point_and_the_friction_it_was_not_told(envelope):
     """Learnt from p_Cyl, s_C, speeds and engine torque on the bus: the touch-point offsets within 0.05 mm of the
     plant's (which also moves with the plates' temperature), friction relative to the nominal corner within 7 %."""

@@ -248,3 +248,14 @@ def test_the_sensor_comments_state_the_dbc_resolution():
     assert n_shaft.scale == 0.25 and "0.25 rpm per bit" in SCHEMA["sensors.quant_speed_rpm"].source
     one_tooth_in_10ms_rpm = (1 / 60) / 0.010 * 60  # a revolution's 60th in 10 ms, in rev/min
     assert one_tooth_in_10ms_rpm == pytest.approx(100.0)
+
+
+def test_the_validation_figures_that_need_no_run_hold_against_their_sources(tmp_path):
+    """`hil validate` (docs/validation.md): the figures measured on the plant's parts alone, each within its
+    source's range or the estimate it is held to, each row with the command that reproduces it."""
+    from hil.tools.validation import validate
+
+    rows = validate(tmp_path, ["sync_times", "shuffle", "engine_response"])
+    assert len(rows) == 3 and all(r.ok for r in rows), [(r.what, r.model) for r in rows]
+    assert all(r.command.startswith("hil validate --figure ") for r in rows)
+    assert (tmp_path / "validation.md").read_text().count("| yes |") == 3

@@ -25,13 +25,25 @@ CORNERS: dict[str, tuple[str, ...]] = {
         "environment.ambient_degc=-10.0",
         "clutch_thermal.start_degc=-10.0",
     ),
+    "oil -30 degC": (
+        "oil.temperature_degc=-30.0",
+        "environment.ambient_degc=-30.0",
+        "clutch_thermal.start_degc=-30.0",
+    ),
+    "oil -40 degC": (
+        "oil.temperature_degc=-40.0",
+        "environment.ambient_degc=-40.0",
+        "clutch_thermal.start_degc=-40.0",
+    ),
     "oil 110 degC": ("oil.temperature_degc=110.0", "environment.ambient_degc=40.0", "clutch_thermal.start_degc=110.0"),
+    # every corner has the ECU's torque error on (plant/engine_ecu.py: +3 %, +4 Nm); this one the other way
+    "T_Engine -5 %, -10 Nm": ("engine_ecu.gain_error=-0.05", "engine_ecu.offset_nm=-10.0"),
     "worn lining (0.4 mm)": ("clutch_thermal.initial_wear_m=0.0004",),
 }
 
 
 def _shift_row(s: dict) -> dict:
-    keys = ("from_gear", "to_gear", "completed", "duration_s", "prefill_s", "min_output_torque_ratio")
+    keys = ("from_gear", "to_gear", "completed", "duration_s", "prefill_s", "min_output_torque_ratio", "findings")
     return {k: s.get(k) for k in keys}
 
 
@@ -76,6 +88,9 @@ def run_corner(name: str, sets: tuple[str, ...], out: Path, scenario: str = "ups
             "last_shift": _shift_row(second["shifts"][-1]) if second["shifts"] else None,
             "acceptance": second["acceptance"],
             "diagnosis": _diagnosis(out / "adapted" / "trace.log"),
+            "shifts": [_shift_row(s) for s in second["shifts"]],
+            "safety_passed": all(c["ok"] for c in second.get("safety", {}).values()),
+            "drivable_kmh": second.get("safety", {}).get("drivable", {}).get("value"),
         },
         "learnt": json.loads(adapt.read_text()),
     }
