@@ -13,12 +13,30 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+#: a figure is at most ~1000 pixels wide (10-11 in at 90 dpi): the columns a line is reduced to
+COLUMNS = 1200
+
+
+def reduce_to_columns(t: np.ndarray, v: np.ndarray, columns: int = COLUMNS) -> tuple[np.ndarray, np.ndarray]:
+    """The samples a figure of `columns` pixels can show: per column its minimum and its maximum, in the order
+    they came (so a spike of one sample still reaches its pixel); unchanged when there are few samples."""
+    n = len(t)
+    per = n // columns
+    if per < 4:
+        return t, v
+    k = columns * per
+    vb = v[:k].reshape(columns, per)
+    rows = np.arange(columns) * per
+    lo, hi = rows + vb.argmin(axis=1), rows + vb.argmax(axis=1)
+    idx = np.sort(np.concatenate([lo, hi, np.arange(k, n)]))
+    return t[idx], v[idx]
+
 
 def _get(dec: Decoded, msg: str, sig: str):
     m = dec.get(msg)
     if m is None or sig not in m:
         return np.array([]), np.array([])
-    return m["t"], m[sig]
+    return reduce_to_columns(m["t"], m[sig])
 
 
 def _save(fig, path: Path) -> Path:
@@ -29,9 +47,12 @@ def _save(fig, path: Path) -> Path:
 
 
 def _window(dec: Decoded, msg: str, sig: str, t_lo: float, t_hi: float):
-    t, v = _get(dec, msg, sig)
+    m = dec.get(msg)
+    if m is None or sig not in m:
+        return np.array([]), np.array([])
+    t, v = m["t"], m[sig]
     sel = (t >= t_lo) & (t <= t_hi)
-    return t[sel], v[sel]
+    return reduce_to_columns(t[sel], v[sel])
 
 
 def figure9(dec: Decoded, path: Path) -> Path:
@@ -92,7 +113,7 @@ def signals(dec: Decoded, names: list[str], path: Path) -> Path:
     for a, name in zip(ax[:, 0], names):
         for _msg, cols in dec.items():
             if name in cols:
-                a.plot(cols["t"], cols[name])
+                a.plot(*reduce_to_columns(cols["t"], cols[name]))
                 break
         a.set_ylabel(name)
         a.grid(True, alpha=0.3)
@@ -109,6 +130,7 @@ def clutch_thermal(dec: Decoded, path: Path, limit_degc: float | None = None) ->
         ax[2].plot(*_get(dec, Msg.HIL_Friction, Pair.Mu_K[k - 1]), label=f"mu K{k}")
     ax[0].plot(*_get(dec, Msg.HIL_Thermal, Sig.T_Housing), label="housing")
     ax[0].plot(*_get(dec, Msg.MECH_Supply, Sig.T_Oil), label="oil")
+    ax[0].plot(*_get(dec, Msg.HIL_Truth3, Sig.T_Case), label="gearbox case")
     if limit_degc is not None:
         ax[0].axhline(limit_degc, color="r", ls="--", lw=0.8, label="lining limit")
     ax[0].set_ylabel("degC")
