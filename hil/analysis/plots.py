@@ -121,7 +121,8 @@ def signals(dec: Decoded, names: list[str], path: Path) -> Path:
 
 
 def clutch_thermal(dec: Decoded, path: Path, limit_degc: float | None = None) -> Path:
-    """Plate and housing temperatures, touch points and friction of both clutches over the run (truth)."""
+    """Plate, housing, oil and gearbox-case temperatures (a WLTC shows the warm-up), touch points and friction of
+    both clutches over the run (truth)."""
     fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for k in (1, 2):
         ax[0].plot(*_get(dec, Msg.HIL_Thermal, Pair.T_Plate[k - 1]), label=f"plate K{k}")
