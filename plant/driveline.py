@@ -54,16 +54,48 @@ class Driveline:
         self.w = [0.0] * len(self.J)
         self.n = len(self.J)
         self._cache: dict = {}
+        # the last clusters per cut link (index 0: none cut, j + 1: links[j] cut) and the links' state they were
+        # made for (the link objects, locked or not, their ratios): most steps repeat it, and comparing is cheaper
+        # than building the memo's key (no allocation)
+        self._last_links: list[list[Link]] = []
+        self._last_locked: list[list[bool]] = []
+        self._last_ratio: list[list[float]] = []
+        self._last_hit: list[tuple[list[int], list[float]]] = []
 
     def _clusters(self, links: list[Link], skip: Link | None = None) -> tuple[list[int], list[float]]:
         """Union the locked links (but `skip`): per body its cluster root and speed factor w_body = k * w_root.
 
         Memoised on the locked topology: it changes only at shifts and stick/slip transitions.
         """
+        slot = 0
+        if skip is not None:
+            for j in range(len(links)):
+                if links[j] is skip:
+                    slot = j + 1
+        while len(self._last_hit) <= slot:
+            self._last_links.append([])
+            self._last_locked.append([])
+            self._last_ratio.append([])
+            self._last_hit.append(([], []))
+        prev, prev_locked, prev_ratio = self._last_links[slot], self._last_locked[slot], self._last_ratio[slot]
+        same = len(prev) == len(links)
+        if same:
+            for j in range(len(links)):
+                ln = links[j]
+                locked = ln.rigid or ln.stuck
+                if ln is not prev[j] or locked != prev_locked[j] or (locked and ln.ratio != prev_ratio[j]):
+                    same = False
+                    break
+        if same:
+            return self._last_hit[slot]
         key = tuple((ln.a, ln.b, ln.ratio) for ln in links if (ln.rigid or ln.stuck) and ln is not skip)
         hit = self._cache.get(key)
         if hit is None:
             hit = self._cache[key] = self._union([ln for ln in links if ln is not skip])
+        self._last_links[slot] = list(links)
+        self._last_locked[slot] = [ln.rigid or ln.stuck for ln in links]
+        self._last_ratio[slot] = [ln.ratio for ln in links]
+        self._last_hit[slot] = hit
         return hit
 
     def _union(self, links: list[Link]) -> tuple[list[int], list[float]]:
@@ -107,23 +139,29 @@ class Driveline:
                 t[ln.a] -= ln.torque
                 if ln.b != GROUND:
                     t[ln.b] += ln.torque * ln.ratio
-        j_c: dict[int, float] = {}
-        t_c: dict[int, float] = {}
-        for i in range(self.n):
+        # per cluster root (a body or the ground): its inertia and torque, summed in body order (as a dict did)
+        n = self.n
+        j_c = [0.0] * (n + 1)
+        t_c = [0.0] * (n + 1)
+        J = self.J
+        for i in range(n):
             r, k = roots[i], ks[i]
-            j_c[r] = j_c.get(r, 0.0) + self.J[i] * k * k
-            t_c[r] = t_c.get(r, 0.0) + t[i] * k
-        acc = []
-        for i in range(self.n):
+            j_c[r] += J[i] * k * k
+            t_c[r] += t[i] * k
+        acc = [0.0] * n
+        for i in range(n):
             r = roots[i]
-            acc.append(0.0 if r == GROUND or j_c[r] == 0.0 else ks[i] * t_c[r] / j_c[r])
+            if r != GROUND and j_c[r] != 0.0:
+                acc[i] = ks[i] * t_c[r] / j_c[r]
         return acc, t
 
     def step(self, h: float, tau: list[float], links: list[Link]) -> None:
         """Advance speeds by h with external torques tau (one per body) and the given links."""
+        w = self.w
         for ln in links:
-            if not ln.locked:
-                ln.torque = ln.capacity * math.copysign(1.0, ln.slip(self.w)) if ln.slip(self.w) != 0.0 else 0.0
+            if not (ln.rigid or ln.stuck):
+                s = ln.slip(w)
+                ln.torque = ln.capacity * math.copysign(1.0, s) if s != 0.0 else 0.0
         for _ in range(len(links) + 1):
             acc, t = self._accelerations(links, tau)
             broke = None

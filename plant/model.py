@@ -462,7 +462,10 @@ class Plant:
         if self.eff < 1.0 and w[W] != 0.0:
             # lossy gear pair: mesh loss (1 - eta) of the torque each engaged gear carried in the last step,
             # as a drag at the wheels (keeps the rigid constraints exact)
-            carried = sum(abs(gl.torque * gl.ratio) for gl in self.gear_links if gl.rigid)
+            carried = 0.0
+            for gl in self.gear_links:
+                if gl.rigid:
+                    carried += abs(gl.torque * gl.ratio)
             t_wheel -= math.copysign((1.0 - self.eff) * carried, w[W])
             p_mesh = (1.0 - self.eff) * carried * abs(w[W])
         links = [*self.k_links, *self.sync_links, *self.gear_links, self.ground]
@@ -587,9 +590,13 @@ class Plant:
             out[name] = rail.x * 1000.0
         if self.active:
             self._sensor_faults(out)
-        for key, val in out.items():
-            if not math.isfinite(val):
-                self.nonfinite += 1
-                out[key] = 0.0
+        total = 0.0
+        for val in out.values():
+            total += val
+        if not math.isfinite(total):  # a NaN or an infinity anywhere makes the sum one: only then look for it
+            for key, val in out.items():
+                if not math.isfinite(val):
+                    self.nonfinite += 1
+                    out[key] = 0.0
         self.outputs = out
         return out
