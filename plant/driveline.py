@@ -57,10 +57,7 @@ class Driveline:
         # the last clusters per cut link (index 0: none cut, j + 1: links[j] cut) and the links' state they were
         # made for (the link objects, locked or not, their ratios): most steps repeat it, and comparing is cheaper
         # than building the memo's key (no allocation)
-        self._last_links: list[list[Link]] = []
-        self._last_locked: list[list[bool]] = []
-        self._last_ratio: list[list[float]] = []
-        self._last_hit: list[tuple[list[int], list[float]]] = []
+        self._last: list[tuple[list[Link], list[bool], list[float], tuple[list[int], list[float]]]] = []
 
     def _clusters(self, links: list[Link], skip: Link | None = None) -> tuple[list[int], list[float]]:
         """Union the locked links (but `skip`): per body its cluster root and speed factor w_body = k * w_root.
@@ -72,12 +69,10 @@ class Driveline:
             for j in range(len(links)):
                 if links[j] is skip:
                     slot = j + 1
-        while len(self._last_hit) <= slot:
-            self._last_links.append([])
-            self._last_locked.append([])
-            self._last_ratio.append([])
-            self._last_hit.append(([], []))
-        prev, prev_locked, prev_ratio = self._last_links[slot], self._last_locked[slot], self._last_ratio[slot]
+                    break
+        while len(self._last) <= slot:
+            self._last.append(([], [], [], ([], [])))
+        prev, prev_locked, prev_ratio, last_hit = self._last[slot]
         same = len(prev) == len(links)
         if same:
             for j in range(len(links)):
@@ -87,15 +82,12 @@ class Driveline:
                     same = False
                     break
         if same:
-            return self._last_hit[slot]
+            return last_hit
         key = tuple((ln.a, ln.b, ln.ratio) for ln in links if (ln.rigid or ln.stuck) and ln is not skip)
         hit = self._cache.get(key)
         if hit is None:
             hit = self._cache[key] = self._union([ln for ln in links if ln is not skip])
-        self._last_links[slot] = list(links)
-        self._last_locked[slot] = [ln.rigid or ln.stuck for ln in links]
-        self._last_ratio[slot] = [ln.ratio for ln in links]
-        self._last_hit[slot] = hit
+        self._last[slot] = (list(links), [ln.rigid or ln.stuck for ln in links], [ln.ratio for ln in links], hit)
         return hit
 
     def _union(self, links: list[Link]) -> tuple[list[int], list[float]]:

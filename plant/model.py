@@ -75,9 +75,14 @@ class Plant:
         self.n_sub = int(prm["solver"]["hydraulic_substeps"])
         oil, ori = prm["oil"], prm["orifice"]
         orifice = Orifice(ori["discharge_coefficient"], oil["density_kg_m3"], ori["p_critical_pa"])
-        self.p_smooth = float(ori["p_critical_pa"])
-        self.laminar = (float(oil["density_kg_m3"]), float(ori["discharge_coefficient"]))
-        self.laminar_geometry = (float(ori["hydraulic_diameter_m"]), float(ori["critical_reynolds"]))
+        # the orifice's laminar limit: (its smoothing floor, density, Cd, hydraulic diameter, critical Reynolds)
+        self.laminar = (
+            float(ori["p_critical_pa"]),
+            float(oil["density_kg_m3"]),
+            float(ori["discharge_coefficient"]),
+            float(ori["hydraulic_diameter_m"]),
+            float(ori["critical_reynolds"]),
+        )
         self.orifice = orifice
         self.supply = Supply(prm["supply"], oil)
         self.reducers = (
@@ -303,10 +308,10 @@ class Plant:
         r = self.oil.viscosity_ratio()
         damping = r**self.oil.damping_exponent
         beta = self.oil.bulk_modulus_factor()
-        rho, cd = self.laminar
-        d_h, re_cr = self.laminar_geometry
+        p_smooth, rho, cd, d_h, re_cr = self.laminar
+        nu = self.oil.viscosity_m2_s()
         # laminar below the critical Reynolds number of the jet; never below the smoothing value
-        p_cr = max(self.p_smooth, laminar_transition_pa(self.oil.viscosity_m2_s(), rho, cd, d_h, re_cr))
+        p_cr = max(p_smooth, laminar_transition_pa(nu, rho, cd, d_h, re_cr))
         # churning and the synchroniser rings' film run in the gearbox's oil, at the case's temperature
         r_case = viscosity(self.case.temp, self.oil.a, self.oil.b) / self.oil.nu_ref
         self.ring_drag = self.ring_drag_ref * r_case**self.ring_drag_exponent
@@ -316,7 +321,6 @@ class Plant:
         self.supply.beta = ref["supply_beta"] * beta
         for red in self.reducers:
             red.c_leak, red.tau, red.beta = ref["red_leak"] / r, ref["red_tau"] * damping, ref["red_beta"] * beta
-        nu = self.oil.viscosity_m2_s()
         for n, c in enumerate(self.clutches):
             if isinstance(c, HydromechanicalClutch):
                 v = c.valve

@@ -199,30 +199,12 @@ SCHEMA: dict[str, Param] = {
     "gear_actuator.sync_friction": Param("-", 0.05, 0.2, "Q", "typical cone friction"),
     "gear_actuator.sync_cone_radius_m": Param("m", 0.01, 0.15, "E", "cone of a mid-size passenger-car synchroniser"),
     "gear_actuator.sync_cone_angle_deg": Param("deg", 3, 15, "Q", "typical cone angle"),
-    "gear_actuator.sync_cones.1": Param(
-        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
-    ),
-    "gear_actuator.sync_cones.2": Param(
-        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
-    ),
-    "gear_actuator.sync_cones.3": Param(
-        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
-    ),
-    "gear_actuator.sync_cones.4": Param(
-        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
-    ),
-    "gear_actuator.sync_cones.5": Param(
-        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
-    ),
-    "gear_actuator.sync_cones.6": Param(
-        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
-    ),
-    "gear_actuator.sync_cones.7": Param(
-        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
-    ),
-    "gear_actuator.sync_cones.R": Param(
-        "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
-    ),
+    **{
+        f"gear_actuator.sync_cones.{g}": Param(
+            "-", 1, 3, "Q", "Naunheimer 2011 sec. 9.2: triple cone 1st/2nd, double 3rd/R, single the rest", "integer"
+        )
+        for g in ("1", "2", "3", "4", "5", "6", "7", "R")
+    },
     "gear_actuator.release_torque_limit_nm": Param(
         "N m", 0, 500, "E", "dog teeth cannot be pulled out under more torque"
     ),

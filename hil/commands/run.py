@@ -95,6 +95,8 @@ def register(sub) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from hil.can.buses import resolve
     from hil.runtime.run_spec import BusSpec, RunSpec
     from hil.runtime.runners import install_sigterm
@@ -124,59 +126,38 @@ def main(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"hil run: {exc}", file=sys.stderr)
             return 2
+    spec = RunSpec(
+        args.scenario,
+        out,
+        params=args.params,
+        dbc=args.dbc,
+        plots=not args.no_plots,
+        duration=args.duration,
+        sync=args.sync,
+        sets=tuple(args.set),
+        tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
+        tcu_sets=tuple(args.tcu_set),
+        faults=tuple(args.fault),
+        bus_faults=tuple(args.bus_fault),
+    )
     if iface == "virtual":
         print(
             f"hil run: bus virtual (in-process, simulated time){' [auto: no vcan0]' if args.bus == 'auto' else ''}",
             file=sys.stderr,
         )
-        rep = run_in_virtual_time(
-            RunSpec(
-                args.scenario,
-                out,
-                params=args.params,
-                dbc=args.dbc,
-                plots=not args.no_plots,
-                duration=args.duration,
-                sync=args.sync,
-                sets=tuple(args.set),
-                tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
-                tcu_sets=tuple(args.tcu_set),
-                faults=tuple(args.fault),
-                bus_faults=tuple(args.bus_fault),
-                jitter=jitter,
-                tcu_lib=tcu_lib,
-            ),
-            progress=True,
-        )
+        rep = run_in_virtual_time(replace(spec, jitter=jitter, tcu_lib=tcu_lib), progress=True)
     else:
         mode = "synchronised time" if args.sync else f"speed {args.speed}"
         who = f"the TCU command {tcu_cmd!r}" if tcu_cmd else "hil tcu"
         print(f"hil run: bus {iface}:{chan}, the plant and {who}, {mode}", file=sys.stderr)
-        rep = run_on_bus(
-            RunSpec(
-                args.scenario,
-                out,
-                params=args.params,
-                dbc=args.dbc,
-                plots=not args.no_plots,
-                duration=args.duration,
-                sync=args.sync,
-                sets=tuple(args.set),
-                tcu_adapt=Path(args.tcu_adapt) if args.tcu_adapt else None,
-                tcu_sets=tuple(args.tcu_set),
-                faults=tuple(args.fault),
-                bus_faults=tuple(args.bus_fault),
-                tcu_cmd=tcu_cmd,
-                tcu_start_timeout_s=args.tcu_start_timeout,
-            ),
-            BusSpec(
-                iface,
-                chan,
-                speed=args.speed,
-                rt_args=tuple(shlex.split(args.rt_args)),
-                allow_fault_commands=args.allow_fault_commands,
-            ),
+        bus = BusSpec(
+            iface,
+            chan,
+            speed=args.speed,
+            rt_args=tuple(shlex.split(args.rt_args)),
+            allow_fault_commands=args.allow_fault_commands,
         )
+        rep = run_on_bus(replace(spec, tcu_cmd=tcu_cmd, tcu_start_timeout_s=args.tcu_start_timeout), bus)
     _summary(rep, out)
     if rep.get("interrupted"):
         return 130 if rep["interrupted"] == "KeyboardInterrupt" else 143
