@@ -259,3 +259,45 @@ def test_the_validation_figures_that_need_no_run_hold_against_their_sources(tmp_
     assert len(rows) == 3 and all(r.ok for r in rows), [(r.what, r.model) for r in rows]
     assert all(r.command.startswith("hil validate --figure ") for r in rows)
     assert (tmp_path / "validation.md").read_text().count("| yes |") == 3
+
+
+def test_the_engine_ecu_reports_its_estimate_late_held_between_its_tasks():
+    """Defect: T_Engine was the model's exact torque. The ECU's estimate: (1 + gain) x the torque of latency_s
+    ago + offset (+ noise), refreshed every task_s and held between; no offset while the engine is off."""
+    from plant.engine_ecu import TorqueEstimate
+
+    prm = {"gain_error": 0.05, "offset_nm": 10.0, "noise_nm": 0.0, "latency_s": 0.015, "task_s": 0.01, "seed": 1}
+    est = TorqueEstimate(prm, 1e-3)
+    got = [est.step(0.0 if k < 100 else 100.0, True) for k in range(200)]  # a 100 Nm step at step 100
+    assert got[0] == 10.0 and got[110] == 10.0  # at 110 ms the task sees the torque of 95 ms: still 0
+    assert got[119] == 10.0 and got[120] == pytest.approx(1.05 * 100.0 + 10.0)  # 120 ms sees 105 ms: the step
+    assert len(set(got[120:130])) == 1  # held until the next task
+    off = TorqueEstimate(prm, 1e-3)
+    assert off.step(-5.0, False) == pytest.approx(1.05 * 0.0)  # latency: the ring still holds zeros
+    noisy = TorqueEstimate({**prm, "noise_nm": 2.0, "latency_s": 0.0}, 1e-3)
+    vals = np.array([noisy.step(100.0, True) for _ in range(20_000)])[::10]
+    assert np.mean(vals) == pytest.approx(115.0, abs=0.1) and np.std(vals) == pytest.approx(2.0, rel=0.1)
+
+
+def test_the_stub_raises_its_clamped_pressure_gain_as_the_oil_it_is_told_of_cools():
+    """The cold valve is slower and its loop gain lower: the ACTIVE gain follows T_Oil (received) through the
+    calibration's table, held at its ends; fill gain untouched."""
+    from tcu_stub.calibration import load_calibration
+    from tcu_stub.clutch_control import ClutchController
+
+    cal = load_calibration()
+    c = ClutchController(cal)
+    kp, temps, factors = (
+        cal.inner_loop.kp_per_bar,
+        cal.inner_loop.oil_temperature_degc,
+        cal.inner_loop.active_gain_factor,
+    )
+    for temp, factor in zip(temps, factors, strict=True):
+        c.set_oil_temperature(temp)
+        assert c.kp_active == pytest.approx(kp * factor)
+    c.set_oil_temperature(-60.0)
+    assert c.kp_active == pytest.approx(kp * factors[0])
+    c.set_oil_temperature(80.0)
+    assert c.kp_active == pytest.approx(kp) and c.kp_fill == cal.inner_loop.fill_kp_per_bar
+    c.set_oil_temperature(-35.0)  # between -40 (x2.0) and -30 (x1.5)
+    assert c.kp_active == pytest.approx(kp * 1.75)
