@@ -137,6 +137,30 @@ def stop(p, sig=signal.SIGTERM, timeout=30):
     return p.returncode
 
 
+# candump's socket buffer: 16 MiB (SO_RCVBUFFORCE, root in the VM) holds the whole quick up-shift's ~7000 frames.
+# With the default (~200 kB, a few hundred frames) an emulated CPU shared with a spinning plant, the TCU and
+# cantools monitor starved candump long enough for the kernel to drop frames from its queue (CI: 6 of 6861).
+CANDUMP = ["candump", "-L", "-r", str(16 << 20), "vcan0"]
+
+
+def record(log: Path):
+    return start(CANDUMP, log)
+
+
+def stop_recording(dump, log: Path, quiet_s: float = 1.5, limit_s: float = 120.0) -> None:
+    """Stop candump once it has caught up: SIGTERM ends its loop with frames still queued on its socket, so wait
+    until its log has not grown for quiet_s (it writes in stdio blocks while it drains, nothing when idle)."""
+    end, last, since = time.monotonic() + limit_s, -1, time.monotonic()
+    while time.monotonic() < end and dump.poll() is None:
+        size = log.stat().st_size
+        if size != last:
+            last, since = size, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            break
+        time.sleep(0.1)
+    stop(dump)
+
+
 def decode_lines(path: Path):
     """Decode a candump log with its times as plant (simulated) times, as `hil analyze --speed` reads them."""
     from hil.analysis.analyze import read_in_sim_time
@@ -235,7 +259,7 @@ def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
     }
     log = art / "sync_upshift_candump.log"
     ref = art / "sync_upshift_virtual"
-    dump = start(["candump", "-L", "vcan0"], log)
+    dump = record(log)
     monitor = Monitor(art / "cantools_monitor.txt")
     plant = start(HIL + ["plant", *SBUS, "--scenario", QUICK] + ["--stats-json", str(art / "sync_plant.json")])
     tcu = None
@@ -250,8 +274,7 @@ def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
         for p in (plant, tcu, monitor.proc):
             if p is not None:
                 stop(p)
-        time.sleep(0.3)
-        stop(dump)
+        stop_recording(dump, log)
     # the reference on this machine, in this process: a plant computed on another CPU model (the host's) differs in
     # the last bit of libm's results (FMA or not), and a quantised signal can flip
     from hil.runtime.run_spec import RunSpec
@@ -260,9 +283,9 @@ def test_sync_upshift_c_tcu_binary_equals_its_in_process_library(art):
     run_in_virtual_time(RunSpec(QUICK, ref, plots=False, sync=True, tcu_lib=c_tcu_library()))
     skip = ("3F0#", "3F1#", "3E0#")
     got, want = _frames_without(log, skip), _frames_without(ref / "trace.log", skip)
-    assert len(got) == len(want) > 6000
     first = next((i for i, (a, b) in enumerate(zip(got, want)) if a != b), None)
     assert first is None, f"frame {first}: {got[first]} on vcan0, {want[first]} in-process"
+    assert len(got) == len(want) > 6000, f"{len(got)} frames on vcan0, {len(want)} in-process"
     res = analyze(str(log))
     (art / "sync_upshift_analysis.json").write_text(json.dumps(res, indent=2, default=str))
     assert res["bus_pauses"]["sync"]["steps"] == SYNC_UPSHIFT_S * 1000
@@ -314,7 +337,7 @@ def test_killed_tcu_in_sync_mode_fail_safe_then_rejoin(art, watch):
     re-engages from the plant's state."""
     stats = art / "kill_tcu_plant_stats.json"
     log = art / "kill_tcu.log"
-    dump = start(["candump", "-L", "vcan0"], log)
+    dump = record(log)
     tcu = start(c_tcu())
     plant = start(HIL + ["plant", *SBUS, "--scenario", "upshift", "--duration", "60", "--stats-json", str(stats)])
     tcu2 = None
@@ -333,9 +356,10 @@ def test_killed_tcu_in_sync_mode_fail_safe_then_rejoin(art, watch):
         assert stop(plant) == 0  # SIGTERM: statistics written, clean exit
         assert tcu2.wait(timeout=60) == 0  # the END step ends the restarted TCU
     finally:
-        for p in (plant, tcu2, dump):
+        for p in (plant, tcu2):
             if p is not None:
                 stop(p)
+        stop_recording(dump, log)
     st = json.loads(stats.read_text())
     assert st["sync_lost"] == 1 and st["sync_joins"] == 2
     events = [name for _, name in st["timeout_events"]]
@@ -358,7 +382,7 @@ def test_killed_plant_in_sync_mode_tcu_reports_fault_and_commands_failsafe(art, 
     """SIGKILL the plant: the C TCU loses its sync master, runs free on its own clock, and its RX timeouts give
     TcuFault RX_TIMEOUT with both clutches drained, as the README's fail-safe says."""
     log = art / "kill_plant.log"
-    dump = start(["candump", "-L", "vcan0"], log)
+    dump = record(log)
     tcu = start(c_tcu())
     plant = start(HIL + ["plant", *SBUS, "--scenario", "upshift"])
     watch.until_sim(0.5)
@@ -368,7 +392,7 @@ def test_killed_plant_in_sync_mode_tcu_reports_fault_and_commands_failsafe(art, 
     watch.poll(wall(0.2))
     assert tcu.poll() is None  # still alive, running free on its own clock
     stop(tcu)
-    stop(dump)
+    stop_recording(dump, log)
     text = tcu.stderr.read()
     assert "sync master silent" in text, text
     dec = decode_lines(log)
