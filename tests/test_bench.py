@@ -31,3 +31,14 @@ def test_the_plant_alone_baseline_does_the_closed_loops_work():
 
     rtf, same = plant_alone_rtf(1.0)
     assert same and rtf > 0.0
+
+
+def test_campaign_bench_finds_the_campaign_size_that_reaches_a_speed_up():
+    """Known answers: 2 s fixed on 1 worker, 3 s on 2; 1 s a case alone, 0.5 s on two. n cases give
+    (2 + n) / (3 + n / 2) >= 1.9 from n = (1.9 * 3 - 2) / (1 - 1.9 * 0.5) = 74 on; a cases phase that cannot reach
+    the target alone gives None."""
+    from hil.tools.bench_campaign import _cases_for
+
+    assert _cases_for(1.9, {1: 2.0, 2: 3.0}, {1: 1.0, 2: 0.5}) == 74
+    assert (2 + 74) / (3 + 37) >= 1.9 > (2 + 73) / (3 + 36.5)
+    assert _cases_for(1.9, {1: 2.0, 2: 3.0}, {1: 1.0, 2: 0.6}) is None

@@ -15,8 +15,8 @@ def register(sub) -> None:
         choices=["loop", "analyze", "realtime", "campaign", "tcu"],
         default="loop",
         help="loop: closed-loop speed; analyze: 1M-frame trace vs python-can+cantools; realtime: lateness vs bare "
-        "loop; campaign: a small campaign on 1 and on 2 Dask workers (speed-up, overhead per case); tcu: the C "
-        "reference TCU's cost per step in-process against the Python stub's, same run",
+        "loop; campaign: a 64-case campaign on 1 and on 2 Dask workers in turns (speed-ups, fixed costs, "
+        "overhead per case); tcu: the C reference TCU's cost per step in-process against the Python stub's, same run",
     )
     b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds of the up-shift run")
     b.add_argument("--seconds", type=float, default=60.0, help="realtime: wall seconds per loop")

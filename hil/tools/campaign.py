@@ -285,10 +285,14 @@ def run_campaign(
     scheduler: str | None = None,
     workers: int | None = None,
     limit_s: float | None = None,
+    timing: dict[str, float] | None = None,
 ) -> list[dict]:
     """Run (or resume) a campaign; returns every case's row and writes cases.parquet and the summary. Each case
     may take `limit_s` wall seconds (default: the file's timeout_s, else DEFAULT_CASE_LIMIT_S); a rerun skips
-    the stored cases except those that timed out or lost their worker."""
+    the stored cases except those that timed out or lost their worker. `timing`, if given, gets the wall seconds
+    of the run's phases: cluster_start_s, cases_s (first case submitted to last result), cluster_stop_s and
+    summary_s (the table and the summary's figures)."""
+    phase = time.perf_counter
     import os
 
     from dask.distributed import Client, LocalCluster, as_completed
@@ -313,13 +317,16 @@ def run_campaign(
     t0 = time.perf_counter()
     skipped = len(rows)
     cluster = None
+    clock: dict[str, float] = {}
     if todo:
+        clock["start"] = phase()
         if scheduler:
             client = Client(scheduler)
         else:
             n = workers or os.cpu_count() or 1
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
             client = Client(cluster)
+        clock["cases"] = phase()
         try:
             futures = client.map(run_case, todo, out=str(out.resolve()), limit_s=limit_s, pure=False)
             case_of = dict(zip(futures, todo))
@@ -332,15 +339,24 @@ def run_campaign(
                 _progress(len(rows), len(cases), t0, skipped)
             sys.stderr.write("\n")
         finally:
+            clock["stop"] = phase()
             client.close()
             if cluster is not None:
                 cluster.close()
+            clock["summary"] = phase()
     shutil.rmtree(out / "work", ignore_errors=True)
     ordered = [rows[case_key(c, version)] for c in cases]
     write_table(ordered, out / "cases.parquet")
     from hil.tools.campaign_summary import summarise
 
     summarise(spec, ordered, out)
+    if timing is not None and clock:
+        timing.update(
+            cluster_start_s=clock["cases"] - clock["start"],
+            cases_s=clock["stop"] - clock["cases"],
+            cluster_stop_s=clock["summary"] - clock["stop"],
+            summary_s=phase() - clock["summary"],
+        )
     return ordered
 
 
