@@ -42,3 +42,14 @@ def test_campaign_bench_finds_the_campaign_size_that_reaches_a_speed_up():
     assert _cases_for(1.9, {1: 2.0, 2: 3.0}, {1: 1.0, 2: 0.5}) == 74
     assert (2 + 74) / (3 + 37) >= 1.9 > (2 + 73) / (3 + 36.5)
     assert _cases_for(1.9, {1: 2.0, 2: 3.0}, {1: 1.0, 2: 0.6}) is None
+
+
+def test_run_bench_times_the_whole_run_and_its_bare_loop_over_the_same_steps(tmp_path):
+    from hil.tools.bench import run_overhead
+
+    res = run_overhead("upshift", tmp_path, duration=1.0)
+    assert res["simulated_s"] == 1.0
+    assert (tmp_path / "report.json").is_file() and (tmp_path / "trace.log").is_file()
+    assert list(tmp_path.glob("*.png"))  # the whole run draws its plots
+    assert res["whole_run_s"] >= res["run_loop_s"] > 0 and res["bare_loop_s"] > 0
+    assert res["whole_to_bare_loop"] > 0

@@ -64,6 +64,75 @@ def test_writer_round_trip_and_gzip(tmp_path, contract):
         assert 0x1ABCDEF0 in tr.frames
 
 
+def test_writer_blocks_are_the_lines_of_format_frame(tmp_path):
+    """The hub's tap formats classic frames a block at a time (numpy): every line is format_frame's, in the order
+    sent, across block edges, mixed with frames written one by one (remote, error, `write`), for times that are
+    whole microseconds and for times that are not (then frame by frame), standard and extended IDs, DLC 0 to 8."""
+    from hil.traces.writer import _BLOCK_LINES, format_block
+
+    rng = np.random.default_rng(7)
+    n = 3 * _BLOCK_LINES + 17
+    ts = np.cumsum(rng.integers(0, 3000, n)) * 1e-6 + 12345.0  # whole us, many seconds' worth of digits
+    ts[: n // 3] -= 12345.0  # and a first stretch from 0 s, 1-digit seconds
+    want, frames = [], []
+    with CandumpWriter(tmp_path / "b.log") as w:
+        for i, t in enumerate(ts):
+            t = float(t)
+            ext = bool(rng.random() < 0.2)
+            arb = int(rng.integers(0, 1 << 29)) if ext else int(rng.integers(0, 0x800))
+            data = bytes(rng.integers(0, 256, int(rng.integers(0, 9)), dtype=np.uint8))
+            msg = can.Message(arbitration_id=arb, is_extended_id=ext, data=data, check=False)
+            if i % 1000 == 999:  # one by one, between batched frames
+                msg = can.Message(arbitration_id=arb, is_extended_id=ext, is_remote_frame=True, dlc=2, check=False)
+                w.write(t, msg)
+            else:
+                w(t, (arb, ext, data, None))
+            want.append(format_frame(t, "vcan0", msg))
+            frames.append((t, arb | (1 << 31) if ext else arb, data))
+        w(0.1234567, (0x123, False, b"\x01", None))  # not a whole microsecond: formatted frame by frame
+        want.append(
+            format_frame(0.1234567, "vcan0", can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        )
+    assert (tmp_path / "b.log").read_text() == "".join(want)
+    assert w.frames == n + 1
+    ts_b, ids_b, data_b = zip(*frames[:500])
+    assert (
+        format_block(list(ts_b), list(ids_b), list(data_b), "can1")
+        == "".join(line.replace(" vcan0 ", " can1 ") for line in want[:500]).encode()
+    )
+    assert format_block([0.5000004], [1], [b""], "vcan0") is None
+
+
+def test_recorded_frames_are_written_as_the_tap_writes_them(tmp_path):
+    """What the hub records (end of transmission ns, frame), written in blocks, gives the file the tap gives frame
+    by frame: classic frames at whole microseconds in one block; a block with a remote frame, or a time that is
+    not a whole microsecond, frame by frame; in order with frames the tap wrote between blocks."""
+    rng = np.random.default_rng(3)
+    remote = can.Message(arbitration_id=0x7FF, is_extended_id=False, is_remote_frame=True, dlc=1, check=False)
+    blocks = []
+    for b in range(4):
+        ns = np.cumsum(rng.integers(1, 500, 300)) * 2000 + b * 10**9
+        frames = [
+            (int(rng.integers(0, 0x800)), False, bytes(rng.integers(0, 256, int(rng.integers(0, 9)), np.uint8)), None)
+            for _ in ns
+        ]
+        rec = list(zip(ns.tolist(), frames))
+        if b == 1:
+            rec[7] = (rec[7][0], (0x7FF, False, b"", remote))
+        if b == 2:
+            rec[9] = (rec[9][0] + 1, rec[9][1])  # 1 ns off a whole microsecond
+        blocks.append(rec)
+    with CandumpWriter(tmp_path / "tap.log") as tap, CandumpWriter(tmp_path / "rec.log") as rec_w:
+        for rec in blocks:
+            for end_ns, frame in rec:
+                tap(end_ns / 1e9, frame)
+            rec_w.write_recorded(rec)
+            tap(9.5, (0x100, False, b"\x01", None))  # a frame between blocks
+            rec_w(9.5, (0x100, False, b"\x01", None))
+    assert (tmp_path / "rec.log").read_bytes() == (tmp_path / "tap.log").read_bytes()
+    assert rec_w.frames == tap.frames == 4 * 301
+
+
 def test_python_can_reads_our_trace(tmp_path):
     with CandumpWriter(tmp_path / "w.log") as w:
         w.write(1.5, can.Message(arbitration_id=0x110, data=bytes(range(8)), is_extended_id=False))

@@ -12,11 +12,12 @@ def register(sub) -> None:
     b.add_argument(
         "what",
         nargs="?",
-        choices=["loop", "analyze", "realtime", "campaign", "tcu"],
+        choices=["loop", "analyze", "realtime", "campaign", "tcu", "run"],
         default="loop",
         help="loop: closed-loop speed; analyze: 1M-frame trace vs python-can+cantools; realtime: lateness vs bare "
         "loop; campaign: a 64-case campaign on 1 and on 2 Dask workers in turns (speed-ups, fixed costs, "
-        "overhead per case); tcu: the C reference TCU's cost per step in-process against the Python stub's, same run",
+        "overhead per case); tcu: the C reference TCU's cost per step in-process against the Python stub's, same run; "
+        "run: the whole `hil run --scenario` (trace, judge, plots) against its bare closed loop",
     )
     b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds of the up-shift run")
     b.add_argument("--seconds", type=float, default=60.0, help="realtime: wall seconds per loop")
@@ -33,6 +34,7 @@ def register(sub) -> None:
         help="realtime: the free-running two-process up-shift on this bus (socketcan:vcan0, or udp_multicast:GROUP "
         "inside `unshare -n`) beside a bare sleep loop: lateness, utilisation, the TCU's input age",
     )
+    b.add_argument("--scenario", default="wltc", help="run: the scenario (a long one: the WLTC by default)")
     b.add_argument("--frames", type=int, default=1_000_000, help="analyze: frames in the generated trace")
     b.add_argument("--out", default="out/bench")
     b.set_defaults(func=main)
@@ -47,6 +49,10 @@ def main(args: argparse.Namespace) -> int:
         from hil.tools.bench_campaign import run as run_campaign_bench
 
         res = run_campaign_bench(Path(args.out) / "campaign")
+    elif args.what == "run":
+        from hil.tools.bench import run_overhead
+
+        res = run_overhead(args.scenario, Path(args.out) / "run")
     elif args.what == "analyze":
         from hil.tools.bench_analyze import run
 

@@ -71,15 +71,18 @@ def run_virtual(
     n_steps: int,
     dt_us: int = 1000,
     on_step: Callable[[int], bool] | None = None,
+    on_step_every: int = 1,
 ) -> int:
-    """Run all nodes on one hub for n_steps; returns the steps done. `on_step(k)` may stop early (True)."""
+    """Run all nodes on one hub for n_steps; returns the steps done. `on_step(k)`, after the steps k that are
+    multiples of `on_step_every`, may stop early (True)."""
     dt_ns = dt_us * 1000
+    every = max(1, on_step_every)
     with gc_paused():
         for k in range(n_steps):
             hub.advance(k * dt_ns)
             for node in nodes:
                 node.tick(k)
-            if on_step is not None and on_step(k):
+            if on_step is not None and k % every == 0 and on_step(k):
                 return k + 1
     return n_steps
 

@@ -18,6 +18,7 @@ from hil.analysis.report import Report
 from hil.can.contract import Contract
 from hil.can.jitter import BusJitter
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+from hil.can.virtual_hub import Frame
 from hil.runtime import external_tcu
 from hil.runtime.firmware_node import FirmwareNode
 from hil.runtime.node import Model, Node
@@ -32,6 +33,8 @@ from plant.scenario import Scenario
 
 HOLD_AFTER_TARGET_GEAR_S = 3.0
 PLANT_GRACE_S = 5.0  # wall s a plant may take to end by itself after its TCU ended
+PROGRESS_STEPS = 500  # steps between progress lines and wall-limit checks
+RECORD_BLOCK = 4096  # frames the hub records before they are written (checked every PROGRESS_STEPS at most)
 
 
 @dataclass
@@ -141,7 +144,8 @@ def run_in_virtual_time(
     tcu = tcu_factory() if tcu_factory is not None else None  # a test may bring other firmware
     trace_path = out_dir / "trace.log"
     writer = CandumpWriter(trace_path, channel="vcan0")
-    hub.taps.append(writer)
+    recorded: list[tuple[int, Frame]] = []
+    hub.recording = recorded  # written in blocks (on_step, the end), not a tap's call per frame
     interrupted = None
     with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
         pn = plant_node(
@@ -164,7 +168,7 @@ def run_in_virtual_time(
         tty = progress and sys.stderr.isatty()
 
         def on_step(k: int) -> bool:
-            if k % 500 == 0:
+            if k % PROGRESS_STEPS == 0:
                 if tty:
                     _progress(k * dt_us / 1e6, sc.duration_s, shifts.driving_gear_now(pn.outputs))
                 if wall_limit_s is not None and time.perf_counter() - wall0 > wall_limit_s:
@@ -172,18 +176,25 @@ def run_in_virtual_time(
                         f"stopped after {time.perf_counter() - wall0:.1f} s of wall time (limit {wall_limit_s:g} s), "
                         f"at {k * dt_us / 1e6:.2f} s of {sc.duration_s:g} s simulated"
                     )
+            if len(recorded) >= RECORD_BLOCK:
+                writer.write_recorded(recorded)
+                recorded.clear()
             return end.done(k + 1, pn.outputs)
 
         wall0 = time.perf_counter()
         steps = 0
         try:
             # lockstep: the participant's frames of a step go on the bus before the master's (hil.runtime.sync)
-            steps = run_virtual([tn, pn] if sync else [pn, tn], hub, n_max, dt_us, on_step)
+            # the plant's state ends a run only with a stop_in_gear (checked each step); else the duration (n_max)
+            # ends it, and on_step is for the progress line and the wall-clock limit
+            every = 1 if sc.stop_in_gear is not None else PROGRESS_STEPS
+            steps = run_virtual([tn, pn] if sync else [pn, tn], hub, n_max, dt_us, on_step, every)
         except (KeyboardInterrupt, Terminated) as exc:
             interrupted = type(exc).__name__
             steps = pn.stats.steps
         finally:
             hub.advance(hub.now_ns + 1_000_000_000)  # the frames still on the wire reach the trace
+            writer.write_recorded(recorded)
             writer.close()
             if isinstance(tn, Node):
                 save_adaptation(tn)

@@ -108,24 +108,61 @@ def plant_alone_rtf(seconds: float) -> tuple[float, bool]:
     return seconds / wall, out == want
 
 
-def upshift_nodes(contract: Contract, plant_bus, tcu_bus, dt_us: int = 1000) -> tuple[Node, Node]:
-    """The plant and TCU nodes of the up-shift run on in-process buses, as the benchmarks use them."""
+def upshift_nodes(
+    contract: Contract, plant_bus, tcu_bus, dt_us: int = 1000, scenario: str = "upshift"
+) -> tuple[Node, Node]:
+    """The plant and TCU nodes of a run (the up-shift's by default) on in-process buses, as the benchmarks use
+    them."""
     from hil.runtime.wiring import build_plant, plant_node, tcu_node
 
-    plant, sc = build_plant("upshift")
+    plant, sc = build_plant(scenario)
     return plant_node(contract, plant_bus, plant, dt_us, sc.scenario_id), tcu_node(contract, tcu_bus, dt_us)
 
 
 @contextlib.contextmanager
-def upshift_closed_loop() -> Iterator[tuple[VirtualCanHub, Node, Node]]:
-    """(hub, plant node, TCU node) of the up-shift run on one in-process hub, GC paused as run_virtual does."""
+def upshift_closed_loop(scenario: str = "upshift") -> Iterator[tuple[VirtualCanHub, Node, Node]]:
+    """(hub, plant node, TCU node) of a run on one in-process hub, GC paused as run_virtual does."""
     from hil.can.virtual_bus import VirtualBus
     from hil.runtime.runners import gc_paused
 
     contract = Contract.load()
     hub = VirtualCanHub(bitrate=contract.bitrate)
     with VirtualBus(hub) as pb, VirtualBus(hub) as tb, gc_paused():
-        yield (hub, *upshift_nodes(contract, pb, tb))
+        yield (hub, *upshift_nodes(contract, pb, tb, scenario=scenario))
+
+
+def run_overhead(scenario: str = "wltc", out: Path = Path("out/bench/run"), duration: float | None = None) -> dict:
+    """The whole `hil run SCENARIO` in this process (the loop with its trace, the judge, report.json and the
+    plots) against the bare closed loop of the same scenario over the same steps (nodes, codec, E2E, hub; no
+    trace, no judge), measured in turns: whole, bare, whole; the better whole run is the figure."""
+    from hil.runtime.run_spec import RunSpec
+    from hil.runtime.session import run_in_virtual_time
+
+    def whole() -> tuple[float, float, float]:
+        t0 = time.perf_counter()
+        rep = run_in_virtual_time(RunSpec(scenario, out, plots=True, duration=duration))
+        return time.perf_counter() - t0, float(rep["wall_s"]), float(rep["duration_s"])
+
+    first = whole()
+    n = int(round(first[2] * 1000))
+    with upshift_closed_loop(scenario) as (hub, plant, tcu):
+        t0 = time.perf_counter()
+        for k in range(n):
+            hub.advance(k * 1_000_000)
+            plant.tick(k)
+            tcu.tick(k)
+        bare = time.perf_counter() - t0
+    total, loop_with_trace, sim = min(first, whole())
+    return {
+        "scenario": scenario,
+        "simulated_s": sim,
+        "bare_loop_s": round(bare, 2),
+        "run_loop_s": round(loop_with_trace, 2),  # the run's loop: with its trace writer and input-age probe
+        "whole_run_s": round(total, 2),
+        "after_loop_s": round(total - loop_with_trace, 2),  # report (the trace read back, the judge) and plots
+        "whole_to_bare_loop": round(total / bare, 3),
+        "target_whole_to_bare_loop": 1.2,
+    }
 
 
 def _node_step_times(seconds: float) -> dict:

@@ -5,15 +5,77 @@ Sample line: `(0.002270) vcan0 110#3A01A00F2800C012`
 
 from __future__ import annotations
 
-import io
+from collections.abc import Sequence
 from pathlib import Path
+from typing import BinaryIO
 
 import can
+import numpy as np
 
 from hil.can.virtual_hub import Frame, message_of
 from hil.traces import CAN_ERR_FLAG
 
 _BLOCK_LINES = 4096  # lines joined and written at once: one write call per block instead of per frame
+_EXT = 1 << 31  # an extended ID's mark in the batch of IDs (an ID has 29 bits)
+_HEX = np.frombuffer(b"0123456789ABCDEF", np.uint8)
+_POW10 = 10 ** np.arange(19, dtype=np.int64)
+_DIGITS3 = np.frombuffer(b"".join(b"%03d" % i for i in range(1000)), np.uint8).reshape(1000, 3)  # "000".."999"
+
+
+def format_block(ts: list[float], ids: list[int], data: list[bytes], channel: str) -> bytes | None:
+    """The candump -l lines of a block of classic data frames (times s, IDs with _EXT on the extended ones,
+    payloads of at most 8 bytes): format_lines' bytes; None where a time is not within 1e-3 us of a whole
+    microsecond (there rounding to 6 places could differ: the caller formats frame by frame)."""
+    t = np.array(ts, dtype=np.float64)
+    us_f = t * 1e6
+    us = np.rint(us_f).astype(np.int64)
+    if not (np.abs(us_f - us) < 1e-3).all():
+        return None
+    arb = np.array(ids, dtype=np.int64)
+    ext = arb >= _EXT
+    return format_lines(us, arb & (_EXT - 1), ext, data, channel)
+
+
+def format_lines(us: np.ndarray, arb: np.ndarray, ext: np.ndarray, data: Sequence[bytes], channel: str) -> bytes | None:
+    """The candump -l lines of classic data frames (times in whole us, IDs, extended or not, payloads of at most 8
+    bytes), formatted all at once with numpy: each line's characters laid out in a fixed grid and the unused cells
+    dropped. The same bytes as format_frame line by line; None for what it does not lay out (a payload over 8
+    bytes, a negative time, a standard ID over 0xFFF)."""
+    n = len(us)
+    lens = np.fromiter(map(len, data), np.int64, n)
+    if n == 0 or (us < 0).any() or (lens > 8).any():
+        return None
+    if ((arb > 0xFFF) & ~ext).any():  # "%03X" of an out-of-range standard ID is longer than 3
+        return None
+    cols: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def const(text: bytes) -> None:
+        cols.append((np.broadcast_to(np.frombuffer(text, np.uint8), (n, len(text))), np.ones((n, len(text)), bool)))
+
+    def digits(v: np.ndarray, width: int, keep: np.ndarray, hexadecimal: bool = False) -> None:
+        pos = np.arange(width - 1, -1, -1, dtype=np.int64)  # the digit's place, most significant first
+        d = (v[:, None] >> (4 * pos)) & 15 if hexadecimal else (v[:, None] // _POW10[pos]) % 10
+        cols.append((_HEX[d], keep))
+
+    sec, frac = us // 1_000_000, us % 1_000_000
+    width = max(1, int(np.searchsorted(_POW10, int(sec.max()), side="right")))
+    nd = np.maximum(1, np.searchsorted(_POW10, sec, side="right"))  # digits of each second count
+    const(b"(")
+    digits(sec, width, np.arange(width - 1, -1, -1)[None, :] < nd[:, None])
+    const(b".")
+    cols.append((np.hstack([_DIGITS3[frac // 1000], _DIGITS3[frac % 1000]]), np.ones((n, 6), bool)))
+    const(f") {channel} ".encode("ascii"))
+    digits(arb, 8, ext[:, None] | (np.arange(8)[None, :] >= 5), hexadecimal=True)
+    const(b"#")
+    flat = np.frombuffer(b"".join(data) + bytes(8), np.uint8)
+    start = np.r_[0, np.cumsum(lens)[:-1]]
+    mat = flat[start[:, None] + np.arange(8)[None, :]]
+    nib = np.stack([mat >> 4, mat & 15], axis=2).reshape(n, 16)  # (a 256-entry table of pairs gathers slower)
+    cols.append((_HEX[nib], np.arange(16)[None, :] < 2 * lens[:, None]))
+    const(b"\n")
+    chars = np.hstack([c for c, _ in cols])
+    keep = np.hstack([np.broadcast_to(k, c.shape) for c, k in cols])
+    return chars[keep].tobytes()
 
 
 def format_frame(ts: float, channel: str, msg: can.Message) -> str:
@@ -34,22 +96,28 @@ def format_frame(ts: float, channel: str, msg: can.Message) -> str:
 class CandumpWriter:
     """Writes frames as candump -l lines, in blocks; flushed and closed exactly once.
 
-    Called with (ts, frame) it is a tap of the virtual hub (`hil.can.virtual_hub.Tap`)."""
+    Called with (ts, frame) it is a tap of the virtual hub (`hil.can.virtual_hub.Tap`): a classic data frame is
+    kept as it comes (time, ID, payload) and formatted with its block (format_block); any other frame, and
+    `write`, as a line of its own, in order."""
 
     def __init__(self, path: str | Path, channel: str = "vcan0") -> None:
         self.path = Path(path)
         self.channel = channel
         self.frames = 0
-        self._file: io.TextIOWrapper | None = open(self.path, "w", buffering=1 << 16, encoding="ascii")
-        self._lines: list[str] = []
-        self._prefix: dict[tuple[int, bool], str] = {}  # ") vcan0 110#" per (ID, extended)
+        self._file: BinaryIO | None = open(self.path, "wb", buffering=1 << 16)
+        self._lines: list[str] = []  # formatted lines, after every frame of the batch written before them
+        self._ts: list[float] = []  # the batch of classic data frames
+        self._ids: list[int] = []
+        self._data: list[bytes] = []
 
     def _add(self, line: str) -> None:
+        if self._ts:
+            self._write_batch()
         lines = self._lines
         lines.append(line)
         self.frames += 1
         if len(lines) >= _BLOCK_LINES:
-            self.flush()
+            self._write_lines()
 
     def write(self, ts: float, msg: can.Message) -> None:
         if self._file is not None:
@@ -62,17 +130,63 @@ class CandumpWriter:
         if special is not None:
             self._add(format_frame(ts, self.channel, message_of(ts, frame, self.channel, True)))
             return
-        key = (arb, ext)
-        prefix = self._prefix.get(key)
-        if prefix is None:
-            prefix = self._prefix[key] = f") {self.channel} {arb:08X}#" if ext else f") {self.channel} {arb:03X}#"
-        self._add(f"({ts:.6f}{prefix}{data.hex().upper()}\n")
+        if self._lines:
+            self._write_lines()
+        self._ts.append(ts)
+        self._ids.append(arb | _EXT if ext else arb)
+        self._data.append(data)
+        self.frames += 1
+        if len(self._ts) >= _BLOCK_LINES:
+            self._write_batch()
+
+    def write_recorded(self, recorded: list[tuple[int, Frame]]) -> None:
+        """Frames as the hub recorded them (VirtualCanHub.recording: end of transmission in ns, frame), in order:
+        formatted as one block where they are classic data frames at whole microseconds, else one by one (the
+        same lines as the tap's)."""
+        if self._file is None or not recorded:
+            return
+        # (comprehensions: zip(*recorded) over thousands of frames costs a microsecond a frame)
+        ns = np.array([r[0] for r in recorded], dtype=np.int64)
+        block = None
+        if all(r[1][3] is None for r in recorded) and not (ns % 1000).any():
+            arb = np.array([r[1][0] for r in recorded], dtype=np.int64)
+            ext = np.array([r[1][1] for r in recorded], dtype=bool)
+            block = format_lines(ns // 1000, arb, ext, [r[1][2] for r in recorded], self.channel)
+        if block is None:
+            for end_ns, frame in recorded:
+                self(end_ns / 1e9, frame)
+            return
+        self._write_batch()
+        self._write_lines()
+        self._file.write(block)
+        self.frames += len(recorded)
+
+    def _write_lines(self) -> None:
+        if self._file is not None and self._lines:
+            self._file.write("".join(self._lines).encode("ascii"))
+        self._lines.clear()
+
+    def _write_batch(self) -> None:
+        ts, ids, data = self._ts, self._ids, self._data
+        if self._file is not None and ts:
+            block = format_block(ts, ids, data, self.channel)
+            if block is None:  # times that are not whole microseconds: one line at a time
+                ch = self.channel
+                block = "".join(
+                    f"({t:.6f}) {ch} {a & (_EXT - 1):08X}#{d.hex().upper()}\n"
+                    if a & _EXT
+                    else f"({t:.6f}) {ch} {a:03X}#{d.hex().upper()}\n"
+                    for t, a, d in zip(ts, ids, data)
+                ).encode("ascii")
+            self._file.write(block)
+        ts.clear()
+        ids.clear()
+        data.clear()
 
     def flush(self) -> None:
         if self._file is not None:
-            if self._lines:
-                self._file.write("".join(self._lines))
-                self._lines.clear()
+            self._write_batch()
+            self._write_lines()
             self._file.flush()
 
     def close(self) -> None:
