@@ -141,7 +141,7 @@ def run_overhead(scenario: str = "wltc", out: Path = Path("out/bench/run"), dura
     def whole() -> tuple[float, float, float]:
         t0 = time.perf_counter()
         rep = run_in_virtual_time(RunSpec(scenario, out, plots=True, duration=duration))
-        return time.perf_counter() - t0, float(rep["wall_s"]), float(rep["duration_s"])
+        return time.perf_counter() - t0, float(rep["wall_s"] or 0.0), float(rep["duration_s"] or 0.0)
 
     first = whole()
     n = int(round(first[2] * 1000))
