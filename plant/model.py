@@ -542,54 +542,54 @@ class Plant:
         sensor = self._sensor
         c1, c2 = self.clutches
         eng = self.engine
-        out = {
-            "p_Cyl1": sensor(c1.p + self.p_offset, noise_p, q_p) / 1e5,
-            "p_Cyl2": sensor(c2.p + self.p_offset, noise_p, q_p) / 1e5,
-            "s_C1": sensor(c1.plate_position, noise_s, q_s),
-            "s_C2": sensor(c2.plate_position, noise_s, q_s),
-            "n_Shaft1": sensor(w[S1] * RPM_PER_RAD_S, noise_n, q_n),
-            "n_Shaft2": sensor(w[S2] * RPM_PER_RAD_S, noise_n, q_n),
-            "n_Output": w[W] * RPM_PER_RAD_S,
-            "EngineRunning": float(eng.running),
-            "TrqIntervActive": float(eng.intervention_active),
-            "n_Engine": sensor(w[P] * RPM_PER_RAD_S, noise_n, q_n),  # the crank sensor, on the primary
-            "T_Engine": self.t_engine_bus,  # the ECU's estimate (plant/engine_ecu.py)
-            "T_EngineDemand": eng.t_demand,
-            "Ignition": float(self.ignition),
-            "AccelPedal": self.pedal * 100.0,
-            "Throttle": eng.throttle * 100.0,
-            "BrakeActive": float(self.brake > 0.02),
-            "BrakePedal": self.brake * 100.0,
-            "v_Vehicle": w[W] * self.vehicle.r * 3.6,
-            "PumpOn": float(self.supply.pump_on),
-            "p_Supply": self.supply.p / 1e5,
-            "p_Red1": self.reducers[0].p / 1e5,
-            "p_Red2": self.reducers[1].p / 1e5,
-            "T_Oil": self.oil.temp,
-            "T_C1_Cap": c1.capacity,
-            "T_C2_Cap": c2.capacity,
-            "T_Output": self.t_output,
-            "a_Vehicle": self.a_vehicle,
-            "GearEngaged1": GEAR_CODE[self.actuators.engaged(1)],
-            "GearEngaged2": GEAR_CODE[self.actuators.engaged(2)],
-            "E_Slip1": self.e_slip[0] % E_SLIP_WRAP,
-            "E_Slip2": self.e_slip[1] % E_SLIP_WRAP,
-            "T_K1": self.k_links[0].torque,
-            "T_K2": self.k_links[1].torque,
-            "T_Plate1": self.thermal.plate[0],
-            "T_Plate2": self.thermal.plate[1],
-            "T_Housing": self.thermal.housing,
-            "s_Touch1": c1.spring.s_tp,
-            "s_Touch2": c2.spring.s_tp,
-            "Mu_K1": c1.mu,
-            "Mu_K2": c2.mu,
-            "Wear1": self.thermal.wear[0],
-            "Wear2": self.thermal.wear[1],
-            "Slip_K1": (w[E] - w[S1]) * RPM_PER_RAD_S,
-            "Slip_K2": (w[E] - w[S2]) * RPM_PER_RAD_S,
-            "T_Case": self.case.temp,
-            "T_EngineTrue": eng.t_net,
-        }
+        # written into the same dict each step (every key, in the same order): no new dict to allocate and grow
+        out = self.outputs
+        out["p_Cyl1"] = sensor(c1.p + self.p_offset, noise_p, q_p) / 1e5
+        out["p_Cyl2"] = sensor(c2.p + self.p_offset, noise_p, q_p) / 1e5
+        out["s_C1"] = sensor(c1.plate_position, noise_s, q_s)
+        out["s_C2"] = sensor(c2.plate_position, noise_s, q_s)
+        out["n_Shaft1"] = sensor(w[S1] * RPM_PER_RAD_S, noise_n, q_n)
+        out["n_Shaft2"] = sensor(w[S2] * RPM_PER_RAD_S, noise_n, q_n)
+        out["n_Output"] = w[W] * RPM_PER_RAD_S
+        out["EngineRunning"] = float(eng.running)
+        out["TrqIntervActive"] = float(eng.intervention_active)
+        out["n_Engine"] = sensor(w[P] * RPM_PER_RAD_S, noise_n, q_n)  # the crank sensor, on the primary
+        out["T_Engine"] = self.t_engine_bus  # the ECU's estimate (plant/engine_ecu.py)
+        out["T_EngineDemand"] = eng.t_demand
+        out["Ignition"] = float(self.ignition)
+        out["AccelPedal"] = self.pedal * 100.0
+        out["Throttle"] = eng.throttle * 100.0
+        out["BrakeActive"] = float(self.brake > 0.02)
+        out["BrakePedal"] = self.brake * 100.0
+        out["v_Vehicle"] = w[W] * self.vehicle.r * 3.6
+        out["PumpOn"] = float(self.supply.pump_on)
+        out["p_Supply"] = self.supply.p / 1e5
+        out["p_Red1"] = self.reducers[0].p / 1e5
+        out["p_Red2"] = self.reducers[1].p / 1e5
+        out["T_Oil"] = self.oil.temp
+        out["T_C1_Cap"] = c1.capacity
+        out["T_C2_Cap"] = c2.capacity
+        out["T_Output"] = self.t_output
+        out["a_Vehicle"] = self.a_vehicle
+        out["GearEngaged1"] = GEAR_CODE[self.actuators.engaged(1)]
+        out["GearEngaged2"] = GEAR_CODE[self.actuators.engaged(2)]
+        out["E_Slip1"] = self.e_slip[0] % E_SLIP_WRAP
+        out["E_Slip2"] = self.e_slip[1] % E_SLIP_WRAP
+        out["T_K1"] = self.k_links[0].torque
+        out["T_K2"] = self.k_links[1].torque
+        out["T_Plate1"] = self.thermal.plate[0]
+        out["T_Plate2"] = self.thermal.plate[1]
+        out["T_Housing"] = self.thermal.housing
+        out["s_Touch1"] = c1.spring.s_tp
+        out["s_Touch2"] = c2.spring.s_tp
+        out["Mu_K1"] = c1.mu
+        out["Mu_K2"] = c2.mu
+        out["Wear1"] = self.thermal.wear[0]
+        out["Wear2"] = self.thermal.wear[1]
+        out["Slip_K1"] = (w[E] - w[S1]) * RPM_PER_RAD_S
+        out["Slip_K2"] = (w[E] - w[S2]) * RPM_PER_RAD_S
+        out["T_Case"] = self.case.temp
+        out["T_EngineTrue"] = eng.t_net
         for name, rail in zip(_RAIL_SIGNALS, self.actuators.rails):
             out[name] = rail.x * 1000.0
         if self.active:
@@ -602,5 +602,4 @@ class Plant:
                 if not math.isfinite(val):
                     self.nonfinite += 1
                     out[key] = 0.0
-        self.outputs = out
         return out
