@@ -265,7 +265,7 @@ def run_bench(duration: float = 20.0, out: Path = Path("out/bench")) -> dict:
         "plant_alone_same_outputs": same_work,
         "loop_to_plant_alone": round(loop / alone, 3),
         "rounds_plant_alone_loop_rtf": [[round(a, 2), round(b, 2)] for a, b in rounds],
-        "target_loop_to_plant_alone": 0.6,
+        "target_loop_to_plant_alone": 0.75,
         "plant_idle_rtf": round(_plant_idle(min(duration, 5.0)), 2),  # every command zero: the cheapest step
         "compiled": compiled,
         # the loop without trace and report, compiled and interpreted, measured back to back

@@ -118,7 +118,9 @@ def run(n_frames: int = 1_000_000, workdir: Path = Path("out/bench")) -> dict:
     base = out["baseline"]["seconds"]
     out["speedup_hil_analyze"] = round(base / out["hil_analyze"]["seconds"], 1)
     out["speedup_read_decode"] = round(base / out["read_decode"]["seconds"], 1)
-    out["target"] = "hil_analyze at least 10x faster than the baseline; max RSS under 500 MB at 10M frames"
+    out["target"] = (
+        "hil_analyze at least 25x faster than the baseline; max RSS under 300 MB, the same at 10M and 50M frames"
+    )
     return out
 
 
