@@ -65,10 +65,10 @@ def test_writer_round_trip_and_gzip(tmp_path, contract):
 
 
 def test_writer_blocks_are_the_lines_of_format_frame(tmp_path):
-    """The hub's tap formats classic frames a block at a time (numpy): every line is format_frame's, in the order
-    sent, across block edges, mixed with frames written one by one (remote, error, `write`), for times that are
-    whole microseconds and for times that are not (then frame by frame), standard and extended IDs, DLC 0 to 8."""
-    from hil.traces.writer import _BLOCK_LINES, format_block
+    """The tap's lines and format_lines' blocks (numpy) are format_frame's: in the order sent, across block edges,
+    mixed with frames written one by one (remote, `write`), for times that are whole microseconds and for one that
+    is not, standard and extended IDs, DLC 0 to 8; format_lines refuses what it does not lay out."""
+    from hil.traces.writer import _BLOCK_LINES, format_lines
 
     rng = np.random.default_rng(7)
     n = 3 * _BLOCK_LINES + 17
@@ -96,11 +96,17 @@ def test_writer_blocks_are_the_lines_of_format_frame(tmp_path):
     assert (tmp_path / "b.log").read_text() == "".join(want)
     assert w.frames == n + 1
     ts_b, ids_b, data_b = zip(*frames[:500])
+    us = np.rint(np.array(ts_b) * 1e6).astype(np.int64)
+    ids = np.array(ids_b, dtype=np.int64)
+    ext = ids >= 1 << 31
     assert (
-        format_block(list(ts_b), list(ids_b), list(data_b), "can1")
+        format_lines(us, ids & ((1 << 31) - 1), ext, list(data_b), "can1")
         == "".join(line.replace(" vcan0 ", " can1 ") for line in want[:500]).encode()
     )
-    assert format_block([0.5000004], [1], [b""], "vcan0") is None
+    one = np.array([5], dtype=np.int64)
+    assert format_lines(one, np.array([0xFFF]), np.array([False]), [b""], "vcan0") == b"(0.000005) vcan0 FFF#\n"
+    assert format_lines(one, np.array([0x1000]), np.array([False]), [b""], "vcan0") is None  # "%03X": 4 digits
+    assert format_lines(one, np.array([1]), np.array([False]), [bytes(9)], "vcan0") is None  # over 8 bytes
 
 
 def test_recorded_frames_are_written_as_the_tap_writes_them(tmp_path):

@@ -144,14 +144,7 @@ def run_overhead(scenario: str = "wltc", out: Path = Path("out/bench/run"), dura
         return time.perf_counter() - t0, float(rep["wall_s"] or 0.0), float(rep["duration_s"] or 0.0)
 
     first = whole()
-    n = int(round(first[2] * 1000))
-    with upshift_closed_loop(scenario) as (hub, plant, tcu):
-        t0 = time.perf_counter()
-        for k in range(n):
-            hub.advance(k * 1_000_000)
-            plant.tick(k)
-            tcu.tick(k)
-        bare = time.perf_counter() - t0
+    bare = first[2] / closed_loop_rtf(first[2], scenario)
     total, loop_with_trace, sim = min(first, whole())
     return {
         "scenario": scenario,
@@ -210,10 +203,11 @@ def copy_python_sources(dst: Path) -> Path:
     return dst
 
 
-def closed_loop_rtf(seconds: float) -> float:
-    """Simulated seconds per wall second of the up-shift closed loop (nodes, codec, E2E, hub; no trace)."""
-    n = int(seconds * 1000)
-    with upshift_closed_loop() as (hub, plant, tcu):
+def closed_loop_rtf(seconds: float, scenario: str = "upshift") -> float:
+    """Simulated seconds per wall second of a closed loop (the up-shift's by default: nodes, codec, E2E, hub; no
+    trace)."""
+    n = int(round(seconds * 1000))
+    with upshift_closed_loop(scenario) as (hub, plant, tcu):
         t0 = time.perf_counter()
         for k in range(n):
             hub.advance(k * 1_000_000)

@@ -16,24 +16,9 @@ from hil.can.virtual_hub import Frame, message_of
 from hil.traces import CAN_ERR_FLAG
 
 _BLOCK_LINES = 4096  # lines joined and written at once: one write call per block instead of per frame
-_EXT = 1 << 31  # an extended ID's mark in the batch of IDs (an ID has 29 bits)
 _HEX = np.frombuffer(b"0123456789ABCDEF", np.uint8)
 _POW10 = 10 ** np.arange(19, dtype=np.int64)
 _DIGITS3 = np.frombuffer(b"".join(b"%03d" % i for i in range(1000)), np.uint8).reshape(1000, 3)  # "000".."999"
-
-
-def format_block(ts: list[float], ids: list[int], data: list[bytes], channel: str) -> bytes | None:
-    """The candump -l lines of a block of classic data frames (times s, IDs with _EXT on the extended ones,
-    payloads of at most 8 bytes): format_lines' bytes; None where a time is not within 1e-3 us of a whole
-    microsecond (there rounding to 6 places could differ: the caller formats frame by frame)."""
-    t = np.array(ts, dtype=np.float64)
-    us_f = t * 1e6
-    us = np.rint(us_f).astype(np.int64)
-    if not (np.abs(us_f - us) < 1e-3).all():
-        return None
-    arb = np.array(ids, dtype=np.int64)
-    ext = arb >= _EXT
-    return format_lines(us, arb & (_EXT - 1), ext, data, channel)
 
 
 def format_lines(us: np.ndarray, arb: np.ndarray, ext: np.ndarray, data: Sequence[bytes], channel: str) -> bytes | None:
@@ -96,23 +81,18 @@ def format_frame(ts: float, channel: str, msg: can.Message) -> str:
 class CandumpWriter:
     """Writes frames as candump -l lines, in blocks; flushed and closed exactly once.
 
-    Called with (ts, frame) it is a tap of the virtual hub (`hil.can.virtual_hub.Tap`): a classic data frame is
-    kept as it comes (time, ID, payload) and formatted with its block (format_block); any other frame, and
-    `write`, as a line of its own, in order."""
+    Called with (ts, frame) it is a tap of the virtual hub (`hil.can.virtual_hub.Tap`), a line per frame; a run
+    gives it what the hub recorded instead (`write_recorded`), formatted a block at a time."""
 
     def __init__(self, path: str | Path, channel: str = "vcan0") -> None:
         self.path = Path(path)
         self.channel = channel
         self.frames = 0
         self._file: BinaryIO | None = open(self.path, "wb", buffering=1 << 16)
-        self._lines: list[str] = []  # formatted lines, after every frame of the batch written before them
-        self._ts: list[float] = []  # the batch of classic data frames
-        self._ids: list[int] = []
-        self._data: list[bytes] = []
+        self._lines: list[str] = []
+        self._prefix: dict[tuple[int, bool], str] = {}  # ") vcan0 110#" per (ID, extended)
 
     def _add(self, line: str) -> None:
-        if self._ts:
-            self._write_batch()
         lines = self._lines
         lines.append(line)
         self.frames += 1
@@ -130,14 +110,11 @@ class CandumpWriter:
         if special is not None:
             self._add(format_frame(ts, self.channel, message_of(ts, frame, self.channel, True)))
             return
-        if self._lines:
-            self._write_lines()
-        self._ts.append(ts)
-        self._ids.append(arb | _EXT if ext else arb)
-        self._data.append(data)
-        self.frames += 1
-        if len(self._ts) >= _BLOCK_LINES:
-            self._write_batch()
+        key = (arb, ext)
+        prefix = self._prefix.get(key)
+        if prefix is None:
+            prefix = self._prefix[key] = f") {self.channel} {arb:08X}#" if ext else f") {self.channel} {arb:03X}#"
+        self._add(f"({ts:.6f}{prefix}{data.hex().upper()}\n")
 
     def write_recorded(self, recorded: list[tuple[int, Frame]]) -> None:
         """Frames as the hub recorded them (VirtualCanHub.recording: end of transmission in ns, frame), in order:
@@ -156,7 +133,6 @@ class CandumpWriter:
             for end_ns, frame in recorded:
                 self(end_ns / 1e9, frame)
             return
-        self._write_batch()
         self._write_lines()
         self._file.write(block)
         self.frames += len(recorded)
@@ -166,26 +142,8 @@ class CandumpWriter:
             self._file.write("".join(self._lines).encode("ascii"))
         self._lines.clear()
 
-    def _write_batch(self) -> None:
-        ts, ids, data = self._ts, self._ids, self._data
-        if self._file is not None and ts:
-            block = format_block(ts, ids, data, self.channel)
-            if block is None:  # times that are not whole microseconds: one line at a time
-                ch = self.channel
-                block = "".join(
-                    f"({t:.6f}) {ch} {a & (_EXT - 1):08X}#{d.hex().upper()}\n"
-                    if a & _EXT
-                    else f"({t:.6f}) {ch} {a:03X}#{d.hex().upper()}\n"
-                    for t, a, d in zip(ts, ids, data)
-                ).encode("ascii")
-            self._file.write(block)
-        ts.clear()
-        ids.clear()
-        data.clear()
-
     def flush(self) -> None:
         if self._file is not None:
-            self._write_batch()
             self._write_lines()
             self._file.flush()
 
