@@ -53,6 +53,29 @@ _SENSOR_KINDS = frozenset(
     }
 )
 _SPEED_SIGNALS = ("n_Shaft1", "n_Shaft2", "n_Output")
+#: the plant's outputs in groups, each written by one part of Plant._outputs: a node asks each step only for the
+#: groups of the frames due until its next step (hil.runtime.node); the others keep their last values. The clutch
+#: sensors are written every step: the fastest frame, and what a stuck-sensor fault holds from the step before.
+OUTPUT_GROUPS: tuple[tuple[str, ...], ...] = (
+    ("p_Cyl1", "p_Cyl2", "s_C1", "s_C2"),
+    _SPEED_SIGNALS,
+    ("EngineRunning", "TrqIntervActive", "n_Engine", "T_Engine", "T_EngineDemand"),
+    ("Ignition", "AccelPedal", "Throttle"),
+    ("BrakeActive", "BrakePedal", "v_Vehicle"),
+    ("PumpOn", "p_Supply", "p_Red1", "p_Red2", "T_Oil"),
+    ("T_C1_Cap", "T_C2_Cap", "T_Output", "a_Vehicle", "GearEngaged1", "GearEngaged2"),
+    ("E_Slip1", "E_Slip2", "T_K1", "T_K2"),
+    ("T_Plate1", "T_Plate2", "T_Housing", "s_Touch1", "s_Touch2"),
+    ("Mu_K1", "Mu_K2", "Wear1", "Wear2"),
+    ("Slip_K1", "Slip_K2", "T_Case", "T_EngineTrue"),
+    _RAIL_SIGNALS,
+)
+EVERY_STEP = 1 << 0
+G_SPEEDS, G_ENGINE, G_DRIVER, G_BRAKES, G_SUPPLY = (1 << i for i in range(1, 6))
+G_TRUTH, G_SLIP_ENERGY, G_THERMAL, G_FRICTION, G_SLIP, G_RAILS = (1 << i for i in range(6, 12))
+ALL_GROUPS = (1 << len(OUTPUT_GROUPS)) - 1
+#: output name -> its group's bit
+OUTPUT_GROUP_OF: dict[str, int] = {name: 1 << i for i, names in enumerate(OUTPUT_GROUPS) for name in names}
 
 
 def _finite(x: float, fallback: float = 0.0) -> float:
@@ -152,7 +175,8 @@ class Plant:
         self.dither_phase = 0.0
         self.a_vehicle = 0.0
         self.t_output = 0.0
-        self.outputs: dict[str, float] = {}
+        # every output from the start, in OUTPUT_GROUPS' order (a step writes only the groups it is asked for)
+        self.outputs: dict[str, float] = dict.fromkeys(OUTPUT_GROUP_OF, 0.0)
         sen = prm["sensors"]
         self.rng = np.random.default_rng(sen["seed"])
         self.noise = (float(sen["noise_pressure_pa"]), float(sen["noise_position_m"]), float(sen["noise_speed_rpm"]))
@@ -264,12 +288,13 @@ class Plant:
                 red = self.reducers[f.target - 1]
                 red.p_set = max(0.0, self._p_set0 + f.value * 1e5 * (t - f.at_s))
 
-    def _sensor_faults(self, out: dict[str, float]) -> None:
+    def _sensor_faults(self, out: dict[str, float], groups: int) -> None:
         t = self.t
         for f in self.active:
             k = f.kind
             if k is FaultKind.SPEED_DROPOUT:
-                out[_SPEED_SIGNALS[f.target - 1]] = 0.0
+                if groups & G_SPEEDS:
+                    out[_SPEED_SIGNALS[f.target - 1]] = 0.0
             elif k is FaultKind.POSITION_LOST:
                 out[f"s_C{f.target}"] = 0.0
             elif k is FaultKind.POSITION_STUCK:
@@ -344,7 +369,11 @@ class Plant:
         return self.ratio[gear] * w_wheel
 
     # -- one tick -----------------------------------------------------------
-    def step(self, t: float, inputs: Mapping[str, float], stale: frozenset[str] = frozenset()) -> dict[str, float]:
+    def step(
+        self, t: float, inputs: Mapping[str, float], stale: frozenset[str] = frozenset(), groups: int = ALL_GROUPS
+    ) -> dict[str, float]:
+        """Advance by one step to time t (s) and return the outputs, the groups in `groups` (OUTPUT_GROUPS' bits)
+        written at t; `stale` names the received messages currently timed out."""
         h = self.h
         self.t = t
         if t >= self._next_fault_s:
@@ -374,7 +403,7 @@ class Plant:
         self._oil_steps += 1
         if self._oil_steps % 10 == 0:  # the oil's temperature changes over seconds: every 10 ms is exact enough
             self._apply_oil_temperature()
-        return self._outputs()
+        return self._outputs(groups)
 
     def _update_linings(self) -> None:
         """Friction over slip and temperature, and the touch point over temperature and wear, for this step."""
@@ -529,77 +558,99 @@ class Plant:
             return False
         return sl.stuck or abs(sl.slip(self.driveline.w)) < self.sync_slip
 
+    def write_outputs(self, groups: int = ALL_GROUPS) -> dict[str, float]:
+        """The outputs with `groups` written from the state now (the end of the last step): every one by default."""
+        return self._outputs(groups)
+
     def _sensor(self, x: float, sd: float, q: float) -> float:
         """Measured value: Gaussian noise of standard deviation sd, then quantisation to steps of q (0: off)."""
         if sd > 0.0:
             x += float(self.rng.normal(0.0, sd))
         return round(x / q) * q if q > 0.0 else x
 
-    def _outputs(self) -> dict[str, float]:
+    def _outputs(self, groups: int = ALL_GROUPS) -> dict[str, float]:
+        """Write the output groups in `groups` (bits of OUTPUT_GROUPS; the clutch sensors every step) into
+        self.outputs, the same dict each step; the others keep the values of their last step."""
         w = self.driveline.w
         noise_p, noise_s, noise_n = self.noise
         q_p, q_s, q_n = self.quant
         sensor = self._sensor
         c1, c2 = self.clutches
         eng = self.engine
-        # written into the same dict each step (every key, in the same order): no new dict to allocate and grow
         out = self.outputs
+        groups |= EVERY_STEP
+        # in OUTPUT_GROUPS' order: with every group, the sensor noise is drawn in the order of the names
         out["p_Cyl1"] = sensor(c1.p + self.p_offset, noise_p, q_p) / 1e5
         out["p_Cyl2"] = sensor(c2.p + self.p_offset, noise_p, q_p) / 1e5
         out["s_C1"] = sensor(c1.plate_position, noise_s, q_s)
         out["s_C2"] = sensor(c2.plate_position, noise_s, q_s)
-        out["n_Shaft1"] = sensor(w[S1] * RPM_PER_RAD_S, noise_n, q_n)
-        out["n_Shaft2"] = sensor(w[S2] * RPM_PER_RAD_S, noise_n, q_n)
-        out["n_Output"] = w[W] * RPM_PER_RAD_S
-        out["EngineRunning"] = float(eng.running)
-        out["TrqIntervActive"] = float(eng.intervention_active)
-        out["n_Engine"] = sensor(w[P] * RPM_PER_RAD_S, noise_n, q_n)  # the crank sensor, on the primary
-        out["T_Engine"] = self.t_engine_bus  # the ECU's estimate (plant/engine_ecu.py)
-        out["T_EngineDemand"] = eng.t_demand
-        out["Ignition"] = float(self.ignition)
-        out["AccelPedal"] = self.pedal * 100.0
-        out["Throttle"] = eng.throttle * 100.0
-        out["BrakeActive"] = float(self.brake > 0.02)
-        out["BrakePedal"] = self.brake * 100.0
-        out["v_Vehicle"] = w[W] * self.vehicle.r * 3.6
-        out["PumpOn"] = float(self.supply.pump_on)
-        out["p_Supply"] = self.supply.p / 1e5
-        out["p_Red1"] = self.reducers[0].p / 1e5
-        out["p_Red2"] = self.reducers[1].p / 1e5
-        out["T_Oil"] = self.oil.temp
-        out["T_C1_Cap"] = c1.capacity
-        out["T_C2_Cap"] = c2.capacity
-        out["T_Output"] = self.t_output
-        out["a_Vehicle"] = self.a_vehicle
-        out["GearEngaged1"] = GEAR_CODE[self.actuators.engaged(1)]
-        out["GearEngaged2"] = GEAR_CODE[self.actuators.engaged(2)]
-        out["E_Slip1"] = self.e_slip[0] % E_SLIP_WRAP
-        out["E_Slip2"] = self.e_slip[1] % E_SLIP_WRAP
-        out["T_K1"] = self.k_links[0].torque
-        out["T_K2"] = self.k_links[1].torque
-        out["T_Plate1"] = self.thermal.plate[0]
-        out["T_Plate2"] = self.thermal.plate[1]
-        out["T_Housing"] = self.thermal.housing
-        out["s_Touch1"] = c1.spring.s_tp
-        out["s_Touch2"] = c2.spring.s_tp
-        out["Mu_K1"] = c1.mu
-        out["Mu_K2"] = c2.mu
-        out["Wear1"] = self.thermal.wear[0]
-        out["Wear2"] = self.thermal.wear[1]
-        out["Slip_K1"] = (w[E] - w[S1]) * RPM_PER_RAD_S
-        out["Slip_K2"] = (w[E] - w[S2]) * RPM_PER_RAD_S
-        out["T_Case"] = self.case.temp
-        out["T_EngineTrue"] = eng.t_net
-        for name, rail in zip(_RAIL_SIGNALS, self.actuators.rails):
-            out[name] = rail.x * 1000.0
+        if groups & G_SPEEDS:
+            out["n_Shaft1"] = sensor(w[S1] * RPM_PER_RAD_S, noise_n, q_n)
+            out["n_Shaft2"] = sensor(w[S2] * RPM_PER_RAD_S, noise_n, q_n)
+            out["n_Output"] = w[W] * RPM_PER_RAD_S
+        if groups & G_ENGINE:
+            out["EngineRunning"] = float(eng.running)
+            out["TrqIntervActive"] = float(eng.intervention_active)
+            out["n_Engine"] = sensor(w[P] * RPM_PER_RAD_S, noise_n, q_n)  # the crank sensor, on the primary
+            out["T_Engine"] = self.t_engine_bus  # the ECU's estimate (plant/engine_ecu.py)
+            out["T_EngineDemand"] = eng.t_demand
+        if groups & G_DRIVER:
+            out["Ignition"] = float(self.ignition)
+            out["AccelPedal"] = self.pedal * 100.0
+            out["Throttle"] = eng.throttle * 100.0
+        if groups & G_BRAKES:
+            out["BrakeActive"] = float(self.brake > 0.02)
+            out["BrakePedal"] = self.brake * 100.0
+            out["v_Vehicle"] = w[W] * self.vehicle.r * 3.6
+        if groups & G_SUPPLY:
+            out["PumpOn"] = float(self.supply.pump_on)
+            out["p_Supply"] = self.supply.p / 1e5
+            out["p_Red1"] = self.reducers[0].p / 1e5
+            out["p_Red2"] = self.reducers[1].p / 1e5
+            out["T_Oil"] = self.oil.temp
+        if groups & G_TRUTH:
+            out["T_C1_Cap"] = c1.capacity
+            out["T_C2_Cap"] = c2.capacity
+            out["T_Output"] = self.t_output
+            out["a_Vehicle"] = self.a_vehicle
+            out["GearEngaged1"] = GEAR_CODE[self.actuators.engaged(1)]
+            out["GearEngaged2"] = GEAR_CODE[self.actuators.engaged(2)]
+        if groups & G_SLIP_ENERGY:
+            out["E_Slip1"] = self.e_slip[0] % E_SLIP_WRAP
+            out["E_Slip2"] = self.e_slip[1] % E_SLIP_WRAP
+            out["T_K1"] = self.k_links[0].torque
+            out["T_K2"] = self.k_links[1].torque
+        if groups & G_THERMAL:
+            out["T_Plate1"] = self.thermal.plate[0]
+            out["T_Plate2"] = self.thermal.plate[1]
+            out["T_Housing"] = self.thermal.housing
+            out["s_Touch1"] = c1.spring.s_tp
+            out["s_Touch2"] = c2.spring.s_tp
+        if groups & G_FRICTION:
+            out["Mu_K1"] = c1.mu
+            out["Mu_K2"] = c2.mu
+            out["Wear1"] = self.thermal.wear[0]
+            out["Wear2"] = self.thermal.wear[1]
+        if groups & G_SLIP:
+            out["Slip_K1"] = (w[E] - w[S1]) * RPM_PER_RAD_S
+            out["Slip_K2"] = (w[E] - w[S2]) * RPM_PER_RAD_S
+            out["T_Case"] = self.case.temp
+            out["T_EngineTrue"] = eng.t_net
+        if groups & G_RAILS:
+            for name, rail in zip(_RAIL_SIGNALS, self.actuators.rails):
+                out[name] = rail.x * 1000.0
         if self.active:
-            self._sensor_faults(out)
+            self._sensor_faults(out, groups)
         total = 0.0
-        for val in out.values():
-            total += val
+        for i, names in enumerate(OUTPUT_GROUPS):
+            if groups & (1 << i):
+                for name in names:
+                    total += out[name]
         if not math.isfinite(total):  # a NaN or an infinity anywhere makes the sum one: only then look for it
-            for key, val in out.items():
-                if not math.isfinite(val):
-                    self.nonfinite += 1
-                    out[key] = 0.0
+            for i, names in enumerate(OUTPUT_GROUPS):
+                if groups & (1 << i):
+                    for name in names:
+                        if not math.isfinite(out[name]):
+                            self.nonfinite += 1
+                            out[name] = 0.0
         return out

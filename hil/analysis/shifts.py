@@ -124,6 +124,8 @@ def driving_gear_now(out, judge: ShiftJudge = JUDGE) -> int:
 
 
 _NOW_KEYS = tuple(zip(Pair.GearEngaged, Pair.T_C_Cap, Pair.Slip_K, Pair.n_Shaft, strict=True))
+#: the outputs driving_gear_now reads
+DRIVING_GEAR_OUTPUTS: tuple[str, ...] = (*(name for keys in _NOW_KEYS for name in keys), Sig.n_Engine)
 
 
 def _lowpass(x: np.ndarray, t: np.ndarray, f_hz: float) -> np.ndarray:

@@ -74,6 +74,35 @@ def _declared_inputs(model: object) -> tuple[str, ...] | None:
     return tuple(declared) if declared is not None else None
 
 
+def _output_groups(model: object) -> dict[str, int] | None:
+    """The OUTPUT_GROUP_OF table of a model's module (plant.model: output name -> its group's bit), or None for a
+    model that writes every output each step."""
+    module = sys.modules.get(type(model).__module__)
+    return getattr(module, "OUTPUT_GROUP_OF", None) if module is not None else None
+
+
+def _refresh_schedule(
+    due: list[list[tuple[MessageSpec, TxSlot | None]]], group_of: dict[str, int], task_steps: int
+) -> list[int]:
+    """Per step of the schedule's cycle, the output groups the model must write at a step taken then: those of
+    every frame due from it until the model's next step."""
+    need = []
+    for msgs in due:
+        bits = 0
+        for spec, slot in msgs:
+            if slot is not None:  # (HIL_Health: the node's own values)
+                for sig in spec.app_signals:
+                    bits |= group_of.get(sig.name, 0)
+        need.append(bits)
+    out = []
+    for k in range(len(need)):
+        bits = 0
+        for j in range(task_steps):
+            bits |= need[(k + j) % len(need)]
+        out.append(bits)
+    return out
+
+
 def _schedule(tx: list[tuple[MessageSpec, int, int]], codec: Codec) -> list[list[tuple[MessageSpec, TxSlot | None]]]:
     """For each step of the schedule's cycle (the LCM of the periods), the messages due then, each with its
     fixed signal slots (None: HIL_Health, which the node fills itself): the tick looks its list up instead of
@@ -142,6 +171,10 @@ class Node:
         self._due = _schedule(self._tx, self.codec)
         self._check_inputs(model)
         self.task_steps = _task_steps(model, dt_us)
+        # a model that writes its outputs in groups (the plant) is asked only for those of the frames due
+        self._group_of = _output_groups(model)
+        self._refresh = _refresh_schedule(self._due, self._group_of, self.task_steps) if self._group_of else None
+        self._fresh = 0  # groups written at every step all the same (keep_fresh)
         self._outputs_checked = False
         self._health_page = 0
         self.extra_fault_flags = 0  # HIL_Health.FaultFlags bits set from outside the node (hil.runtime.sync)
@@ -446,11 +479,34 @@ class Node:
             if self._age_probe:
                 self._count_ages(t_us)
             self._check_timeouts(t_us)
-            self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale)
+            if self._refresh is not None:
+                groups = self._refresh[k % len(self._refresh)] | self._fresh
+                self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale, groups)  # type: ignore[call-arg]
+            else:
+                self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale)
             if not self._outputs_checked:
                 self._check_outputs(self.outputs)
         self._send_due(k, self.outputs)
         self.stats.steps = k + 1
+
+    @property
+    def output_schedule(self) -> list[int] | None:
+        """Per step of the schedule's cycle, the output groups the model is asked to write (None: every output)."""
+        return self._refresh
+
+    def keep_fresh(self, names: tuple[str, ...]) -> None:
+        """Have the model write these outputs at every step (what a run's end condition reads each step), not only
+        when a frame that carries them is due."""
+        if self._group_of is not None:
+            for name in names:
+                self._fresh |= self._group_of.get(name, 0)
+
+    def all_outputs(self) -> dict[str, float]:
+        """Every output as of the model's last step (a model that writes them in groups writes them all now)."""
+        write = getattr(self.model, "write_outputs", None)
+        if self._group_of is not None and write is not None and self.stats.steps:
+            return dict(write())
+        return dict(self.outputs)
 
     @property
     def rejects(self) -> dict[str, int]:

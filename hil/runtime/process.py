@@ -61,6 +61,7 @@ def _make_node(cfg: ProcessConfig, contract: Contract, bus) -> tuple[Node, objec
         faults = bus_faults_of(sc, cfg.bus_faults)
         node = plant_node(contract, bus, plant, cfg.dt_us, sc.scenario_id, cfg.allow_fault_commands, faults)
         end = RunEnd(sc, cfg.dt_us)
+        end.watch(node)
         return node, (lambda k: end.done(k, node.outputs))
     return tcu_node(contract, bus, cfg.dt_us, adapt_path=cfg.adapt_path, cal_sets=cfg.cal_sets), None
 

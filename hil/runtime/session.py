@@ -46,6 +46,12 @@ class RunEnd:
     dt_us: int
     reached_at: float | None = None
 
+    def watch(self, plant: Node) -> None:
+        """A stop_in_gear reads the plant's driving gear at every step: have its node write those outputs at every
+        step (not only when their frames are due)."""
+        if self.scenario.stop_in_gear is not None:
+            plant.keep_fresh(shifts.DRIVING_GEAR_OUTPUTS)
+
     def done(self, k: int, plant_outputs: Mapping[str, float]) -> bool:
         t = k * self.dt_us / 1e6
         if t >= self.scenario.duration_s:
@@ -164,6 +170,7 @@ def run_in_virtual_time(
             bench = BusJitter(jitter, contract, tcu_bus.endpoint, int(round(task_s * 1e9)))
             hub.jitter = bench
         end = RunEnd(sc, dt_us)
+        end.watch(pn)
         n_max = int(round(sc.duration_s * 1e6 / dt_us))
         tty = progress and sys.stderr.isatty()
 

@@ -76,7 +76,7 @@ class ProcessStats:
             held_nan=st.held_nan,
             plant_nonfinite=int(getattr(node.model, "nonfinite", 0)),
             kernel_rx_drops=kernel_drops,
-            last_outputs={k: float(v) for k, v in node.outputs.items()},
+            last_outputs={k: float(v) for k, v in node.all_outputs().items()},
         )
 
     def write(self, path: Path) -> None:

@@ -13,6 +13,7 @@ from hil.can.codec import Codec
 from hil.can.contract import Contract
 from hil.can.virtual_hub import VirtualCanHub
 from hil.runtime.node import Node
+from plant.model import ALL_GROUPS
 
 
 def _codec_ratio(contract: Contract, n: int = 20000) -> dict:
@@ -69,16 +70,16 @@ class _Recording:
 
     def __init__(self, model) -> None:
         self.model = model
-        self.steps: list[tuple[dict[str, float], frozenset[str]]] = []
+        self.steps: list[tuple[dict[str, float], frozenset[str], int]] = []
 
-    def step(self, t: float, inputs, stale: frozenset[str]):
-        self.steps.append((dict(inputs), stale))
-        return self.model.step(t, inputs, stale)
+    def step(self, t: float, inputs, stale: frozenset[str], groups: int = ALL_GROUPS):
+        self.steps.append((dict(inputs), stale, groups))
+        return self.model.step(t, inputs, stale, groups)
 
 
-def plant_inputs_of_closed_loop(seconds: float) -> tuple[list[tuple[dict[str, float], frozenset[str]]], dict]:
-    """What the plant node gave its model at each step of the up-shift closed loop, (inputs, stale), and the
-    plant's outputs at the end."""
+def plant_inputs_of_closed_loop(seconds: float) -> tuple[list[tuple[dict[str, float], frozenset[str], int]], dict]:
+    """What the plant node gave its model at each step of the up-shift closed loop, (inputs, stale, the output
+    groups due), and the plant's outputs at the end (every one)."""
     with upshift_closed_loop() as (hub, plant, tcu):
         rec = _Recording(plant.model)
         plant.model = rec
@@ -86,26 +87,25 @@ def plant_inputs_of_closed_loop(seconds: float) -> tuple[list[tuple[dict[str, fl
             hub.advance(k * 1_000_000)
             plant.tick(k)
             tcu.tick(k)
-        return rec.steps, dict(plant.outputs)
+        return rec.steps, rec.model.write_outputs()
 
 
 def plant_alone_rtf(seconds: float) -> tuple[float, bool]:
     """The plant alone doing the closed loop's work: a fresh plant stepped with the inputs the closed loop gave it
-    (recorded first), without nodes, codec, bus or controller. Returns (simulated s per wall s, whether its
-    outputs equal the closed loop's at the end: the same work was done)."""
+    (recorded first), writing the outputs its node asked for, without nodes, codec, bus or controller. Returns
+    (simulated s per wall s, whether its outputs equal the closed loop's at the end: the same work was done)."""
     from hil.runtime.runners import gc_paused
     from hil.runtime.wiring import build_plant
 
     rec, want = plant_inputs_of_closed_loop(seconds)
     plant, _ = build_plant("upshift")
     step = plant.step
-    out: dict[str, float] = {}
     with gc_paused():
         t0 = time.perf_counter()
-        for k, (inputs, stale) in enumerate(rec):
-            out = step(k * 1000 / 1e6, inputs, stale)  # the node's time, to the bit
+        for k, (inputs, stale, groups) in enumerate(rec):
+            step(k * 1000 / 1e6, inputs, stale, groups)  # the node's time, to the bit
         wall = time.perf_counter() - t0
-    return seconds / wall, out == want
+    return seconds / wall, plant.write_outputs() == want
 
 
 def upshift_nodes(

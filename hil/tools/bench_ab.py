@@ -4,8 +4,10 @@
 
 Each side is built into its own directory (a git worktree of REV, and this checkout, each `pip install --target`),
 so both run compiled side by side. The load is the plant alone stepping through the up-shift's recorded TCU
-commands (20 s at 1 ms), the same for both; rounds alternate A, B / B, A so a drift of the machine's speed hits
-both. The figure is each side's best round (the least disturbed, as timeit takes its minimum) and their ratio.
+commands (20 s at 1 ms), the same for both, each side doing what its node asks of it (a plant that writes its
+outputs in groups writes those of the frames due, on its node's schedule; an older one every output); rounds
+alternate A, B / B, A so a drift of the machine's speed hits both. The figure is each side's best round (the
+least disturbed, as timeit takes its minimum) and their ratio.
 `--profile` also samples each side under `perf record` (call graphs from DWARF) and splits its step into the
 sub-models (the hydraulics, the mechanics, the output table, ...): each one's share of Plant.step's samples
 times that side's best time per step.
@@ -39,13 +41,25 @@ for msg, names in (("TCU_ClutchCmd", ("S_CCV1", "S_CCV2")), ("TCU_GearCmd", ("S_
         cols[name] = m[name][idx].tolist()
 inputs = [{k: v[i] for k, v in cols.items()} for i in range(n)]
 reps = int(sys.argv[2]) if len(sys.argv) > 2 else 1
+groups = None
+if hasattr(pm, "OUTPUT_GROUP_OF"):  # a plant asked for the outputs of the frames due: its node's schedule
+    from hil.can.virtual_bus import VirtualBus, VirtualCanHub
+    from hil.runtime.wiring import plant_node
+    with VirtualBus(VirtualCanHub()) as bus:
+        schedule = plant_node(Contract.load(), bus, Plant("detailed", "upshift"), 1000, 0).output_schedule
+    groups = [schedule[(i + 1) % len(schedule)] for i in range(n)]  # step i is the node's tick i + 1
+none = frozenset()
 gc.disable()
 dt = 0.0
 for _ in range(reps):
     plant = Plant("detailed", "upshift")
     t0 = time.perf_counter()
-    for i in range(n):
-        plant.step(float(ts[i]), inputs[i])
+    if groups is None:  # a plant that writes every output each step (what its node did)
+        for i in range(n):
+            plant.step(float(ts[i]), inputs[i])
+    else:
+        for i in range(n):
+            plant.step(float(ts[i]), inputs[i], none, groups[i])
     dt += time.perf_counter() - t0
 print(json.dumps({"us_per_step": dt / n / reps * 1e6, "compiled": pm.__file__.endswith(".so")}))
 """
