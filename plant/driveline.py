@@ -14,14 +14,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 # Bodies: clutch side of the engine (dual-mass flywheel secondary, clutch housing), input shafts, wheels with
 # the vehicle, gearbox output (final drive, differential, inner ends of the half-shafts), engine crank with the
 # flywheel primary. The springs between P and E (dual-mass flywheel) and between OUT and W (half-shafts) are
 # torques from outside (plant/model.py), not links.
-E, S1, S2, W, OUT, P = 0, 1, 2, 3, 4, 5
-N_BODIES = 6
-GROUND = N_BODIES
+# (Final: compiled code reads them as constants, not from the module's dict at each use)
+E: Final = 0
+S1: Final = 1
+S2: Final = 2
+W: Final = 3
+OUT: Final = 4
+P: Final = 5
+N_BODIES: Final = 6
+GROUND: Final = N_BODIES
 
 
 @dataclass
@@ -58,6 +65,8 @@ class Driveline:
         # made for (the link objects, locked or not, their ratios): most steps repeat it, and comparing is cheaper
         # than building the memo's key (no allocation)
         self._last: list[tuple[list[Link], list[bool], list[float], tuple[list[int], list[float]]]] = []
+        self._inertia: list[float] = []  # per cluster root: its inertia, for the clusters of _inertia_of
+        self._inertia_of: list[int] | None = None
 
     def _clusters(self, links: list[Link], skip: Link | None = None) -> tuple[list[int], list[float]]:
         """Union the locked links (but `skip`): per body its cluster root and speed factor w_body = k * w_root.
@@ -123,23 +132,31 @@ class Driveline:
 
     def _accelerations(self, links: list[Link], tau: list[float]) -> tuple[list[float], list[float]]:
         roots, ks = self._clusters(links)
-        t = list(tau) + [0.0]
+        t = list(tau)
+        t.append(0.0)
         for ln in links:  # slipping links act as a pair of torques
             if ln.locked:
                 continue
             if ln.torque != 0.0:
-                t[ln.a] -= ln.torque
+                t[ln.a] = t[ln.a] - ln.torque  # (x[i] -= y on a list is a generic, boxed op in compiled code)
                 if ln.b != GROUND:
-                    t[ln.b] += ln.torque * ln.ratio
-        # per cluster root (a body or the ground): its inertia and torque, summed in body order (as a dict did)
+                    t[ln.b] = t[ln.b] + ln.torque * ln.ratio
+        # per cluster root (a body or the ground): its inertia and torque, summed in body order (as a dict did);
+        # the inertias depend on the clusters alone: summed again only when they change (a new memo entry)
         n = self.n
-        j_c = [0.0] * (n + 1)
-        t_c = [0.0] * (n + 1)
         J = self.J
+        if roots is not self._inertia_of:
+            j_c = [0.0] * (n + 1)
+            for i in range(n):
+                k = ks[i]
+                r = roots[i]
+                j_c[r] = j_c[r] + J[i] * k * k
+            self._inertia, self._inertia_of = j_c, roots
+        j_c = self._inertia
+        t_c = [0.0] * (n + 1)
         for i in range(n):
-            r, k = roots[i], ks[i]
-            j_c[r] += J[i] * k * k
-            t_c[r] += t[i] * k
+            r = roots[i]
+            t_c[r] = t_c[r] + t[i] * ks[i]
         acc = [0.0] * n
         for i in range(n):
             r = roots[i]

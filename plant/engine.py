@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
+from typing import Final
+
 import numpy as np
 
 from .scenario import Table
 
-RPM_PER_RAD_S = 30.0 / np.pi
+RPM_PER_RAD_S: Final = 30.0 / math.pi  # (math.pi is np.pi, to the bit)
 
 
 class Engine:

@@ -7,9 +7,10 @@ Rails 0, 1 (1/3, 5/7) sit on input shaft 1; rails 2, 3 (2/4, 6/R) on shaft 2.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 RAIL_GEARS = (("1", "3"), ("5", "7"), ("2", "4"), ("6", "R"))
-RAIL_SHAFT = (1, 1, 2, 2)
+RAIL_SHAFT: Final = (1, 1, 2, 2)
 
 
 class ShiftRail:
@@ -95,20 +96,21 @@ class ShiftRail:
 class GearActuators:
     def __init__(self, prm: dict) -> None:
         self.rails = [ShiftRail(prm, g) for g in RAIL_GEARS]
+        self._shaft_of: list[int] = list(RAIL_SHAFT)
         # cone torque per N of actuator force, per gear (its number of cones): T = F mu r_c n / sin(alpha)
         per_cone = float(prm["sync_friction"]) * float(prm["sync_cone_radius_m"])
         per_cone /= math.sin(math.radians(prm["sync_cone_angle_deg"]))
         self.sync_gain = {g: per_cone * int(n) for g, n in prm["sync_cones"].items()}  # Nm per N at the cone
 
     def engaged(self, shaft: int) -> str | None:
-        for rail, s in zip(self.rails, RAIL_SHAFT):
+        for rail, s in zip(self.rails, self._shaft_of):
             if s == shaft and rail.engaged is not None:
                 return rail.engaged
         return None
 
     def syncing(self, shaft: int) -> tuple[str | None, float]:
         """(gear being synchronised on this shaft, its cone's torque capacity in Nm, between idler and hub)."""
-        for rail, s in zip(self.rails, RAIL_SHAFT):
+        for rail, s in zip(self.rails, self._shaft_of):
             if s == shaft:
                 g = rail.syncing()
                 if g is not None:
@@ -125,17 +127,13 @@ class GearActuators:
         shaft_torque: tuple[float, float],
     ) -> tuple[float, float]:
         """Returns the flow drawn from each reduced line."""
-        q = [0.0, 0.0]
+        # each shaft's flow summed in rail order; the per-shaft pairs read as named values (a tuple indexed by a
+        # variable is built as a Python tuple each time in compiled code)
+        q1 = q2 = 0.0
         for i, rail in enumerate(self.rails):
-            shaft = RAIL_SHAFT[i]
-            other = self.rails[i ^ 1]
-            q[shaft - 1] += rail.step(
-                h,
-                commands[i],
-                p_red[shaft - 1],
-                p_nom,
-                other.in_neutral,
-                synchronised[shaft - 1],
-                shaft_torque[shaft - 1],
-            )
-        return q[0], q[1]
+            other_neutral = self.rails[i ^ 1].in_neutral
+            if self._shaft_of[i] == 1:
+                q1 = q1 + rail.step(h, commands[i], p_red[0], p_nom, other_neutral, synchronised[0], shaft_torque[0])
+            else:
+                q2 = q2 + rail.step(h, commands[i], p_red[1], p_nom, other_neutral, synchronised[1], shaft_torque[1])
+        return q1, q2

@@ -150,7 +150,7 @@ class Spool:
     (Karnopp: sticks while the driving force is below breakaway) and a velocity limit."""
 
     def __init__(self, prm: dict) -> None:
-        self.w = 2.0 * math.pi * prm["spool_freq_hz"]
+        self.w = 2.0 * math.pi * float(prm["spool_freq_hz"])  # (a float attribute: Any would box every use)
         self.zeta = float(prm["spool_damping"])
         self.vmax = float(prm["spool_velocity_limit_per_s"])
         self.hyst = float(prm["hysteresis"])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Final
 
 import numpy as np
 
@@ -56,7 +57,7 @@ _SPEED_SIGNALS = ("n_Shaft1", "n_Shaft2", "n_Output")
 #: the plant's outputs in groups, each written by one part of Plant._outputs: a node asks each step only for the
 #: groups of the frames due until its next step (hil.runtime.node); the others keep their last values. The clutch
 #: sensors are written every step: the fastest frame, and what a stuck-sensor fault holds from the step before.
-OUTPUT_GROUPS: tuple[tuple[str, ...], ...] = (
+OUTPUT_GROUPS: Final[tuple[tuple[str, ...], ...]] = (
     ("p_Cyl1", "p_Cyl2", "s_C1", "s_C2"),
     _SPEED_SIGNALS,
     ("EngineRunning", "TrqIntervActive", "n_Engine", "T_Engine", "T_EngineDemand"),
@@ -70,16 +71,32 @@ OUTPUT_GROUPS: tuple[tuple[str, ...], ...] = (
     ("Slip_K1", "Slip_K2", "T_Case", "T_EngineTrue"),
     _RAIL_SIGNALS,
 )
-EVERY_STEP = 1 << 0
-G_SPEEDS, G_ENGINE, G_DRIVER, G_BRAKES, G_SUPPLY = (1 << i for i in range(1, 6))
-G_TRUTH, G_SLIP_ENERGY, G_THERMAL, G_FRICTION, G_SLIP, G_RAILS = (1 << i for i in range(6, 12))
-ALL_GROUPS = (1 << len(OUTPUT_GROUPS)) - 1
+# each group's bit (Final: compiled as constants, not looked up in the module each step)
+EVERY_STEP: Final = 1 << 0
+G_SPEEDS: Final = 1 << 1
+G_ENGINE: Final = 1 << 2
+G_DRIVER: Final = 1 << 3
+G_BRAKES: Final = 1 << 4
+G_SUPPLY: Final = 1 << 5
+G_TRUTH: Final = 1 << 6
+G_SLIP_ENERGY: Final = 1 << 7
+G_THERMAL: Final = 1 << 8
+G_FRICTION: Final = 1 << 9
+G_SLIP: Final = 1 << 10
+G_RAILS: Final = 1 << 11
+ALL_GROUPS: Final = (1 << 12) - 1
 #: output name -> its group's bit
 OUTPUT_GROUP_OF: dict[str, int] = {name: 1 << i for i, names in enumerate(OUTPUT_GROUPS) for name in names}
 
 
+def _is_finite(x: float) -> bool:
+    """math.isfinite, natively: x - x is 0 for every finite x and NaN for an infinity or a NaN (compiled code calls
+    math.isfinite through the module, a boxed Python call)."""
+    return x - x == 0.0
+
+
 def _finite(x: float, fallback: float = 0.0) -> float:
-    return x if math.isfinite(x) else fallback
+    return x if _is_finite(x) else fallback
 
 
 class Plant:
@@ -149,6 +166,10 @@ class Plant:
             [(self.ratio[g], float(gb["ratios"][g])) for g in ("2", "4", "6", "R")],
         )
         self.ring_drag = 0.0  # Nm s/rad at the cone, at the oil's present temperature
+        # per shaft's four idlers: R (overall ratio) and c / i_g^2 at the present ring drag (_apply_oil_temperature)
+        self._ring_r: list[float] = [float(r_total) for gears in self.ring_gears for r_total, _ in gears]
+        self._ring_k: list[float] = [0.0] * len(self._ring_r)
+        self._ring_n1 = len(self.ring_gears[0])  # shaft 1's idlers first in those lists, then shaft 2's
         self.k_hs, self.c_hs = float(co["halfshaft_stiffness_nm_per_rad"]), float(co["halfshaft_damping_nm_s_per_rad"])
         self.twist_dmf = 0.0  # rad, primary ahead of secondary
         self.twist_hs = 0.0  # rad, output ahead of wheels
@@ -340,6 +361,8 @@ class Plant:
         # churning and the synchroniser rings' film run in the gearbox's oil, at the case's temperature
         r_case = viscosity(self.case.temp, self.oil.a, self.oil.b) / self.oil.nu_ref
         self.ring_drag = self.ring_drag_ref * r_case**self.ring_drag_exponent
+        c = self.ring_drag
+        self._ring_k = [c / (r_gear * r_gear) for gears in self.ring_gears for _, r_gear in gears]
         self.loss_c1 = self.loss_c1_ref * r_case**self.churn_exponent
         self.orifice.p_cr2 = p_cr * p_cr
         self.supply.c_leak = ref["supply_leak"] / r
@@ -357,7 +380,7 @@ class Plant:
     # -- helpers ------------------------------------------------------------
     def _command(self, inputs: Mapping[str, float], name: str, fallback: float) -> float:
         v = inputs.get(name, fallback)
-        if not math.isfinite(v):
+        if not _is_finite(v):
             self.nonfinite += 1
             return fallback
         if v > 1.0 or v < -1.0:
@@ -441,13 +464,12 @@ class Plant:
             u1, u2 = s_ccv[0] + dither, s_ccv[1] + dither
             c1.step(hs, 1.0 if u1 > 1.0 else (-1.0 if u1 < -1.0 else u1), red0.p)
             c2.step(hs, 1.0 if u2 > 1.0 else (-1.0 if u2 < -1.0 else u2), red1.p)
-            q_sup, dq_sup = 0.0, 0.0
-            for i in (0, 1):
-                red, cl = self.reducers[i], self.clutches[i]
-                red.step(hs, self.supply.p, cl.q_in + q_ga[i], cl.dq_in_dpred)
-                q_sup += red.q_in
-                dq_sup += red.dq_in_dps
-            self.supply.step(hs, q_sup, dq_sup)
+            # each half's reducing valve, then the supply with what both draw (the pairs by name: a tuple indexed
+            # by a variable is built as a Python tuple each time in compiled code)
+            p_sup = self.supply.p
+            red0.step(hs, p_sup, c1.q_in + q_ga[0], c1.dq_in_dpred)
+            red1.step(hs, p_sup, c2.q_in + q_ga[1], c2.dq_in_dpred)
+            self.supply.step(hs, 0.0 + red0.q_in + red1.q_in, 0.0 + red0.dq_in_dps + red1.dq_in_dps)
 
     def _couple_links(self) -> None:
         """The driveline links of this step: clutch capacities, engaged gears (rigid), synchronisers."""
@@ -528,7 +550,7 @@ class Plant:
         for i, k in enumerate((S1, S2)):
             if not self.k_links[i].stuck:
                 power[i] = abs(self.k_links[i].torque * (w[E] - w[k]))
-            self.e_slip[i] += power[i] * h
+            self.e_slip[i] = self.e_slip[i] + power[i] * h
         self.q_housing = self.thermal.step(h, (power[0], power[1]), w[E], self.case.temp)
 
     def _shaft_loss(self, w_shaft: float) -> float:
@@ -545,9 +567,11 @@ class Plant:
         """
         t_shaft = 0.0
         t_out = 0.0
-        c = self.ring_drag
-        for r_total, r_gear in self.ring_gears[i]:
-            t = c / (r_gear * r_gear) * (w_shaft - r_total * w_out)
+        ks, rs = self._ring_k, self._ring_r
+        lo, hi = (0, self._ring_n1) if i == 0 else (self._ring_n1, len(rs))
+        for j in range(lo, hi):
+            r_total = rs[j]
+            t = ks[j] * (w_shaft - r_total * w_out)  # ks[j] = c / i_g^2
             t_shaft -= t
             t_out += r_total * t
         return t_shaft, t_out
@@ -646,11 +670,11 @@ class Plant:
             if groups & (1 << i):
                 for name in names:
                     total += out[name]
-        if not math.isfinite(total):  # a NaN or an infinity anywhere makes the sum one: only then look for it
+        if not _is_finite(total):  # a NaN or an infinity anywhere makes the sum one: only then look for it
             for i, names in enumerate(OUTPUT_GROUPS):
                 if groups & (1 << i):
                     for name in names:
-                        if not math.isfinite(out[name]):
+                        if not _is_finite(out[name]):
                             self.nonfinite += 1
                             out[name] = 0.0
         return out

@@ -22,8 +22,9 @@ parameters are given at:
 from __future__ import annotations
 
 import math
+from typing import Final
 
-KELVIN = 273.15
+KELVIN: Final = 273.15
 
 
 def walther_constants(nu40: float, nu100: float) -> tuple[float, float]:

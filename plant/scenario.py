@@ -32,8 +32,8 @@ class Table:
     v: np.ndarray
 
     def __post_init__(self) -> None:
-        self._t = [float(x) for x in self.t]
-        self._v = [float(x) for x in self.v]
+        self._t: list[float] = [float(x) for x in self.t]  # (typed: compiled code reads them unboxed)
+        self._v: list[float] = [float(x) for x in self.v]
 
     def __call__(self, t: float) -> float:
         ts, vs = self._t, self._v

@@ -48,7 +48,7 @@ class ClutchThermal:
         self.housing = th
         self.plate = [b[0] + a * th, b[1] + a * th]
         for i in (0, 1):
-            self.wear[i] += self.wear_rate * slip_power_w[i] * h
+            self.wear[i] = self.wear[i] + self.wear_rate * slip_power_w[i] * h
         return self.g_case * (th - case_c)
 
     def touch_point_shift(self, clutch: int) -> float:

@@ -18,6 +18,7 @@ class Vehicle:
         self.g = float(prm["gravity_m_s2"])
         self.hold_brake = float(prm["hold_brake"])
         self.hold_max_kmh = float(prm["hold_max_speed_kmh"])
+        self._grade_pct, self._theta = 0.0, 0.0  # the last grade and its angle (atan(0) = 0)
 
     @property
     def inertia(self) -> float:
@@ -28,15 +29,22 @@ class Vehicle:
         v = w * self.r
         return 0.5 * self.rho * self.cda * v * abs(v) * self.r
 
+    def _slope(self, grade_pct: float) -> float:
+        """The slope's angle (rad) of a grade in %: recomputed only when the grade changes (rarely, and atan is a
+        boxed call in compiled code)."""
+        if grade_pct != self._grade_pct:
+            self._grade_pct, self._theta = grade_pct, math.atan(grade_pct / 100.0)
+        return self._theta
+
     def grade_torque(self, grade_pct: float) -> float:
-        theta = math.atan(grade_pct / 100.0)
+        theta = self._slope(grade_pct)
         return self.m * self.g * math.sin(theta) * self.r
 
     def rolling_torque(self, w: float, grade_pct: float) -> float:
         """Rolling resistance (Nm at the wheels, against the motion): crr m g cos(theta) r, signed by the speed
         through tanh(v / v_roll). A tyre resists rolling, not standing: on a grade below crr the car released at
         a standstill rolls back (slowly), where a friction to ground would hold it."""
-        theta = math.atan(grade_pct / 100.0)
+        theta = self._slope(grade_pct)
         return self.crr * self.m * self.g * math.cos(theta) * self.r * math.tanh(w * self.r / self.v_roll)
 
     def friction_capacity(self, brake: float) -> float:

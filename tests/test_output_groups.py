@@ -4,11 +4,12 @@ the plant that writes every output each step has, to the bit (the full step is t
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import pytest
 
+from dbc.names import Msg, Sig
 from hil.analysis.shifts import DRIVING_GEAR_OUTPUTS
+from hil.can.codec import Codec
 from hil.runtime.node import _refresh_schedule
 from hil.runtime.session import RunEnd
 from hil.tools.bench import _Recording, plant_inputs_of_closed_loop, upshift_closed_loop
@@ -27,14 +28,12 @@ def test_the_groups_cover_every_output_once_in_the_order_of_the_table():
     assert list(Plant("detailed", "idle").outputs) == names  # every output from the start, in that order
 
 
-def _spec(*names: str) -> SimpleNamespace:
-    return SimpleNamespace(app_signals=[SimpleNamespace(name=n) for n in names])
-
-
-def test_the_schedule_asks_for_the_groups_of_every_frame_due_until_the_next_step():
-    a, b, health = _spec("a1", "a2"), _spec("b"), _spec("a1")
-    due = [[(a, 0)], [(b, 0)], [(health, None)], [(a, 0), (b, 0)]]  # HIL_Health (slot None): the node's values
-    group_of = {"a1": 1, "a2": 1, "b": 2}
+def test_the_schedule_asks_for_the_groups_of_every_frame_due_until_the_next_step(contract):
+    codec = Codec(contract)
+    clutch, speeds, health = (contract.messages[m] for m in (Msg.MECH_Clutch, Msg.MECH_Speeds, Msg.HIL_Health))
+    c, s = (clutch, codec.tx_slot(Msg.MECH_Clutch)), (speeds, codec.tx_slot(Msg.MECH_Speeds))
+    due = [[c], [s], [(health, None)], [c, s]]  # HIL_Health (slot None): the node's own values, no model output
+    group_of = {Sig.p_Cyl1: 1, Sig.s_C2: 1, Sig.n_Output: 2, Sig.ScenarioId: 4}
     assert _refresh_schedule(due, group_of, 1) == [1, 2, 0, 3]
     assert _refresh_schedule(due, group_of, 2) == [3, 2, 3, 3]  # a step at k serves the sends at k and k + 1
 
