@@ -38,6 +38,7 @@ GEAR_CODE: dict[str | None, int] = {
 }
 _RAIL_SIGNALS = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")
 _INPUTS = ("S_CCV1", "S_CCV2", "S_GA1", "S_GA2", "S_GA3", "S_GA4")
+_GA_INPUTS: Final[tuple[str, ...]] = _INPUTS[2:]
 #: Every signal the plant reads (checked at start-up against what the DBC says MECH/ECM/ESC/HIL receive)
 INPUTS = (*_INPUTS, "DitherAmp", "DitherFreq", "TrqIntervReq", "TrqLimitReq", "HoldReq", "SafetyValve1", "SafetyValve2")
 P_CYL_FULL_SCALE_BAR = 40.95  # what an open-circuit pressure sensor reads: the top of p_Cyl's range in the DBC
@@ -93,6 +94,11 @@ def _is_finite(x: float) -> bool:
     """math.isfinite, natively: x - x is 0 for every finite x and NaN for an infinity or a NaN (compiled code calls
     math.isfinite through the module, a boxed Python call)."""
     return x - x == 0.0
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    """min(max(x, lo), hi) by comparisons (min and max are generic calls in compiled code)."""
+    return hi if x > hi else (lo if x < lo else x)
 
 
 def _finite(x: float, fallback: float = 0.0) -> float:
@@ -378,7 +384,7 @@ class Plant:
                 c.valve.spool.zeta = ref["spool_zeta"] * damping
 
     # -- helpers ------------------------------------------------------------
-    def _command(self, inputs: Mapping[str, float], name: str, fallback: float) -> float:
+    def _command(self, inputs: dict[str, float], name: str, fallback: float) -> float:
         v = inputs.get(name, fallback)
         if not _is_finite(v):
             self.nonfinite += 1
@@ -397,21 +403,23 @@ class Plant:
     ) -> dict[str, float]:
         """Advance by one step to time t (s) and return the outputs, the groups in `groups` (OUTPUT_GROUPS' bits)
         written at t; `stale` names the received messages currently timed out."""
+        # a dict from here on: compiled code reads a dict natively, any other Mapping through a Python method call
+        inp: dict[str, float] = inputs if isinstance(inputs, dict) else dict(inputs)
         h = self.h
         self.t = t
         if t >= self._next_fault_s:
             self._update_faults(t)
         if self.active:
             self._drift_faults(t)
-        self.reducers[0].vented = inputs.get("SafetyValve1", 0.0) >= 0.5
-        self.reducers[1].vented = inputs.get("SafetyValve2", 0.0) >= 0.5
-        s_ccv = (self._command(inputs, "S_CCV1", -1.0), self._command(inputs, "S_CCV2", -1.0))
-        s_ga = [self._command(inputs, name, 0.0) for name in _INPUTS[2:]]
-        amp = min(max(_finite(inputs.get("DitherAmp", 0.0)), 0.0), 0.2)
-        freq = min(max(_finite(inputs.get("DitherFreq", 0.0)), 0.0), 500.0)
-        iv_active = inputs.get("TrqIntervReq", 0.0) >= 0.5
-        iv_limit = _finite(inputs.get("TrqLimitReq", 1000.0), 1000.0)
-        self.hold = inputs.get("HoldReq", 0.0) >= 0.5
+        self.reducers[0].vented = inp.get("SafetyValve1", 0.0) >= 0.5
+        self.reducers[1].vented = inp.get("SafetyValve2", 0.0) >= 0.5
+        s_ccv = (self._command(inp, "S_CCV1", -1.0), self._command(inp, "S_CCV2", -1.0))
+        s_ga = [self._command(inp, name, 0.0) for name in _GA_INPUTS]
+        amp = _clamp(_finite(inp.get("DitherAmp", 0.0)), 0.0, 0.2)
+        freq = _clamp(_finite(inp.get("DitherFreq", 0.0)), 0.0, 500.0)
+        iv_active = inp.get("TrqIntervReq", 0.0) >= 0.5
+        iv_limit = _finite(inp.get("TrqLimitReq", 1000.0), 1000.0)
+        self.hold = inp.get("HoldReq", 0.0) >= 0.5
         if self.driver is not None:
             v_kmh = self.driveline.w[W] * self.vehicle.r * 3.6
             self.ignition, self.pedal, self.brake = self.driver.pedals(t, h, v_kmh)

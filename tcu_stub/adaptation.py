@@ -23,10 +23,11 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Final
 
 from .calibration import AdaptationCal, ThermalProtectionCal
 
-RAD_S_PER_RPM = math.pi / 30.0
+RAD_S_PER_RPM: Final = math.pi / 30.0
 
 
 @dataclass

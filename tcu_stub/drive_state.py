@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import math
 from enum import IntEnum
+from typing import Final
 
 from dbc.values import ShiftPhase
 
 from .calibration import Calibration
 from .rails import GearLayout
 
-NO_TORQUE_LIMIT_NM = 1000.0  # TrqLimitReq at the top of its DBC range: no limit
+NO_TORQUE_LIMIT_NM: Final = 1000.0  # TrqLimitReq at the top of its DBC range: no limit
 
 
 class DriveMode(IntEnum):

@@ -3,8 +3,6 @@ shaft under speed control, locked once the slip is gone."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 from dbc.values import TcuFault as Fault
 
 from .calibration import Calibration
@@ -37,7 +35,7 @@ class Launch:
         self.pedal_on = cal.driver.pedal_on
         self.vent_settle_s = cal.diagnosis.vent_settle_s
 
-    def launch(self, t: float, inp: Mapping[str, float], r: Reading, thermal: Fault) -> list[float]:
+    def launch(self, t: float, inp: dict[str, float], r: Reading, thermal: Fault) -> list[float]:
         """Slip the launch gear's clutch (K1 in 1st; K2 in 2nd in limp home on the even half), holding the engine at
         a pedal-dependent speed, until the shaft catches it."""
         s = self.state
@@ -79,7 +77,7 @@ class Launch:
             self.lock(a, targets, r.t_engine_nm)
         return targets
 
-    def resume(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
+    def resume(self, t: float, inp: dict[str, float], r: Reading) -> list[float]:
         """Re-engage the gear at speed: engage it on its shaft, then close its clutch with slip control, which
         pulls the engine to the shaft speed from above or below, and lock when the slip is gone."""
         s = self.state

@@ -5,7 +5,6 @@ what TcuFault and TcuReaction say of it."""
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from typing import Final
 
 from dbc.values import ShiftPhase, TcuReaction
@@ -40,7 +39,7 @@ class LimpHome:
         self.rpm_per_kmh = 60.0 / (3.6 * 2.0 * math.pi * cal.vehicle.wheel_radius_m)
         self.reaction = TcuReaction.NONE
 
-    def substitute(self, inp: Mapping[str, float]) -> Mapping[str, float]:
+    def substitute(self, inp: dict[str, float]) -> dict[str, float]:
         """Speed sensors diagnosed as lost are replaced from the others: the output from the ESC's vehicle speed,
         a shaft in gear from the output speed times the gear's ratio."""
         confirmed = self.diag.confirmed

@@ -3,14 +3,14 @@ four gear rails towards the gear preselected on each shaft."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from typing import Final
 
 from .calibration import Calibration
 
-X_GA = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")  # rail positions (mm), as received
-S_GA = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")  # rail valve commands, as sent
+X_GA: Final[tuple[str, ...]] = ("x_GA1", "x_GA2", "x_GA3", "x_GA4")  # rail positions (mm), as received
+S_GA: Final[tuple[str, ...]] = ("S_GA1", "S_GA2", "S_GA3", "S_GA4")  # rail valve commands, as sent
 #: the order in which the TCU walks its forward gears (the shift map's one step at a time)
-FORWARD = ("1", "2", "3", "4", "5", "6", "7")
+FORWARD: Final[tuple[str, ...]] = ("1", "2", "3", "4", "5", "6", "7")
 
 
 class GearLayout:
@@ -52,18 +52,18 @@ class RailControl:
         self.neutral_fast = ga.neutral_fast_command
         self.neutral_slow = ga.neutral_slow_command
 
-    def engaged(self, inp: Mapping[str, float], gear: str) -> bool:
+    def engaged(self, inp: dict[str, float], gear: str) -> bool:
         rail, sign = self.layout.rail_of[gear]
         return sign * inp.get(X_GA[rail], 0.0) >= self.engaged_threshold_mm
 
-    def engaged_gear(self, inp: Mapping[str, float], shaft: int) -> str | None:
+    def engaged_gear(self, inp: dict[str, float], shaft: int) -> str | None:
         threshold = self.engaged_threshold_mm
         for g, rail, sign in self.layout.shaft_gears[shaft]:
             if sign * inp.get(X_GA[rail], 0.0) >= threshold:
                 return g
         return None
 
-    def commands(self, inp: Mapping[str, float], preselect: list[str | None], vent: list[bool]) -> dict[str, float]:
+    def commands(self, inp: dict[str, float], preselect: list[str | None], vent: list[bool]) -> dict[str, float]:
         """The four rails' valve commands towards the preselected gear on each shaft (a vented half: none)."""
         want = [0.0, 0.0, 0.0, 0.0]
         x = [inp.get("x_GA1", 0.0), inp.get("x_GA2", 0.0), inp.get("x_GA3", 0.0), inp.get("x_GA4", 0.0)]

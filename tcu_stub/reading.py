@@ -3,12 +3,12 @@ step's inputs in the units its calibration uses."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from typing import Final
 
 from .rails import X_GA
 
 #: Messages whose loss is a fault: without them the clutches cannot be controlled.
-CRITICAL_RX = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine")
+CRITICAL_RX: Final[tuple[str, ...]] = ("MECH_Clutch", "MECH_Speeds", "ECM_Engine")
 #: Every signal the TCU reads (checked at start-up against what the DBC says the TCU receives)
 INPUTS = (
     *X_GA,
@@ -31,7 +31,11 @@ INPUTS = (
     "s_C2",
     "v_Vehicle",
 )
-P_CYL, S_C, P_RED = ("p_Cyl1", "p_Cyl2"), ("s_C1", "s_C2"), ("p_Red1", "p_Red2")  # per half (0: K1, 1: K2)
+# per half (0: K1, 1: K2). Final, and of any length: compiled code holds each as one tuple object it indexes (a
+# fixed-length tuple is a C struct, built as a new Python tuple each time it is indexed by a variable)
+P_CYL: Final[tuple[str, ...]] = ("p_Cyl1", "p_Cyl2")
+S_C: Final[tuple[str, ...]] = ("s_C1", "s_C2")
+P_RED: Final[tuple[str, ...]] = ("p_Red1", "p_Red2")
 
 
 class Reading:
@@ -50,11 +54,12 @@ class Reading:
         "engine_running",
     )
 
-    def __init__(self, inp: Mapping[str, float]) -> None:
+    def __init__(self, inp: dict[str, float]) -> None:
         t_engine = inp.get("T_Engine", 0.0)
         self.n_engine_rpm: float = inp.get("n_Engine", 0.0)
         self.n_output_rpm: float = inp.get("n_Output", 0.0)
-        self.n_shaft_rpm: tuple[float, float] = (inp.get("n_Shaft1", 0.0), inp.get("n_Shaft2", 0.0))
+        # a list: indexed by the half (a fixed-length tuple indexed by a variable is boxed in compiled code)
+        self.n_shaft_rpm: list[float] = [inp.get("n_Shaft1", 0.0), inp.get("n_Shaft2", 0.0)]
         self.t_engine_nm: float = t_engine
         self.t_demand_nm: float = inp.get("T_EngineDemand", t_engine)  # the driver's demand before interventions
         self.pedal: float = inp.get("AccelPedal", 0.0) / 100.0  # 0..1

@@ -7,8 +7,6 @@ coast down-shift opens the off-going clutch and synchronises first. In the code,
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 from dbc.values import ShiftPhase
 
 from .adaptation import RAD_S_PER_RPM, InertiaPhaseFriction, Learnt
@@ -115,7 +113,7 @@ class ShiftSequence:
     def _enter(self, phase: ShiftPhase, t: float) -> None:
         self.phase, self.t_phase = phase, t
 
-    def step(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
+    def step(self, t: float, inp: dict[str, float], r: Reading) -> list[float]:
         """One step of the shift: the clutch torque targets (off-going and on-coming by shaft)."""
         a, b = self.off_shaft, self.layout.shaft_of(self.state.target)
         targets = [0.0, 0.0]
@@ -167,7 +165,7 @@ class ShiftSequence:
             self.clutches[a].request_open(t)
 
     def _torque_phase(
-        self, t: float, inp: Mapping[str, float], r: Reading, a: int, b: int, t_hold: float, targets: list[float]
+        self, t: float, inp: dict[str, float], r: Reading, a: int, b: int, t_hold: float, targets: list[float]
     ) -> None:
         alpha = min(1.0, (t - self.t_phase) / self.torque_phase_s)
         t_ref = self._reference_torque()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Final
 
 from dbc.values import Gear
 from dbc.values import TcuFault as Fault
@@ -35,8 +36,24 @@ from .shift_sequence import ShiftSequence
 from .shift_strategy import ShiftMap
 
 __all__ = ["INPUTS", "Tcu", "load_tcu_params"]  # INPUTS: what the node checks against the DBC (hil.runtime.node)
+# enum members as module constants (Final: statics in compiled code, not a lookup of the enum class and its
+# member at each use; docs/compiled.md)
+_MODE_DRIVE: Final = DriveMode.DRIVE
+_MODE_LAUNCH: Final = DriveMode.LAUNCH
+_MODE_RESUME: Final = DriveMode.RESUME
+_MODE_SAFE: Final = DriveMode.SAFE
+_MODE_SHIFT: Final = DriveMode.SHIFT
+_MODE_STANDSTILL: Final = DriveMode.STANDSTILL
+_F_CLUTCH_HOT: Final = Fault.CLUTCH_HOT
+_F_CLUTCH_OVERHEAT: Final = Fault.CLUTCH_OVERHEAT
+_F_NONE: Final = Fault.NONE
+_F_RX_TIMEOUT: Final = Fault.RX_TIMEOUT
+_F_SUPPLY_LOW: Final = Fault.SUPPLY_LOW
+_PH_ACTIVE: Final = Phase.ACTIVE
+_PH_EMPTYING: Final = Phase.EMPTYING
+_PH_PREFILL: Final = Phase.PREFILL
 #: gear name -> its code in GearCurrent/GearTarget (the DBC's Gear table)
-GEAR_CODE: dict[str, int] = {g.name.removeprefix("G"): int(g) for g in Gear if g is not Gear.INVALID}
+GEAR_CODE: Final[dict[str, int]] = {g.name.removeprefix("G"): int(g) for g in Gear if g is not Gear.INVALID}
 
 
 class Tcu:
@@ -61,7 +78,7 @@ class Tcu:
         prot = cal.thermal_protection
         self.temps = (ClutchTemperature(prot), ClutchTemperature(prot))
         self.protect_on = prot.enabled
-        self.thermal = Fault.NONE
+        self.thermal = _F_NONE
         self.map = ShiftMap(cal)
         self.launch = Launch(cal, self.state, self.clutches, self.rails)
         self.shift = ShiftSequence(cal, self.h, self.state, self.clutches, self.rails, self.learnt)
@@ -69,7 +86,8 @@ class Tcu:
         self.limp = LimpHome(cal, self.state, self.diag, self.rails, self.shift, self.map)
         self.diag_every = max(1, round(cal.diagnosis.period_s / self.h))  # steps per diagnosis task
         self._diag_count = 0
-        self.fault = Fault.NONE  # a lost critical input (RX_TIMEOUT) until the plant has been back recover_s
+        self.fault = _F_NONE  # a lost critical input (RX_TIMEOUT) until the plant has been back recover_s
+        self._out: dict[str, float] = {}  # the outputs, the same dict each step (_outputs)
         self.seen_plant = False
         self.t_fresh: float | None = None
         self.targets = [0.0, 0.0]
@@ -96,10 +114,12 @@ class Tcu:
         return self.state.mode
 
     # -- main step ----------------------------------------------------------
-    def step(self, t: float, inp: Mapping[str, float], stale: frozenset[str] = frozenset()) -> dict[str, float]:
+    def step(self, t: float, inputs: Mapping[str, float], stale: frozenset[str] = frozenset()) -> dict[str, float]:
+        # a dict from here on: compiled code reads a dict natively, any other Mapping through a Python method call
+        inp: dict[str, float] = inputs if isinstance(inputs, dict) else dict(inputs)
         if stale and any(m in stale for m in CRITICAL_RX):
             if self.seen_plant:
-                self.fault = Fault.RX_TIMEOUT
+                self.fault = _F_RX_TIMEOUT
             self.t_fresh = None
             return self._safe_outputs(t, inp)
         if not self.seen_plant:
@@ -107,12 +127,12 @@ class Tcu:
                 return self._safe_outputs(t, inp)
             self.seen_plant = True
             self._restart(t, inp)  # start from the plant's state: a TCU (re)started while the car rolls
-        if self.fault is not Fault.NONE:
+        if self.fault is not _F_NONE:
             if self.t_fresh is None:
                 self.t_fresh = t
             if t - self.t_fresh < self.recover_s:
                 return self._safe_outputs(t, inp)
-            self.fault = Fault.NONE  # plant is back: restart from its actual state
+            self.fault = _F_NONE  # plant is back: restart from its actual state
             self._restart(t, inp)
         inp = self.limp.substitute(inp)
         r = Reading(inp)
@@ -122,7 +142,7 @@ class Tcu:
         self._observe(inp, r)
         targets = self._run_mode(t, inp, r)
         s = self.state
-        if Fault.SUPPLY_LOW in self.diag.confirmed:  # too little oil for full torque: limit the engine
+        if _F_SUPPLY_LOW in self.diag.confirmed:  # too little oil for full torque: limit the engine
             iv, limit = s.intervention
             s.intervention = (True, min(limit, self.torque_limit_nm) if iv else self.torque_limit_nm)
         cmds = []
@@ -138,7 +158,7 @@ class Tcu:
         self.rail_cmds = self.rails.commands(inp, s.preselect, s.vent)
         return self._outputs(cmds, self.rail_cmds)
 
-    def _run_mode(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
+    def _run_mode(self, t: float, inp: dict[str, float], r: Reading) -> list[float]:
         """The clutch torque targets of this step, from the part that runs the mode the step starts in."""
         s = self.state
         s.hold = False
@@ -146,7 +166,7 @@ class Tcu:
         if not r.engine_running:
             self._open_both(t, force=False)
             return [0.0, 0.0]
-        if s.mode is not DriveMode.SHIFT:
+        if s.mode is not _MODE_SHIFT:
             return self._drive(t, inp, r)
         if r.n_engine_rpm < self.relaunch_below_rpm:
             # the engine is being pulled down mid-shift (the car stops on the brake): abort the shift, both
@@ -156,26 +176,26 @@ class Tcu:
             return [0.0, 0.0]
         return self.shift.step(t, inp, r)
 
-    def _drive(self, t: float, inp: Mapping[str, float], r: Reading) -> list[float]:
+    def _drive(self, t: float, inp: dict[str, float], r: Reading) -> list[float]:
         """Not shifting: stop, launch, resume, or drive in gear and decide the next shift."""
         s = self.state
         g = s.gear
         a = self.layout.shaft_of(g)
         pedal_on = r.pedal > self.pedal_on
-        if s.mode is DriveMode.DRIVE and s.closed[a] and g in s.allowed:
+        if s.mode is _MODE_DRIVE and s.closed[a] and g in s.allowed:
             self._preselect_next(t, g, 1 - a, pedal_on)
         if r.v_kmh < self.open_below_kmh and r.brake > self.brake_on and not pedal_on:
             # stop: clutch open, first gear on shaft 1, second on shaft 2 (or the limp-home half's lowest)
             self._open_both(t, force=False)
             self._to_standstill()
             return [0.0, 0.0]
-        if s.mode is DriveMode.RESUME:
+        if s.mode is _MODE_RESUME:
             return self.launch.resume(t, inp, r)
-        if s.mode is DriveMode.STANDSTILL or s.mode is DriveMode.LAUNCH:
+        if s.mode is _MODE_STANDSTILL or s.mode is _MODE_LAUNCH:
             return self.launch.launch(t, inp, r, self.thermal)
         # in gear, clutch a closed
         if r.n_engine_rpm < self.relaunch_below_rpm and g == s.launch_gear:
-            s.mode = DriveMode.LAUNCH
+            s.mode = _MODE_LAUNCH
             s.closed[a] = False
             return self.launch.launch(t, inp, r, self.thermal)
         return self._in_gear(t, r, g, a)
@@ -198,7 +218,7 @@ class Tcu:
         s = self.state
         targets = [0.0, 0.0]
         targets[a] = s.closed_target(r.t_engine_nm)
-        if self.clutches[a].phase is not Phase.ACTIVE:
+        if self.clutches[a].phase is not _PH_ACTIVE:
             self.clutches[a].request_prefill(t)
         s.t_gear += self.h
         want = self.map.desired(g, r.n_output_rpm, r.pedal, s.t_gear, s.allowed)
@@ -213,7 +233,7 @@ class Tcu:
             s.closed[a] = False
             s.gear = s.target = want
             s.preselect[a] = want
-            s.mode = DriveMode.RESUME
+            s.mode = _MODE_RESUME
             s.t_gear = 0.0
             return [0.0, 0.0]
         if want != g:
@@ -232,7 +252,7 @@ class Tcu:
             else:
                 c.request_open(t)
         s.closed = [False, False]
-        s.mode = DriveMode.STANDSTILL if s.mode is DriveMode.STANDSTILL else DriveMode.DRIVE
+        s.mode = _MODE_STANDSTILL if s.mode is _MODE_STANDSTILL else _MODE_DRIVE
         self.shift.call_off()
 
     def _to_standstill(self) -> None:
@@ -243,17 +263,17 @@ class Tcu:
         shaft_of = self.layout.shaft_of
         low = {h: next((x for x in s.allowed if shaft_of(x) == h and x != "R"), None) for h in (0, 1)}
         s.preselect = [None if s.vent[0] else low[0], None if s.vent[1] else low[1]]
-        s.mode = DriveMode.STANDSTILL
+        s.mode = _MODE_STANDSTILL
         s.hill_hold = False
 
-    def _safe_outputs(self, t: float, inp: Mapping[str, float]) -> dict[str, float]:
+    def _safe_outputs(self, t: float, inp: dict[str, float]) -> dict[str, float]:
         self._open_both(t, force=True)
-        self.state.mode = DriveMode.SAFE
+        self.state.mode = _MODE_SAFE
         # ask the engine to hold its speed against the open clutches rather than flare to the rev limit
         self.state.intervention = (True, 0.0)
         return self._outputs([-1.0, -1.0], {name: 0.0 for name in S_GA})
 
-    def _restart(self, t: float, inp: Mapping[str, float]) -> None:
+    def _restart(self, t: float, inp: dict[str, float]) -> None:
         """After a fault, both clutches open: at standstill or crawling launch again in 1st; rolling, re-engage
         the gear the shift map holds at this speed (RESUME), never one that would over-rev the engine."""
         s = self.state
@@ -261,7 +281,7 @@ class Tcu:
         s.t_gear = 0.0
         g = self._resume_gear(s.gear, inp.get("n_Output", 0.0), inp.get("AccelPedal", 0.0) / 100.0)
         s.gear = s.target = g or s.launch_gear
-        s.mode = DriveMode.STANDSTILL if g is None else DriveMode.RESUME
+        s.mode = _MODE_STANDSTILL if g is None else _MODE_RESUME
         if g is not None:
             s.preselect[self.layout.shaft_of(g)] = g
 
@@ -287,7 +307,7 @@ class Tcu:
         return gear if self.map.engine_rpm(gear, n_out) >= self.resume_min_rpm else None
 
     # -- diagnosis (tcu_stub/diagnosis.py) and its reactions (tcu_stub/limp_home.py) -------------------------
-    def _diagnose(self, t: float, inp: Mapping[str, float], r: Reading) -> None:
+    def _diagnose(self, t: float, inp: dict[str, float], r: Reading) -> None:
         halves = []
         for i in (0, 1):
             g = self.rails.engaged_gear(inp, i)
@@ -322,7 +342,7 @@ class Tcu:
             self._restart(t, inp)
 
     # -- what the TCU learns and estimates from the bus (tcu_stub/adaptation.py) --------------
-    def _observe(self, inp: Mapping[str, float], r: Reading) -> None:
+    def _observe(self, inp: dict[str, float], r: Reading) -> None:
         h = self.h
         oil = inp.get("T_Oil", 80.0)
         alpha = self.friction.engine_acceleration(h, r.n_engine_rpm)
@@ -331,7 +351,7 @@ class Tcu:
             c.set_oil_temperature(oil)
             s = inp.get(S_C[i], 0.0)
             slip = (r.n_engine_rpm - r.n_shaft_rpm[i]) * RAD_S_PER_RPM
-            engaging = c.phase is Phase.PREFILL or c.phase is Phase.ACTIVE
+            engaging = c.phase is _PH_PREFILL or c.phase is _PH_ACTIVE
             power = c.capacity_at(s) * abs(slip) if engaging else 0.0
             self.temps[i].step(h, power, oil)
             if not self.adapt_on or not engaging:
@@ -344,7 +364,7 @@ class Tcu:
             # and with the other clutch carrying nothing (open, or emptied past its kiss point)
             other = self.clutches[1 - i]
             other_free = other.capacity_at(inp.get(S_C[1 - i], 0.0)) < self.friction.other_open_nm
-            if c.phase is Phase.ACTIVE and other_free and learnt.kiss_updates >= 2:
+            if c.phase is _PH_ACTIVE and other_free and learnt.kiss_updates >= 2:
                 self.friction.sample(h, r.t_engine_nm, alpha, slip, c.characteristic_at(s), learnt)
             c.set_learnt(learnt.touch_offset_m, learnt.friction_factor)
         self._protect()
@@ -355,11 +375,11 @@ class Tcu:
             return
         hottest = max(self.temps[0].temp, self.temps[1].temp)
         if hottest >= self.overheat_degc:
-            self.thermal = Fault.CLUTCH_OVERHEAT
-        elif hottest >= self.hot_degc and self.thermal is Fault.NONE:
-            self.thermal = Fault.CLUTCH_HOT
+            self.thermal = _F_CLUTCH_OVERHEAT
+        elif hottest >= self.hot_degc and self.thermal is _F_NONE:
+            self.thermal = _F_CLUTCH_HOT
         elif hottest < self.cool_degc:
-            self.thermal = Fault.NONE
+            self.thermal = _F_NONE
 
     def save_adaptation(self) -> None:
         """Store what was learnt (called once at the end of a run)."""
@@ -374,7 +394,7 @@ class Tcu:
         if s.closed[self.layout.shaft_of(s.gear)]:
             return GEAR_CODE[s.gear]
         rel = s.releasing
-        if rel is not None and self.clutches[self.layout.shaft_of(rel)].phase is Phase.EMPTYING:
+        if rel is not None and self.clutches[self.layout.shaft_of(rel)].phase is _PH_EMPTYING:
             return GEAR_CODE[rel]
         s.releasing = None
         return 0
@@ -383,27 +403,28 @@ class Tcu:
         s = self.state
         iv, limit = s.intervention
         k1, k2 = self.clutches
-        return {
-            "S_CCV1": cmds[0],
-            "S_CCV2": cmds[1],
-            "S_GA1": rails["S_GA1"],
-            "S_GA2": rails["S_GA2"],
-            "S_GA3": rails["S_GA3"],
-            "S_GA4": rails["S_GA4"],
-            "TrqIntervReq": float(iv),
-            "HoldReq": float(s.hold),
-            "TrqLimitReq": min(max(limit, 0.0), NO_TORQUE_LIMIT_NM),
-            "DitherAmp": self.dither_amplitude if self.fault is Fault.NONE else 0.0,
-            "DitherFreq": self.dither_frequency_hz,
-            "GearCurrent": self._gear_current(),
-            "GearTarget": GEAR_CODE[s.target],
-            "PhaseK1": int(k1.phase),
-            "PhaseK2": int(k2.phase),
-            "ShiftPhase": int(s.bus_phase(self.shift.phase)),
-            "TcuFault": int(self.limp.fault_code(self.fault, self.thermal)),
-            "TcuReaction": int(self.limp.reaction),
-            "T_C1_Target": min(k1.target_nm, 1000.0),
-            "T_C2_Target": min(k2.target_nm, 1000.0),
-            "SafetyValve1": float(s.vent[0]),
-            "SafetyValve2": float(s.vent[1]),
-        }
+        # written into the same dict each step (every key, the same order), as the plant does; clamps by comparison
+        out = self._out
+        out["S_CCV1"] = cmds[0]
+        out["S_CCV2"] = cmds[1]
+        out["S_GA1"] = rails["S_GA1"]
+        out["S_GA2"] = rails["S_GA2"]
+        out["S_GA3"] = rails["S_GA3"]
+        out["S_GA4"] = rails["S_GA4"]
+        out["TrqIntervReq"] = float(iv)
+        out["HoldReq"] = float(s.hold)
+        out["TrqLimitReq"] = NO_TORQUE_LIMIT_NM if limit > NO_TORQUE_LIMIT_NM else (0.0 if limit < 0.0 else limit)
+        out["DitherAmp"] = self.dither_amplitude if self.fault is _F_NONE else 0.0
+        out["DitherFreq"] = self.dither_frequency_hz
+        out["GearCurrent"] = self._gear_current()
+        out["GearTarget"] = GEAR_CODE[s.target]
+        out["PhaseK1"] = int(k1.phase)
+        out["PhaseK2"] = int(k2.phase)
+        out["ShiftPhase"] = int(s.bus_phase(self.shift.phase))
+        out["TcuFault"] = int(self.limp.fault_code(self.fault, self.thermal))
+        out["TcuReaction"] = int(self.limp.reaction)
+        out["T_C1_Target"] = 1000.0 if k1.target_nm > 1000.0 else k1.target_nm
+        out["T_C2_Target"] = 1000.0 if k2.target_nm > 1000.0 else k2.target_nm
+        out["SafetyValve1"] = float(s.vent[0])
+        out["SafetyValve2"] = float(s.vent[1])
+        return out
