@@ -167,7 +167,7 @@ class TxSlot:
         self.step_clamped = 0
         self.step_nan = 0
 
-    def update(self, outputs: Mapping[str, float]) -> bool:
+    def update(self, outputs: dict[str, float]) -> bool:
         """Take this message's signals from `outputs`; True when one was clamped or held (see step_*)."""
         values = self.values
         clamped = held = 0

@@ -9,10 +9,11 @@ followed by the payload bytes 1..n-1.
 from __future__ import annotations
 
 import enum
+from typing import Final
 
 CRC_POLY = 0x1D
-CRC_INIT = 0xFF
-CRC_XOR = 0xFF
+CRC_INIT: Final = 0xFF
+CRC_XOR: Final = 0xFF
 COUNTER_MODULO = 16
 #: Largest accepted counter jump (1 = strictly consecutive); larger jumps are WRONGSEQUENCE.
 DEFAULT_MAX_DELTA = 2
@@ -28,8 +29,10 @@ def _make_table() -> bytes:
     return bytes(table)
 
 
-_TABLE = _make_table()
-CRC_TABLE = _TABLE  # the 256 entries, for vectorised checking (hil.analysis.bus_stats.e2e_classify)
+CRC_TABLE = _make_table()  # the 256 entries, for vectorised checking (hil.analysis.bus_stats.e2e_classify)
+# per frame: a list (compiled code indexes it natively; bytes are indexed through a generic call), Final (a static,
+# not a module-dict lookup)
+_TABLE: Final[list[int]] = list(CRC_TABLE)
 
 
 def crc8_sae_j1850(data: bytes | bytearray, crc: int = CRC_INIT, final_xor: bool = True) -> int:

@@ -326,7 +326,9 @@ class Node:
             )
         return values
 
-    def _send_due(self, k: int, outputs: Mapping[str, float]) -> None:
+    def _send_due(self, k: int, model_outputs: Mapping[str, float]) -> None:
+        # a dict: compiled code reads a dict natively, any other Mapping through a Python method call
+        outputs = model_outputs if isinstance(model_outputs, dict) else dict(model_outputs)
         stats = self.stats
         bf = self.bus_faults
         freezes = bf is not None and bool(bf.freezes)
