@@ -11,7 +11,7 @@ effect), the package installs as pure Python and behaves the same.
 import os
 import sys
 
-from setuptools import setup
+from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 COMPILED = [
@@ -81,6 +81,14 @@ class OptionalBuildExt(build_ext):
             print(f"WARNING: compiled models not built ({exc}); installing pure Python", file=sys.stderr)
 
 
+# the candump reader's fast path: one pass over the text in C (hil/traces/fast_candump.py falls back to numpy)
+CANDUMP = Extension(
+    "hil.traces._candump",
+    ["hil/traces/_candump.c"],
+    extra_compile_args=["-std=c11", "-O2", "-Wall", "-Wextra", "-Werror"],
+)
+
+
 def ext_modules() -> list:
     if os.environ.get("HIL_PURE_PYTHON") or "editable_wheel" in sys.argv:
         return []
@@ -88,12 +96,13 @@ def ext_modules() -> list:
         from mypyc.build import mypycify
     except ImportError:
         print("WARNING: mypyc not available; installing pure Python", file=sys.stderr)
-        return []
+        return [CANDUMP]
     try:  # numpy is not in the isolated build environment: its calls stay Python calls
-        return mypycify(["--ignore-missing-imports", *COMPILED], opt_level="3", debug_level="0", separate=GROUPS)
+        compiled = mypycify(["--ignore-missing-imports", *COMPILED], opt_level="3", debug_level="0", separate=GROUPS)
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - a type error must not break the install
         print(f"WARNING: mypyc failed ({exc}); installing pure Python", file=sys.stderr)
-        return []
+        compiled = []
+    return [*compiled, CANDUMP]
 
 
 setup(ext_modules=ext_modules(), cmdclass={"build_ext": OptionalBuildExt})

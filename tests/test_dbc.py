@@ -239,3 +239,34 @@ def test_the_health_frame_names_timed_out_messages_by_the_fault_flag_table(contr
                     if vals["HealthPage"] == 1:
                         flags = int(vals["FaultFlags"])
         assert flags == 0b1111
+
+
+def test_the_dbc_parse_is_kept_by_content_and_a_changed_file_is_parsed_again(tmp_path, monkeypatch):
+    """Contract.load keeps cantools' parse in the cache (a parse is ~10 ms of every command): read back without
+    parsing, the same contract; another DBC text is a miss; an unusable cache directory only costs the parse."""
+    import cantools
+
+    from hil.can.contract import DEFAULT_DBC, Contract, ContractError, cache_dir
+
+    monkeypatch.setenv("HIL_CACHE_DIR", str(tmp_path / "cache"))
+    assert cache_dir() == tmp_path / "cache"
+    fresh = Contract.load()
+    assert len(list((tmp_path / "cache").glob("dbc-*.pickle"))) == 1
+    parse = cantools.database.load_file
+
+    def no_parse(*args, **kwargs):
+        raise AssertionError("parsed although cached")
+
+    monkeypatch.setattr(cantools.database, "load_file", no_parse)
+    cached = Contract.load()
+    assert {m.name: (m.frame_id, m.cycle_ms, [s.name for s in m.app_signals]) for m in cached.messages.values()} == {
+        m.name: (m.frame_id, m.cycle_ms, [s.name for s in m.app_signals]) for m in fresh.messages.values()
+    }
+    changed = tmp_path / "changed.dbc"
+    changed.write_text(DEFAULT_DBC.read_text() + "\n")
+    with pytest.raises(ContractError, match="parsed although cached"):  # another text: not served from the cache
+        Contract.load(changed)
+    monkeypatch.setattr(cantools.database, "load_file", parse)
+    (tmp_path / "ro").write_text("a file where the cache directory would be")
+    monkeypatch.setenv("HIL_CACHE_DIR", str(tmp_path / "ro"))
+    assert Contract.load(changed).messages.keys() == fresh.messages.keys()

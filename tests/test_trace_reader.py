@@ -343,3 +343,68 @@ def test_bus_wide_pause_is_closed_but_one_senders_gap_is_kept():
     assert pauses["count"] == 1 and abs(pauses["total_s"] - 0.5) < 0.003
     assert np.diff(tr.frames[0x100].t).max() < 0.005  # the pause is gone
     assert abs(np.diff(tr.frames[0x110].t).max() - 0.052) < 0.003  # the one sender's gap is not
+
+
+def _mutated_candump(rng, n: int) -> bytes:
+    """candump -l text with every kind of damage a line can have: characters changed, dropped, doubled, CRs,
+    blank lines, other layouts (IDs of 3 and 8 digits, markers, FD, remote, screen format), a line cut short."""
+    alphabet = b"0123456789abcdefABCDEFxX.#()R T\r\t-_"
+    out = []
+    for k in range(n):
+        ts = (
+            f"{rng.choice([1700000000, 0, 12, 123456789012, 10**15]) + k * 0.000731:.{rng.choice([6, 6, 6, 3, 0, 9])}f}"
+        )
+        ident = f"{rng.randrange(0x800):03X}" if rng.random() < 0.7 else f"{rng.randrange(1 << 32):08X}"
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(10))).hex()
+        data = data.upper() if rng.random() < 0.5 else data
+        chan = rng.choice(["vcan0", "can1", "v", "vcan0  "])
+        line = rng.choice(
+            [f"({ts}) {chan} {ident}#{data}"] * 6
+            + [
+                f"({ts}) {chan} {ident}#{data} {rng.choice('RTX')}",
+                f"({ts}) {chan} {ident}#R",
+                f"({ts}) {chan} {ident}##1{data}",
+            ]
+            + [f"  {chan}  {ident}   [{len(data) // 2}]  {data}", "", "# comment", f"({ts}){chan} {ident}#{data}"]
+        ).encode()
+        for _ in range(rng.choice([0, 0, 0, 1, 2])):  # damage
+            i = rng.randrange(len(line) + 1)
+            op = rng.random()
+            if op < 0.4:
+                line = line[:i] + bytes([rng.choice(alphabet)]) + line[i + 1 :]
+            elif op < 0.7:
+                line = line[:i] + line[i + 1 :]
+            else:
+                line = line[:i] + bytes([rng.choice(alphabet)]) + line[i:]
+        out.append(line)
+    text = b"\n".join(out)
+    return text + (b"\n" if rng.random() < 0.5 else b"")
+
+
+@pytest.mark.skipif(
+    __import__("hil.traces.fast_candump").traces.fast_candump._candump is None, reason="C reader not built"
+)
+def test_the_c_reader_gives_the_numpy_reference_to_the_bit():
+    """hil/traces/_candump.c against fast_candump.parse_reference: the same lines taken, the same numbers (times
+    compared as bits), the same lines left to the line parser; on clean traces, on damaged ones, across the
+    65536-line chunks (each chunk read at its own first line's layout) and on tiny and empty buffers."""
+    import random
+
+    from hil.traces import fast_candump
+
+    rng = random.Random(11)
+    bufs = [b"", b"\n", b"\r\n", b"(1.5) vcan0 123#", b"(1.5) vcan0 123#11\n\n(2) x 7FF#R"]
+    bufs += [_mutated_candump(rng, rng.choice([1, 5, 50, 400])) for _ in range(300)]
+    bufs.append(_mutated_candump(rng, 140_000))  # three chunks, damaged lines in each
+    clean = random.Random(5)
+    rows = (
+        f"({1700000000 + k * 0.0005:.6f}) vcan0 {clean.randrange(0x800):03X}#{clean.randrange(1 << 32):08X}\n"
+        for k in range(70_000)
+    )
+    bufs.append("".join(rows).encode())  # clean: every line at the first one's layout
+    for buf in bufs:
+        got, want = fast_candump.parse(buf), fast_candump.parse_reference(buf)
+        for name, g, w in zip(("line_no", "t", "can_id", "data", "dlc", "others"), got, want):
+            assert g.shape == w.shape and (g.dtype == w.dtype or not len(w)), (name, buf[:200])
+            same = np.array_equal(g.view(np.int64), w.view(np.int64)) if name == "t" else np.array_equal(g, w)
+            assert same, (name, buf[:200])

@@ -8,20 +8,22 @@ import math
 import numpy as np
 
 from dbc.names import Msg, Sig
-from hil.analysis.safety import crc_ok
+from hil.analysis.safety import crc_ok, frames_crc_ok
 from hil.can.busload import frame_bits
 from hil.can.contract import Contract
 from hil.can.e2e import COUNTER_MODULO, DEFAULT_MAX_DELTA, E2EStatus
 from hil.traces.reader import Frames, Trace, decode_frames
 
 
-def e2e_classify(data_id: int, data: np.ndarray, dlc: np.ndarray, max_delta: int = DEFAULT_MAX_DELTA) -> dict:
+def e2e_classify(
+    data_id: int, data: np.ndarray, dlc: np.ndarray, max_delta: int = DEFAULT_MAX_DELTA, good: np.ndarray | None = None
+) -> dict:
     """What hil.can.e2e.E2EChecker would say of each frame in turn, counted, for all frames at once: the CRC
     byte by byte over the columns; the alive counter of the frames with a good CRC against the one before
     (the first is accepted as it comes, a resynchronisation; a bad CRC leaves the counter chain alone)."""
     n = len(dlc)
     width = data.shape[1] if data.ndim == 2 else 0
-    good = crc_ok(data_id, data, dlc)
+    good = crc_ok(data_id, data, dlc) if good is None else good  # (`good`: crc_ok of these frames, known)
     counter = (data[good, 1] & 0x0F).astype(np.int16) if width > 1 else np.zeros(0, np.int16)
     delta = (counter[1:] - counter[:-1]) % COUNTER_MODULO
     repeated, wrong = int(np.sum(delta == 0)), int(np.sum(delta > max_delta))
@@ -40,7 +42,7 @@ def e2e_stats(contract: Contract, trace: Trace) -> dict:
         fr = trace.frames.get(spec.frame_id)
         if spec.e2e_data_id is None or fr is None:
             continue
-        out[spec.name] = e2e_classify(spec.e2e_data_id, fr.data, fr.dlc)
+        out[spec.name] = e2e_classify(spec.e2e_data_id, fr.data, fr.dlc, good=frames_crc_ok(spec.e2e_data_id, fr))
     return out
 
 
@@ -115,6 +117,25 @@ def _spacings(trace: Trace):
         prev = t[-1]
 
 
+def _may_pause(trace: Trace, min_pause_s: float) -> bool:
+    """False when no bus-wide silence can be longer than `min_pause_s`: every slot of a third of that length from
+    the first frame to the last holds a frame (a silence that long covers two whole slots: one even when a frame's
+    slot is rounded to its neighbour's). One count over the frames, instead of merging every frame's time in order."""
+    ts = [t for t in map(_finite_times, trace.frames.values()) if len(t)]
+    if not ts or min_pause_s <= 0.0:
+        return bool(ts)
+    lo = min(float(t.min()) for t in ts)
+    hi = max(float(t.max()) for t in ts)
+    slot = min_pause_s / 3.0
+    n = int((hi - lo) / slot) + 1
+    if n > 50_000_000:  # a trace of days with a short pause limit: not worth the count, look closely
+        return True
+    seen = np.zeros(n, dtype=bool)
+    for t in ts:
+        seen[((t - lo) / slot).astype(np.int64)] = True
+    return not bool(seen.all())
+
+
 def remove_bus_pauses(trace: Trace, min_pause_s: float) -> dict:
     """Close every bus-wide silence longer than `min_pause_s` (shifts later frames back), in place.
 
@@ -122,6 +143,8 @@ def remove_bus_pauses(trace: Trace, min_pause_s: float) -> dict:
     pause of the whole emulator (a stalled machine or VM, which the real-time runner's stall guard turns
     into paused simulated time) or of the recorder, and is reported as such instead of as timeouts.
     """
+    if not _may_pause(trace, min_pause_s):
+        return {"count": 0, "total_s": 0.0}
     starts_l, gaps_l = [], []
     for t, d in _spacings(trace):
         idx = np.nonzero(d > min_pause_s)[0]
@@ -186,9 +209,15 @@ def bus_load(contract: Contract, trace: Trace, bitrate: int | None = None, windo
     per = np.zeros(nwin)
     for fid, fr in trace.frames.items():
         table = np.array([frame_bits(n, fid > 0x7FF) for n in range(65)], dtype=float)
-        ok = np.isfinite(fr.t)
-        bits = table[np.clip(fr.dlc[ok], 0, 64)]
-        idx = np.minimum(((fr.t[ok] - t0) / window_s).astype(int), nwin - 1)
+        t = _finite_times(fr)
+        dlc = fr.dlc if len(t) == len(fr.t) else fr.dlc[np.isfinite(fr.t)]
+        idx = np.minimum(((t - t0) / window_s).astype(int), nwin - 1)
+        if len(dlc) and int(dlc.min()) == int(dlc.max()):  # one length: a count per window times its bits (exact:
+            bits1 = float(table[min(max(int(dlc[0]), 0), 64)])  # whole numbers of bits sum exactly either way)
+            per += np.bincount(idx, minlength=nwin) * bits1
+            total_bits += bits1 * len(dlc)
+            continue
+        bits = table[np.clip(dlc, 0, 64)]
         per += np.bincount(idx, weights=bits, minlength=nwin)
         total_bits += float(bits.sum())
     per /= window_s * bitrate

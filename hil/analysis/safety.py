@@ -43,7 +43,7 @@ from dbc.names import Msg, Pair, Sig
 from dbc.values import Gear, TcuFault, TcuReaction
 from hil.can.contract import Contract
 from hil.can.e2e import CRC_TABLE
-from hil.traces.reader import Decoded, Trace
+from hil.traces.reader import Decoded, Frames, Trace
 from plant.scenario import Scenario, ScenarioError
 
 #: TcuFault codes that are not a diagnosis of a plant fault (the bus, the thermal state)
@@ -164,7 +164,7 @@ def input_losses(contract: Contract, trace: Trace, messages: tuple[str, ...] = C
         fr = trace.frames.get(spec.frame_id) if spec is not None else None
         if spec is None or fr is None or not len(fr.t) or not spec.timeout_ms:
             continue
-        good = crc_ok(spec.e2e_data_id, fr.data, fr.dlc) if spec.e2e_data_id is not None else fr.dlc == spec.length
+        good = frames_crc_ok(spec.e2e_data_id, fr) if spec.e2e_data_id is not None else fr.dlc == spec.length
         t = fr.t[good & np.isfinite(fr.t)]
         if not len(t):
             continue
@@ -181,9 +181,22 @@ def crc_ok(data_id: int, data: np.ndarray, dlc: np.ndarray) -> np.ndarray:
     """Per frame: its byte 0 is the CRC-8 of hil.can.e2e over the data id and bytes 1..dlc-1."""
     width = data.shape[1] if data.ndim == 2 else 0
     crc = np.full(len(dlc), _CRC[_CRC[0xFF ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)], dtype=np.uint8)
-    for i in range(1, width):
-        crc = np.where(dlc > i, _CRC[crc ^ data[:, i]], crc)
+    used = int(dlc.max()) if len(dlc) else 0  # the bytes past every frame's DLC take no part
+    full = bool(np.all(dlc == used))  # every frame as long: no frame to leave out of a byte's step
+    for i in range(1, min(width, used)):
+        col = data[:, i]
+        step = np.take(_CRC, crc ^ col)
+        crc = step if full else np.where(dlc > i, step, crc)
     return (dlc >= 2) & ((crc ^ 0xFF) == (data[:, 0] if width else 0))
+
+
+def frames_crc_ok(data_id: int, fr: Frames) -> np.ndarray:
+    """crc_ok of one ID's frames, computed once (the E2E statistics and the lost-input criterion both read it)."""
+    key = ("crc_ok", data_id)
+    got = fr.memo.get(key)
+    if got is None:
+        got = fr.memo[key] = crc_ok(data_id, fr.data, fr.dlc)
+    return got
 
 
 def drive_check_of(

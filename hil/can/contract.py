@@ -6,6 +6,11 @@ Everything here is read from the database (`GenMsgCycleTime`, `RxTimeoutMs`,
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import os
+import pickle
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,6 +24,41 @@ DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "dct.dbc"
 #: Nodes that the plant process plays (the whole rest bus around the TCU).
 PLANT_ECUS = frozenset({"MECH", "ECM", "ESC", "HIL"})
 TCU_ECUS = frozenset({"TCU"})
+
+
+def cache_dir() -> Path:
+    """Where parses are kept: $HIL_CACHE_DIR, else $XDG_CACHE_HOME/hil, else ~/.cache/hil."""
+    if os.environ.get("HIL_CACHE_DIR"):
+        return Path(os.environ["HIL_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hil"
+
+
+def parsed_dbc(path: Path):
+    """cantools' parse of a DBC (strict), kept in the user's cache under a hash of its bytes and cantools' version:
+    a parse is 10 ms of every command, reading it back 2 ms. A changed file is parsed again; a cache that cannot be
+    read or written is passed by (the parse is the reference)."""
+    key = hashlib.sha256(path.read_bytes() + cantools.__version__.encode()).hexdigest()[:40]
+    cached = cache_dir() / f"dbc-{key}.pickle"
+    try:
+        with open(cached, "rb") as f:
+            db = pickle.load(f)
+        if isinstance(db, Database):
+            return db
+    except Exception:  # missing, truncated, from another Python: parse
+        pass
+    db = cantools.database.load_file(str(path), strict=True)
+    tmp_name = None
+    try:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=cached.parent, delete=False, suffix=".tmp") as tmp:
+            tmp_name = tmp.name
+            pickle.dump(db, tmp, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp_name, cached)  # whole or not at all, for a second process reading it
+    except Exception:  # a read-only home, a full disk: no cache
+        if tmp_name is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp_name)
+    return db
 
 
 class ContractError(Exception):
@@ -188,7 +228,7 @@ class Contract:
         if not path.is_file():
             raise ContractError(f"DBC file not found: {path}")
         try:
-            db = cantools.database.load_file(str(path), strict=True)
+            db = parsed_dbc(path)
         except Exception as exc:  # cantools raises several types for a bad file
             raise ContractError(f"cannot load DBC {path}: {exc}") from None
         if not isinstance(db, Database):

@@ -7,9 +7,18 @@ comments, garbage) is handed back by line number to the line-by-line parser.
 
 from __future__ import annotations
 
+import importlib
+from types import ModuleType
+
 import numpy as np
 
 from hil.traces import CAN_ERR_FLAG
+
+_candump: ModuleType | None
+try:  # the C fast path (setup.py builds it with the compiled models); without it, numpy
+    _candump = importlib.import_module("hil.traces._candump")
+except ImportError:
+    _candump = None
 
 _HEX = np.full(256, 255, dtype=np.uint8)
 for _i, _c in enumerate(b"0123456789abcdef"):
@@ -55,7 +64,24 @@ CHUNK_LINES = 1 << 16  # ~3 MB of text per block: the temporaries stay in cache
 
 def parse(buf: bytes):
     """Returns (line_no, t, can_id, data[n, 8], dlc) for fast-path lines and the line numbers (1-based)
-    of all other non-empty lines. Works through the file in blocks of whole lines."""
+    of all other non-empty lines: in C (hil/traces/_candump.c, one pass over the text) where it is built, else
+    parse_reference. Both give the same arrays, to the bit (tests/test_trace_reader.py)."""
+    if _candump is None:
+        return parse_reference(buf)
+    line_no, t, can_id, data, dlc, others = _candump.parse(buf)
+    return (
+        np.frombuffer(line_no, np.int64),
+        np.frombuffer(t, np.float64),
+        np.frombuffer(can_id, np.int64),
+        np.frombuffer(data, np.uint8).reshape(-1, 8),
+        np.frombuffer(dlc, np.int16),
+        np.frombuffer(others, np.int64),
+    )
+
+
+def parse_reference(buf: bytes):
+    """parse in numpy, column by column: the reference of the C parser. Works through the file in blocks of whole
+    lines."""
     whole = np.frombuffer(buf, dtype=np.uint8)
     nl = np.flatnonzero(whole == 10)
     cuts = [0, *(nl[CHUNK_LINES - 1 :: CHUNK_LINES] + 1).tolist()]
@@ -165,7 +191,7 @@ def _parse_block(buf: bytes):
                 np.r_[can_id[rows], g[2][keep]][order],
                 np.vstack([data[rows], g[3][keep]])[order],
                 np.r_[dlc[rows], g[4][keep]][order],
-                g[5],
+                np.setdiff1d(g[5], rows + 1, assume_unique=True),  # a line the template read is not read again
             )
     return _parse_generic(arr)
 

@@ -37,6 +37,8 @@ class Frames:
     t: np.ndarray
     data: np.ndarray
     dlc: np.ndarray
+    # what the analysis derived from the frames once and reads twice (the E2E check's CRC mask): not the frames
+    memo: dict = field(default_factory=dict, repr=False, compare=False)
 
 
 @dataclass

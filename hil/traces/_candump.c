@@ -1,0 +1,309 @@
+/* The candump -l fast path of hil/traces/fast_candump.py in one pass over the text, in C.
+ *
+ * parse(buf) -> (line_no, t, can_id, data, dlc, others), each as bytes (int64, float64, int64, uint8 x 8, int16,
+ * int64), to be viewed with numpy. The rules, and every number, are those of fast_candump.parse_reference, the
+ * reference this is tested against (tests/test_trace_reader.py): the text in chunks of CHUNK_LINES lines, each chunk's
+ * lines read first at the column layout of its first line (the template), and any line that does not fit it by
+ * the general rule; the timestamp as integer digits, ip + fp / 10^k in double precision; 64-bit digit values that
+ * wrap as numpy's do. Lines neither rule takes are returned by number for the line-by-line parser.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#define CHUNK_LINES 65536
+#define TS_WIDTH 24
+#define CAN_ERR_FLAG 0x20000000ULL
+
+static uint8_t HEX[256];
+static uint8_t DIG[256];
+/* 10.0 ** k as Python computes it (correctly rounded; exact to 1e22) */
+static const double POW10[TS_WIDTH + 1] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,
+                                           1e9,  1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17,
+                                           1e18, 1e19, 1e20, 1e21, 1e22, 1e23, 1e24};
+
+typedef struct {
+    const uint8_t *a; /* the chunk */
+    Py_ssize_t n;     /* its length */
+} Chunk;
+
+static inline uint8_t at(const Chunk *c, Py_ssize_t i) {
+    /* numpy's arr[np.minimum(i, last)] (the reference clips reads past the end to the last byte) */
+    if (i > c->n - 1) i = c->n - 1;
+    if (i < 0) i += c->n; /* a negative index counts from the end, as numpy's does */
+    return c->a[i];
+}
+
+/* `width` digits from `start` (clipped as the reference does): the value, wrapping at 64 bits; *bad on a non-digit */
+static int64_t digits(const Chunk *c, Py_ssize_t start, Py_ssize_t width, const uint8_t *table, uint64_t base,
+                      int *bad) {
+    uint64_t value = 0;
+    uint8_t seen = 0;
+    Py_ssize_t pos = start < c->n - 1 ? start : c->n - 1;
+    for (Py_ssize_t j = 0; j < width; j++) {
+        if (j) {
+            pos += 1;
+            if (pos > c->n - 1) pos = c->n - 1;
+        }
+        uint8_t d = table[c->a[pos]];
+        seen |= d;
+        value = value * base + d;
+    }
+    if (seen >= 128) *bad = 1;
+    return (int64_t)value;
+}
+
+/* the payload: d_len hex digits from d0, into 8 bytes (zero-padded); *bad on a non-hex digit */
+static void hex_bytes(const Chunk *c, Py_ssize_t d0, Py_ssize_t d_len, uint8_t *out, int *bad) {
+    memset(out, 0, 8);
+    Py_ssize_t last = c->n - 1;
+    Py_ssize_t pos = d0 < last ? d0 : last;
+    for (int j = 0; j < 8 && d_len > 2 * j; j++) {
+        if (j) {
+            pos += 2;
+            if (pos > last) pos = last;
+        }
+        uint8_t hi = HEX[c->a[pos]];
+        uint8_t lo = HEX[c->a[pos + 1 < last ? pos + 1 : last]];
+        if ((hi | lo) >= 128) *bad = 1;
+        out[j] = (uint8_t)((hi << 4) | (lo & 15));
+    }
+}
+
+typedef struct {
+    int valid;
+    Py_ssize_t close, dot, hash;
+    int id_len;
+} Template;
+
+static int is_space(uint8_t ch) { /* what bytes.split() splits on */
+    return ch == ' ' || ch == '\t' || ch == '\n' || ch == '\r' || ch == 0x0b || ch == 0x0c;
+}
+
+/* fast_candump._template of the line [s, e): the first ')', '.' and '#', three words before the '#', the ID's
+ * width 3 or 8 */
+static Template make_template(const Chunk *c, Py_ssize_t s, Py_ssize_t e) {
+    Template t = {0, -1, -1, -1, 8};
+    for (Py_ssize_t i = s; i < e; i++) {
+        uint8_t ch = c->a[i];
+        if (ch == ')' && t.close < 0) t.close = i - s;
+        if (ch == '.' && t.dot < 0) t.dot = i - s;
+        if (ch == '#' && t.hash < 0) t.hash = i - s;
+    }
+    if (t.close < 0 || t.dot < 0 || t.hash < 0) return t;
+    int words = 0;
+    Py_ssize_t last_len = 0, run = 0;
+    for (Py_ssize_t i = s; i < s + t.hash; i++) {
+        if (is_space(c->a[i])) {
+            if (run) last_len = run;
+            run = 0;
+        } else {
+            if (!run) words++;
+            run++;
+        }
+    }
+    if (run) last_len = run;
+    if (e - s < 1 || c->a[s] != '(' || !(t.dot < t.close && t.close < t.hash) || words != 3 ||
+        (last_len != 3 && last_len != 8))
+        return t;
+    t.valid = 1;
+    return t;
+}
+
+typedef struct {
+    int64_t *line_no, *can_id, *others;
+    double *t;
+    uint8_t *data;
+    int16_t *dlc;
+    Py_ssize_t n_fast, n_others;
+} Out;
+
+/* a line at the template's columns (fast_candump._parse_fixed); 1 when it is read */
+static int fixed_line(const Chunk *c, Py_ssize_t s, Py_ssize_t e, const Template *tp, int id_len, double *t,
+                      int64_t *can_id, uint8_t *data, int16_t *dlc) {
+    if (!(e - s > tp->hash)) return 0;
+    if (at(c, s) != '(' || at(c, s + tp->close) != ')' || at(c, s + tp->dot) != '.' || at(c, s + tp->hash) != '#')
+        return 0;
+    if (at(c, s + tp->hash - id_len - 1) != ' ') return 0;
+    int marker = (e - s > tp->hash + 2) && at(c, e - 2 > 0 ? e - 2 : 0) == ' ';
+    Py_ssize_t d_end = marker ? e - 2 : e;
+    Py_ssize_t d_len = d_end - s - tp->hash - 1;
+    if (d_len < 0 || d_len > 16 || d_len % 2) return 0;
+    int bad = 0;
+    int64_t ip = digits(c, s + 1, tp->dot - 1, DIG, 10, &bad);
+    int64_t fp = digits(c, s + tp->dot + 1, tp->close - tp->dot - 1, DIG, 10, &bad);
+    int64_t id = digits(c, s + tp->hash - id_len, id_len, HEX, 16, &bad);
+    if (bad) return 0;
+    if (id_len == 8 && ((uint64_t)id & CAN_ERR_FLAG)) return 0;
+    hex_bytes(c, s + tp->hash + 1, d_len, data, &bad);
+    if (bad) return 0;
+    Py_ssize_t nf = tp->close - tp->dot - 1;
+    *t = (double)ip + (double)fp / (nf <= TS_WIDTH ? POW10[nf] : pow(10.0, (double)nf));
+    *can_id = id;
+    *dlc = (int16_t)(d_len / 2);
+    return 1;
+}
+
+/* a line by the general rule (fast_candump._parse_generic); `next` is where the next line starts */
+static int generic_line(const Chunk *c, Py_ssize_t s, Py_ssize_t e, Py_ssize_t next, double *t, int64_t *can_id,
+                        uint8_t *data, int16_t *dlc) {
+    if (!(e > s) || at(c, s) != '(') return 0;
+    Py_ssize_t close = -1, hash = -1;
+    int n_close = 0, n_hash = 0;
+    for (Py_ssize_t i = s; i < next; i++) {
+        uint8_t ch = c->a[i];
+        if (ch == ')') {
+            if (!n_close++) close = i;
+        } else if (ch == '#') {
+            if (!n_hash++) hash = i;
+        }
+    }
+    if (n_close != 1 || n_hash != 1 || !(close > s) || !(hash > close)) return 0;
+    Py_ssize_t space = -1; /* the last space before the '#' (in the whole chunk, as the reference searches) */
+    for (Py_ssize_t i = hash - 1; i >= 0; i--)
+        if (c->a[i] == ' ') {
+            space = i;
+            break;
+        }
+    Py_ssize_t id_start = space >= 0 ? space + 1 : -1;
+    if (!(id_start > close + 2)) return 0;
+    Py_ssize_t data_end = e;
+    for (Py_ssize_t i = hash + 1; i < e; i++)
+        if (c->a[i] == ' ') {
+            data_end = i;
+            break;
+        }
+    if (!(data_end == e || (e - data_end == 2 && (at(c, data_end + 1) == 'R' || at(c, data_end + 1) == 'T'))))
+        return 0;
+    Py_ssize_t id_len = hash - id_start;
+    if (id_len != 3 && id_len != 8) return 0;
+    Py_ssize_t d_len = data_end - hash - 1;
+    if (d_len < 0 || d_len > 16 || d_len % 2) return 0;
+    int bad = 0;
+    int64_t id = digits(c, id_start, id_len, HEX, 16, &bad);
+    if (id_len == 8 && ((uint64_t)id & CAN_ERR_FLAG)) bad = 1;
+    hex_bytes(c, hash + 1, d_len, data, &bad);
+    Py_ssize_t t_start = s + 1, t_len = close - t_start;
+    if (t_len < 1 || t_len > TS_WIDTH) bad = 1;
+    if (bad) return 0;
+    Py_ssize_t dot = t_len; /* the first '.' from the timestamp's start, if before the ')' */
+    for (Py_ssize_t i = t_start; i < c->n; i++)
+        if (c->a[i] == '.') {
+            if (i < close) dot = i - t_start;
+            break;
+        }
+    int64_t ip = dot > 0 ? digits(c, t_start, dot, DIG, 10, &bad) : 0;
+    Py_ssize_t nf = t_len - dot - 1;
+    if (nf > 0) {
+        int64_t fp = digits(c, t_start + dot + 1, nf, DIG, 10, &bad);
+        *t = (double)ip + (double)fp / POW10[nf];
+    } else {
+        *t = (double)ip;
+    }
+    if (bad) return 0;
+    *can_id = id;
+    *dlc = (int16_t)(d_len / 2);
+    return 1;
+}
+
+/* one chunk of whole lines; line numbers from line0 + 1 */
+static void parse_chunk(const Chunk *c, int64_t line0, Out *o) {
+    if (c->n == 0) return;
+    Template tp = {0, 0, 0, 0, 8};
+    int id_len = 8;
+    Py_ssize_t s = 0;
+    int64_t line = 0;
+    int first = 1;
+    while (s < c->n) {
+        const uint8_t *nl = memchr(c->a + s, '\n', (size_t)(c->n - s));
+        Py_ssize_t end = nl ? nl - c->a : c->n; /* the line without its newline */
+        Py_ssize_t next = nl ? end + 1 : c->n;
+        Py_ssize_t e = (end > s && c->a[end - 1] == '\r') ? end - 1 : end;
+        line++;
+        if (first) {
+            first = 0;
+            tp = make_template(c, s, e);
+            if (tp.valid) id_len = at(c, s + tp.hash - 4) == ' ' ? 3 : 8;
+        }
+        Py_ssize_t k = o->n_fast;
+        int ok = tp.valid && fixed_line(c, s, e, &tp, id_len, &o->t[k], &o->can_id[k], &o->data[8 * k], &o->dlc[k]);
+        if (!ok) ok = generic_line(c, s, e, next, &o->t[k], &o->can_id[k], &o->data[8 * k], &o->dlc[k]);
+        if (ok) {
+            o->line_no[k] = line0 + line;
+            o->n_fast++;
+        } else if (e > s) {
+            o->others[o->n_others++] = line0 + line;
+        }
+        s = next;
+    }
+}
+
+static PyObject *parse(PyObject *self, PyObject *arg) {
+    (void)self;
+    Py_buffer view;
+    if (PyObject_GetBuffer(arg, &view, PyBUF_SIMPLE) < 0) return NULL;
+    const uint8_t *a = view.buf;
+    Py_ssize_t n = view.len;
+    Py_ssize_t lines = 1;
+    for (const uint8_t *p = a; (p = memchr(p, '\n', (size_t)(a + n - p))) != NULL; p++) lines++;
+    PyObject *b_line = PyBytes_FromStringAndSize(NULL, lines * 8), *b_t = PyBytes_FromStringAndSize(NULL, lines * 8),
+             *b_id = PyBytes_FromStringAndSize(NULL, lines * 8), *b_data = PyBytes_FromStringAndSize(NULL, lines * 8),
+             *b_dlc = PyBytes_FromStringAndSize(NULL, lines * 2), *b_oth = PyBytes_FromStringAndSize(NULL, lines * 8);
+    PyObject *res = NULL;
+    if (b_line && b_t && b_id && b_data && b_dlc && b_oth) {
+        Out o = {(int64_t *)PyBytes_AS_STRING(b_line), (int64_t *)PyBytes_AS_STRING(b_id),
+                 (int64_t *)PyBytes_AS_STRING(b_oth),  (double *)PyBytes_AS_STRING(b_t),
+                 (uint8_t *)PyBytes_AS_STRING(b_data), (int16_t *)PyBytes_AS_STRING(b_dlc),
+                 0,
+                 0};
+        Py_BEGIN_ALLOW_THREADS;
+        /* chunks of CHUNK_LINES lines, as the reference cuts them (each with its own template) */
+        Py_ssize_t s = 0;
+        int64_t line0 = 0;
+        while (s < n) {
+            Py_ssize_t e = s;
+            int64_t k = 0;
+            while (e < n && k < CHUNK_LINES) {
+                const uint8_t *nl = memchr(a + e, '\n', (size_t)(n - e));
+                e = nl ? (nl - a) + 1 : n;
+                k++;
+            }
+            Chunk c = {a + s, e - s};
+            parse_chunk(&c, line0, &o);
+            line0 += k;
+            s = e;
+        }
+        Py_END_ALLOW_THREADS;
+        if (_PyBytes_Resize(&b_line, o.n_fast * 8) == 0 && _PyBytes_Resize(&b_t, o.n_fast * 8) == 0 &&
+            _PyBytes_Resize(&b_id, o.n_fast * 8) == 0 && _PyBytes_Resize(&b_data, o.n_fast * 8) == 0 &&
+            _PyBytes_Resize(&b_dlc, o.n_fast * 2) == 0 && _PyBytes_Resize(&b_oth, o.n_others * 8) == 0)
+            res = PyTuple_Pack(6, b_line, b_t, b_id, b_data, b_dlc, b_oth);
+    }
+    Py_XDECREF(b_line);
+    Py_XDECREF(b_t);
+    Py_XDECREF(b_id);
+    Py_XDECREF(b_data);
+    Py_XDECREF(b_dlc);
+    Py_XDECREF(b_oth);
+    PyBuffer_Release(&view);
+    return res;
+}
+
+static PyMethodDef METHODS[] = {
+    {"parse", parse, METH_O, "parse(buf) -> (line_no, t, can_id, data, dlc, others) as bytes; see the module."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef MODULE = {PyModuleDef_HEAD_INIT, "_candump", "candump -l fast path in C", -1, METHODS,
+                                    NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__candump(void) {
+    memset(HEX, 255, sizeof HEX);
+    memset(DIG, 255, sizeof DIG);
+    for (int i = 0; i < 10; i++) HEX['0' + i] = DIG['0' + i] = (uint8_t)i;
+    for (int i = 0; i < 6; i++) HEX['a' + i] = HEX['A' + i] = (uint8_t)(10 + i);
+    return PyModule_Create(&MODULE);
+}
