@@ -34,6 +34,7 @@ class Table:
     def __post_init__(self) -> None:
         self._t: list[float] = [float(x) for x in self.t]  # (typed: compiled code reads them unboxed)
         self._v: list[float] = [float(x) for x in self.v]
+        self._i = 1  # the interval of the last lookup: a run's times move on a step at a time
 
     def __call__(self, t: float) -> float:
         ts, vs = self._t, self._v
@@ -41,7 +42,12 @@ class Table:
             return vs[0]
         if t >= ts[-1]:
             return vs[-1]
-        i = bisect.bisect_right(ts, t)
+        i = self._i  # bisect_right's index, tried at the last one and the next before bisecting
+        if not ts[i - 1] <= t < ts[i]:
+            i += 1
+            if not (i < len(ts) and ts[i - 1] <= t < ts[i]):
+                i = bisect.bisect_right(ts, t)
+            self._i = i
         t0, t1 = ts[i - 1], ts[i]
         return vs[i - 1] + (vs[i] - vs[i - 1]) * (t - t0) / (t1 - t0)
 

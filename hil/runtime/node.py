@@ -13,7 +13,7 @@ import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Final, Protocol
 
 import can
 
@@ -56,7 +56,7 @@ class NodeStats:
 
 
 #: input age bins (cycle times of the message): below 0.5, 0.5-1, 1-1.5, 1.5-2, 2-3, above 3
-AGE_EDGES = (0.5, 1.0, 1.5, 2.0, 3.0)
+AGE_EDGES: Final[tuple[float, ...]] = (0.5, 1.0, 1.5, 2.0, 3.0)
 _HEALTH = Msg.HIL_Health
 #: (FaultFlags mask, message): the bit set while that message is timed out (FaultFlags' value table)
 _TIMEOUT_FLAGS = tuple(
@@ -452,7 +452,7 @@ class Node:
             i = 0
             while i < len(AGE_EDGES) and age >= AGE_EDGES[i]:
                 i += 1
-            counts[i] += 1
+            counts[i] = counts[i] + 1  # (x[i] += 1 on a list is a generic op in compiled code)
 
     # -- the tick -----------------------------------------------------------
     def tick(self, k: int) -> None:

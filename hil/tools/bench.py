@@ -134,7 +134,8 @@ def upshift_closed_loop(scenario: str = "upshift") -> Iterator[tuple[VirtualCanH
 def run_overhead(scenario: str = "wltc", out: Path = Path("out/bench/run"), duration: float | None = None) -> dict:
     """The whole `hil run SCENARIO` in this process (the loop with its trace, the judge, report.json and the
     plots) against the bare closed loop of the same scenario over the same steps (nodes, codec, E2E, hub; no
-    trace, no judge), measured in turns: whole, bare, whole; the better whole run is the figure."""
+    trace, no judge), measured in turns: whole, bare, whole, bare; the better of each is the figure (a machine whose
+    speed drifts between runs favours neither)."""
     from hil.runtime.run_spec import RunSpec
     from hil.runtime.session import run_in_virtual_time
 
@@ -144,8 +145,10 @@ def run_overhead(scenario: str = "wltc", out: Path = Path("out/bench/run"), dura
         return time.perf_counter() - t0, float(rep["wall_s"] or 0.0), float(rep["duration_s"] or 0.0)
 
     first = whole()
-    bare = first[2] / closed_loop_rtf(first[2], scenario)
-    total, loop_with_trace, sim = min(first, whole())
+    bare1 = first[2] / closed_loop_rtf(first[2], scenario)
+    second = whole()
+    bare = min(bare1, first[2] / closed_loop_rtf(first[2], scenario))
+    total, loop_with_trace, sim = min(first, second)
     return {
         "scenario": scenario,
         "simulated_s": sim,

@@ -1,4 +1,5 @@
-/* The candump -l fast path of hil/traces/fast_candump.py in one pass over the text, in C.
+/* candump -l in C: the reader's fast path of hil/traces/fast_candump.py in one pass over the text, and the writer's
+ * lines of a run's recording (format_recorded, below).
  *
  * parse(buf) -> (line_no, t, can_id, data, dlc, others), each as bytes (int64, float64, int64, uint8 x 8, int16,
  * int64), to be viewed with numpy. The rules, and every number, are those of fast_candump.parse_reference, the
@@ -11,6 +12,7 @@
 #include <Python.h>
 
 #include <math.h>
+#include <stdio.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -292,8 +294,73 @@ static PyObject *parse(PyObject *self, PyObject *arg) {
     return res;
 }
 
+/* format_recorded(recorded, channel) -> bytes | None: the candump -l lines of what the hub recorded, [(end_ns,
+ * (id, extended, data, special)), ...], as hil.traces.writer.format_frame writes them one by one:
+ * "(<s>.<us>) <channel> <ID>#<DATA>\n" with the ID as %03X (standard) or %08X (extended), the data in upper-case hex.
+ * None when a frame is not a classic data frame at a whole microsecond this lays out (special frames, a payload over
+ * 8 bytes, a negative time, a standard ID over 0xFFF, an ID over 32 bits): the caller formats those. */
+static PyObject *format_recorded(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 2 || !PyList_Check(args[0]) || !PyUnicode_Check(args[1])) {
+        PyErr_SetString(PyExc_TypeError, "format_recorded(list, str)");
+        return NULL;
+    }
+    PyObject *list = args[0];
+    Py_ssize_t chan_len;
+    const char *chan = PyUnicode_AsUTF8AndSize(args[1], &chan_len);
+    if (chan == NULL) return NULL;
+    Py_ssize_t n = PyList_GET_SIZE(list);
+    /* at most: "(" 20 digits "." 6 ") " chan " " 8 "#" 16 "\n" */
+    Py_ssize_t per = 1 + 20 + 1 + 6 + 2 + chan_len + 1 + 8 + 1 + 16 + 1;
+    PyObject *out = PyBytes_FromStringAndSize(NULL, n * per);
+    if (out == NULL) return NULL;
+    char *w = PyBytes_AS_STRING(out);
+    static const char hex[] = "0123456789ABCDEF";
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *item = PyList_GET_ITEM(list, i);
+        if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 2) goto not_laid_out;
+        PyObject *frame = PyTuple_GET_ITEM(item, 1);
+        if (!PyTuple_Check(frame) || PyTuple_GET_SIZE(frame) != 4 || PyTuple_GET_ITEM(frame, 3) != Py_None)
+            goto not_laid_out;
+        PyObject *data = PyTuple_GET_ITEM(frame, 2);
+        if (!PyBytes_Check(data) || PyBytes_GET_SIZE(data) > 8) goto not_laid_out;
+        int overflow = 0;
+        long long ns = PyLong_AsLongLongAndOverflow(PyTuple_GET_ITEM(item, 0), &overflow);
+        unsigned long long arb = PyLong_AsUnsignedLongLong(PyTuple_GET_ITEM(frame, 0));
+        if (PyErr_Occurred()) {
+            PyErr_Clear();
+            goto not_laid_out;
+        }
+        int ext = PyObject_IsTrue(PyTuple_GET_ITEM(frame, 1));
+        if (overflow || ns < 0 || ns % 1000 || ext < 0 || arb > 0xFFFFFFFFULL || (!ext && arb > 0xFFF)) {
+            PyErr_Clear();
+            goto not_laid_out;
+        }
+        long long us = ns / 1000;
+        w += sprintf(w, "(%lld.%06lld) ", us / 1000000, us % 1000000);
+        memcpy(w, chan, (size_t)chan_len);
+        w += chan_len;
+        *w++ = ' ';
+        for (int d = ext ? 7 : 2; d >= 0; d--) *w++ = hex[(arb >> (4 * d)) & 15];
+        *w++ = '#';
+        const unsigned char *b = (const unsigned char *)PyBytes_AS_STRING(data);
+        for (Py_ssize_t j = 0; j < PyBytes_GET_SIZE(data); j++) {
+            *w++ = hex[b[j] >> 4];
+            *w++ = hex[b[j] & 15];
+        }
+        *w++ = '\n';
+    }
+    if (_PyBytes_Resize(&out, w - PyBytes_AS_STRING(out)) < 0) return NULL;
+    return out;
+not_laid_out:
+    Py_DECREF(out);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef METHODS[] = {
     {"parse", parse, METH_O, "parse(buf) -> (line_no, t, can_id, data, dlc, others) as bytes; see the module."},
+    {"format_recorded", (PyCFunction)(void (*)(void))format_recorded, METH_FASTCALL,
+     "format_recorded(recorded, channel) -> bytes | None: candump -l lines of the hub's recording; see the module."},
     {NULL, NULL, 0, NULL},
 };
 
