@@ -13,7 +13,7 @@ import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Final, Protocol
+from typing import Final, Protocol, cast
 
 import can
 
@@ -31,6 +31,14 @@ class Model(Protocol):
     def step(self, t: float, inputs: Mapping[str, float], stale: frozenset[str]) -> Mapping[str, float]:
         """Advance to time t (s); `stale` names the received messages currently timed out."""
         ...
+
+
+class GroupedModel(Protocol):
+    """A model whose module declares OUTPUT_GROUP_OF (the plant): each step writes only the output groups asked."""
+
+    def step(
+        self, t: float, inputs: Mapping[str, float], stale: frozenset[str], groups: int
+    ) -> Mapping[str, float]: ...
 
 
 @dataclass
@@ -483,7 +491,7 @@ class Node:
             self._check_timeouts(t_us)
             if self._refresh is not None:
                 groups = self._refresh[k % len(self._refresh)] | self._fresh
-                self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale, groups)  # type: ignore[call-arg]
+                self.outputs = cast(GroupedModel, self.model).step(t_us / 1e6, self.inputs, self.stale, groups)
             else:
                 self.outputs = self.model.step(t_us / 1e6, self.inputs, self.stale)
             if not self._outputs_checked:
