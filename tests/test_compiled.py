@@ -76,9 +76,9 @@ def test_installed_models_are_compiled():
     if why is not None and os.environ.get("HIL_EXPECT_COMPILED") != "1":
         pytest.skip(f"could not be compiled: {why}")
     assert [m for m in COMPILED if not _is_compiled(m)] == []
-    from hil.traces import fast_candump
+    from hil.traces import C_CANDUMP
 
-    assert fast_candump._candump is not None  # the trace reader's C fast path (setup.py: CANDUMP)
+    assert C_CANDUMP is not None  # the trace reader's C fast path (setup.py: CANDUMP)
 
 
 @pytest.mark.skipif(not is_compiled(), reason="installed as pure Python (editable or no compiler)")

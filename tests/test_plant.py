@@ -391,3 +391,31 @@ def test_cold_oil_drags_the_synchroniser_rings_harder():
     ratio = cold.oil.viscosity_ratio() / warm.oil.viscosity_ratio()
     assert 8.0 < ratio < 15.0
     assert cold.ring_drag / warm.ring_drag == pytest.approx(ratio**n, rel=1e-9)
+
+
+def test_a_table_looked_up_in_any_order_gives_bisects_answer():
+    """plant.scenario.Table starts at its last interval (a run's times move on a step at a time): forwards, backwards,
+    at random and at the knots (repeated times included) it gives what a bisect from scratch gives, to the bit."""
+    import bisect
+    import random
+
+    from plant.scenario import Table
+
+    ts = np.array([0.0, 1.0, 2.0, 2.0, 3.5, 10.0])
+    vs = np.array([0.0, 5.0, 5.0, 9.0, 1.0, 1.0])
+    tab = Table(ts, vs)
+
+    def ref(t: float) -> float:
+        tl, vl = ts.tolist(), vs.tolist()
+        if t <= tl[0]:
+            return vl[0]
+        if t >= tl[-1]:
+            return vl[-1]
+        i = bisect.bisect_right(tl, t)
+        return vl[i - 1] + (vl[i] - vl[i - 1]) * (t - tl[i - 1]) / (tl[i] - tl[i - 1])
+
+    rng = random.Random(4)
+    queries = [k * 0.001 for k in range(-100, 10_200)]
+    queries += queries[::-1] + [rng.uniform(-1.0, 11.0) for _ in range(5000)] + [*ts.tolist(), 2.0, 1.9999999]
+    for t in queries:
+        assert tab(t) == ref(t), t

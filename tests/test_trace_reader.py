@@ -139,12 +139,12 @@ def test_recorded_frames_are_written_as_the_tap_writes_them(tmp_path):
     assert rec_w.frames == tap.frames == 4 * 301
 
 
-@pytest.mark.skipif(__import__("hil.traces.writer").traces.writer._candump is None, reason="C writer not built")
+@pytest.mark.skipif(__import__("hil.traces").traces.C_CANDUMP is None, reason="C writer not built")
 def test_the_c_lines_of_a_recording_are_the_numpy_block_and_the_taps():
     """hil/traces/_candump.c's format_recorded against format_lines and a line per frame: standard and
     extended IDs, empty to 8-byte payloads, times from 0 to 10^9 s; None (the caller formats) for what it does not
     lay out."""
-    from hil.traces import writer
+    from hil.traces import C_CANDUMP, writer
 
     rng = np.random.default_rng(8)
     for n in (1, 7, 4096):
@@ -153,7 +153,7 @@ def test_the_c_lines_of_a_recording_are_the_numpy_block_and_the_taps():
         arb = np.where(ext, rng.integers(0, 1 << 29, n), rng.integers(0, 0x800, n))
         data = [bytes(rng.integers(0, 256, int(rng.integers(0, 9)), np.uint8)) for _ in range(n)]
         rec = [(int(u) * 1000, (int(a), bool(e), d, None)) for u, a, e, d in zip(us, arb, ext, data)]
-        got = writer._candump.format_recorded(rec, "vcan0")
+        got = C_CANDUMP.format_recorded(rec, "vcan0")
         assert got == writer.format_lines(us, arb, ext, data, "vcan0")
         lines = []
         for end_ns, (a, e, d, _) in rec:  # each frame's line (format_frame's layout) from its whole microseconds
@@ -170,7 +170,7 @@ def test_the_c_lines_of_a_recording_are_the_numpy_block_and_the_taps():
         (1000, (0x123, False, bytes(9), None)),
         (1000, (0x123, False, b"", "remote")),
     ]:
-        assert writer._candump.format_recorded([ok, bad], "vcan0") is None
+        assert C_CANDUMP.format_recorded([ok, bad], "vcan0") is None
 
 
 def test_python_can_reads_our_trace(tmp_path):
@@ -415,9 +415,7 @@ def _mutated_candump(rng, n: int) -> bytes:
     return text + (b"\n" if rng.random() < 0.5 else b"")
 
 
-@pytest.mark.skipif(
-    __import__("hil.traces.fast_candump").traces.fast_candump._candump is None, reason="C reader not built"
-)
+@pytest.mark.skipif(__import__("hil.traces").traces.C_CANDUMP is None, reason="C reader not built")
 def test_the_c_reader_gives_the_numpy_reference_to_the_bit():
     """hil/traces/_candump.c against fast_candump.parse_reference: the same lines taken, the same numbers (times
     compared as bits), the same lines left to the line parser; on clean traces, on damaged ones, across the
@@ -442,3 +440,34 @@ def test_the_c_reader_gives_the_numpy_reference_to_the_bit():
             assert g.shape == w.shape and (g.dtype == w.dtype or not len(w)), (name, buf[:200])
             same = np.array_equal(g.view(np.int64), w.view(np.int64)) if name == "t" else np.array_equal(g, w)
             assert same, (name, buf[:200])
+
+
+@pytest.mark.parametrize("gap_s, found", [(0.0099, 0), (0.0101, 1), (0.0150, 1)])
+def test_a_bus_wide_silence_just_either_side_of_the_limit(gap_s, found):
+    """The quick ruling-out count (bus_stats._may_pause) never hides a silence over the limit, and a trace whose
+    largest silence is just under it has none: 1 ms frames with one silence of `gap_s`, limit 10 ms."""
+    from hil.analysis.bus_stats import _may_pause, remove_bus_pauses
+    from hil.traces.reader import Frames, Trace
+
+    t = np.arange(0.0, 2.0, 0.001)
+    t = np.concatenate([t[t <= 1.0], t[t > 1.0] - 0.001 + gap_s])  # the frame after 1.0 s comes gap_s later
+    tr = Trace({0x100: Frames(t, np.zeros((len(t), 8), np.uint8), np.full(len(t), 8, np.int16))}, 0)
+    assert _may_pause(tr, 0.010) or not found
+    assert remove_bus_pauses(tr, 0.010)["count"] == found
+
+
+def test_bus_load_is_the_same_for_one_length_and_mixed_lengths(contract):
+    """bus_load's count x bits for an ID of one DLC, and its per-frame weights for mixed DLCs: each the known
+    answer for 10 frames in one 100 ms window."""
+    from hil.analysis.bus_stats import bus_load
+    from hil.can.busload import frame_bits
+    from hil.traces.reader import Frames, Trace
+
+    t = np.arange(10) * 0.01
+    one = Trace({0x100: Frames(t, np.zeros((10, 8), np.uint8), np.full(10, 8, np.uint8))}, 0)
+    dlc = np.full(10, 8, np.uint8)
+    dlc[0] = 7  # one frame shorter: the weighted path
+    mixed = Trace({0x100: Frames(t, np.zeros((10, 8), np.uint8), dlc)}, 0)
+    a, b = bus_load(contract, one, 500_000), bus_load(contract, mixed, 500_000)
+    assert a["series"][0] == round(10 * frame_bits(8, False) / (0.1 * 500_000), 4)
+    assert b["series"][0] == round((9 * frame_bits(8, False) + frame_bits(7, False)) / (0.1 * 500_000), 4)

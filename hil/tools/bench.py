@@ -144,11 +144,13 @@ def run_overhead(scenario: str = "wltc", out: Path = Path("out/bench/run"), dura
         rep = run_in_virtual_time(RunSpec(scenario, out, plots=True, duration=duration))
         return time.perf_counter() - t0, float(rep["wall_s"] or 0.0), float(rep["duration_s"] or 0.0)
 
-    first = whole()
-    bare1 = first[2] / closed_loop_rtf(first[2], scenario)
-    second = whole()
-    bare = min(bare1, first[2] / closed_loop_rtf(first[2], scenario))
-    total, loop_with_trace, sim = min(first, second)
+    wholes, bares = [], []
+    for _ in range(2):
+        wholes.append(whole())
+        sim_s = wholes[0][2]  # the steps the run took (a stop_in_gear may end it early)
+        bares.append(sim_s / closed_loop_rtf(sim_s, scenario))
+    total, loop_with_trace, sim = min(wholes)
+    bare = min(bares)
     return {
         "scenario": scenario,
         "simulated_s": sim,

@@ -7,18 +7,9 @@ comments, garbage) is handed back by line number to the line-by-line parser.
 
 from __future__ import annotations
 
-import importlib
-from types import ModuleType
-
 import numpy as np
 
-from hil.traces import CAN_ERR_FLAG
-
-_candump: ModuleType | None
-try:  # the C fast path (setup.py builds it with the compiled models); without it, numpy
-    _candump = importlib.import_module("hil.traces._candump")
-except ImportError:
-    _candump = None
+from hil.traces import C_CANDUMP, CAN_ERR_FLAG
 
 _HEX = np.full(256, 255, dtype=np.uint8)
 for _i, _c in enumerate(b"0123456789abcdef"):
@@ -66,9 +57,9 @@ def parse(buf: bytes):
     """Returns (line_no, t, can_id, data[n, 8], dlc) for fast-path lines and the line numbers (1-based)
     of all other non-empty lines: in C (hil/traces/_candump.c, one pass over the text) where it is built, else
     parse_reference. Both give the same arrays, to the bit (tests/test_trace_reader.py)."""
-    if _candump is None:
+    if C_CANDUMP is None:
         return parse_reference(buf)
-    line_no, t, can_id, data, dlc, others = _candump.parse(buf)
+    line_no, t, can_id, data, dlc, others = C_CANDUMP.parse(buf)
     return (
         np.frombuffer(line_no, np.int64),
         np.frombuffer(t, np.float64),

@@ -5,23 +5,15 @@ Sample line: `(0.002270) vcan0 110#3A01A00F2800C012`
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Sequence
 from pathlib import Path
-from types import ModuleType
 from typing import BinaryIO
 
 import can
 import numpy as np
 
 from hil.can.virtual_hub import Frame, message_of
-from hil.traces import CAN_ERR_FLAG
-
-_candump: ModuleType | None
-try:  # the recording's lines in C where setup.py built it; else numpy (format_lines)
-    _candump = importlib.import_module("hil.traces._candump")
-except ImportError:
-    _candump = None
+from hil.traces import C_CANDUMP, CAN_ERR_FLAG
 
 _BLOCK_LINES = 4096  # lines joined and written at once: one write call per block instead of per frame
 _HEX = np.frombuffer(b"0123456789ABCDEF", np.uint8)
@@ -130,8 +122,8 @@ class CandumpWriter:
         same lines as the tap's)."""
         if self._file is None or not recorded:
             return
-        if _candump is not None:  # in C (hil/traces/_candump.c), the same lines; None: not all laid out there
-            lines = _candump.format_recorded(recorded, self.channel)
+        if C_CANDUMP is not None:  # in C (hil/traces/_candump.c), the same lines; None: not all laid out there
+            lines = C_CANDUMP.format_recorded(recorded, self.channel)
             if lines is not None:
                 self._write_lines()
                 self._file.write(lines)
