@@ -97,8 +97,12 @@ def ext_modules() -> list:
     except ImportError:
         print("WARNING: mypyc not available; installing pure Python", file=sys.stderr)
         return [CANDUMP]
-    try:  # numpy is not in the isolated build environment: its calls stay Python calls
-        compiled = mypycify(["--ignore-missing-imports", *COMPILED], opt_level="3", debug_level="0", separate=GROUPS)
+    # numpy and cantools are not in the isolated build environment (on a fresh machine they are not installed yet):
+    # their calls stay Python calls, and an ignore that the lint needs (where they are installed) is unused here,
+    # which [tool.mypy]'s warn_unused_ignores would turn into a failed compile and a pure-Python install
+    flags = ["--ignore-missing-imports", "--no-warn-unused-ignores"]
+    try:
+        compiled = mypycify([*flags, *COMPILED], opt_level="3", debug_level="0", separate=GROUPS)
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - a type error must not break the install
         print(f"WARNING: mypyc failed ({exc}); installing pure Python", file=sys.stderr)
         compiled = []
