@@ -63,13 +63,20 @@ def _user_errors() -> dict[type, str | None]:
     }
 
 
+class _Version(argparse.Action):
+    """--version, looked up only when asked for (see hil/__init__.py)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        import hil
+
+        parser.exit(message=f"hil {hil.__version__}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="hil", description="CAN-bus HIL emulator for a hydromechanical dual-clutch transmission."
     )
-    from hil import __version__
-
-    ap.add_argument("--version", action="version", version=f"hil {__version__}")
+    ap.add_argument("--version", action=_Version, nargs=0, help="show the installed version and exit")
     sub = ap.add_subparsers(dest="command")
     for command in (run, node, analyze, bench, tune, params, tcu_cal, envelope, faults, campaign, validate, vcan, dbc):
         command.register(sub)
