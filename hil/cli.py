@@ -69,7 +69,8 @@ class _Version(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None) -> None:
         import hil
 
-        parser.exit(message=f"hil {hil.__version__}\n")
+        print(f"hil {hil.__version__}")  # on stdout, as argparse's own version action
+        parser.exit()
 
 
 def build_parser() -> argparse.ArgumentParser:

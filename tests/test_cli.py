@@ -76,3 +76,10 @@ def test_signal_leaves_complete_trace_and_report(tmp_path, sig, code):
     rep = json.loads((out / "report.json").read_text())
     assert rep["interrupted"] in ("Terminated", "KeyboardInterrupt")
     assert rep["frames"] == len(text.splitlines())
+
+
+def test_version_is_the_installed_distributions():
+    from importlib.metadata import version
+
+    r = hil("--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"hil {version('dct-hil')}", r.stdout + r.stderr
