@@ -109,10 +109,18 @@ def test_writer_blocks_are_the_lines_of_format_frame(tmp_path):
     assert format_lines(one, np.array([1]), np.array([False]), [bytes(9)], "vcan0") is None  # over 8 bytes
 
 
-def test_recorded_frames_are_written_as_the_tap_writes_them(tmp_path):
+@pytest.mark.parametrize("c_module", [True, False], ids=["C", "numpy"])
+def test_recorded_frames_are_written_as_the_tap_writes_them(tmp_path, monkeypatch, c_module):
     """What the hub records (end of transmission ns, frame), written in blocks, gives the file the tap gives frame
     by frame: classic frames at whole microseconds in one block; a block with a remote frame, or a time that is
-    not a whole microsecond, frame by frame; in order with frames the tap wrote between blocks."""
+    not a whole microsecond, frame by frame; in order with frames the tap wrote between blocks. The same through
+    a run's recorder (CandumpWriter.recorder: called per frame, written per block), in C and without it."""
+    from hil.traces import writer as writer_module
+
+    if not c_module:
+        monkeypatch.setattr(writer_module, "C_CANDUMP", None)
+    elif writer_module.C_CANDUMP is None:
+        pytest.skip("C writer not built")
     rng = np.random.default_rng(3)
     remote = can.Message(arbitration_id=0x7FF, is_extended_id=False, is_remote_frame=True, dlc=1, check=False)
     blocks = []
@@ -128,15 +136,27 @@ def test_recorded_frames_are_written_as_the_tap_writes_them(tmp_path):
         if b == 2:
             rec[9] = (rec[9][0] + 1, rec[9][1])  # 1 ns off a whole microsecond
         blocks.append(rec)
-    with CandumpWriter(tmp_path / "tap.log") as tap, CandumpWriter(tmp_path / "rec.log") as rec_w:
+    with (
+        CandumpWriter(tmp_path / "tap.log") as tap,
+        CandumpWriter(tmp_path / "rec.log") as rec_w,
+        CandumpWriter(tmp_path / "recorder.log") as run_w,
+    ):
+        recorder = run_w.recorder()
+        assert type(recorder).__name__ == ("LineRecorder" if c_module else "_ListRecorder")
         for rec in blocks:
             for end_ns, frame in rec:
                 tap(end_ns / 1e9, frame)
+                recorder(end_ns, frame)
             rec_w.write_recorded(rec)
-            tap(9.5, (0x100, False, b"\x01", None))  # a frame between blocks
-            rec_w(9.5, (0x100, False, b"\x01", None))
+            assert recorder.pending == len(rec)
+            run_w.write_taken(recorder)
+            assert recorder.pending == 0
+            for w in (tap, rec_w, run_w):
+                w(9.5, (0x100, False, b"\x01", None))  # a frame between blocks
+        run_w.write_taken(recorder)  # nothing left: nothing written
     assert (tmp_path / "rec.log").read_bytes() == (tmp_path / "tap.log").read_bytes()
-    assert rec_w.frames == tap.frames == 4 * 301
+    assert (tmp_path / "recorder.log").read_bytes() == (tmp_path / "tap.log").read_bytes()
+    assert rec_w.frames == tap.frames == run_w.frames == 4 * 301
 
 
 @pytest.mark.skipif(__import__("hil.traces").traces.C_CANDUMP is None, reason="C writer not built")

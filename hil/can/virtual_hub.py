@@ -92,9 +92,9 @@ class VirtualCanHub:
         self._bus_free_ns = 0
         self._endpoints: list[Endpoint] = []
         self.taps: list[Tap] = []
-        # every frame on the wire as (end of transmission ns, frame), for a trace writer to take in blocks
-        # (CandumpWriter.write_recorded): no call per frame as a tap's
-        self.recording: list[tuple[int, Frame]] | None = None
+        # called with (end of transmission ns, frame) for every frame on the wire: a run's trace
+        # (CandumpWriter.recorder, in C), without the tap's float time and Python call per frame
+        self.recording: Callable[[int, Frame], None] | None = None
         self.frames_delivered = 0
         # a bench's timing (hil.can.jitter.BusJitter): each delivery to a receiver delayed by jitter.delay_ns(...);
         # the taps (the trace) still see the frame when it was on the wire
@@ -171,7 +171,7 @@ class VirtualCanHub:
         self.frames_delivered += 1
         rec = self.recording
         if rec is not None:
-            rec.append((end_ns, frame))
+            rec(end_ns, frame)
         ts = end_ns / 1e9
         jitter = self.jitter
         if jitter is not None:

@@ -18,7 +18,6 @@ from hil.analysis.report import Report
 from hil.can.contract import Contract
 from hil.can.jitter import BusJitter
 from hil.can.virtual_bus import VirtualBus, VirtualCanHub
-from hil.can.virtual_hub import Frame
 from hil.runtime import external_tcu
 from hil.runtime.firmware_node import FirmwareNode
 from hil.runtime.node import Model, Node
@@ -150,8 +149,8 @@ def run_in_virtual_time(
     tcu = tcu_factory() if tcu_factory is not None else None  # a test may bring other firmware
     trace_path = out_dir / "trace.log"
     writer = CandumpWriter(trace_path, channel="vcan0")
-    recorded: list[tuple[int, Frame]] = []
-    hub.recording = recorded  # written in blocks (on_step, the end), not a tap's call per frame
+    recorded = writer.recorder()
+    hub.recording = recorded  # written in blocks (on_step, the end), not a tap's Python call per frame
     interrupted = None
     with VirtualBus(hub) as plant_bus, VirtualBus(hub) as tcu_bus:
         pn = plant_node(
@@ -183,9 +182,8 @@ def run_in_virtual_time(
                         f"stopped after {time.perf_counter() - wall0:.1f} s of wall time (limit {wall_limit_s:g} s), "
                         f"at {k * dt_us / 1e6:.2f} s of {sc.duration_s:g} s simulated"
                     )
-            if len(recorded) >= RECORD_BLOCK:
-                writer.write_recorded(recorded)
-                recorded.clear()
+            if recorded.pending >= RECORD_BLOCK:
+                writer.write_taken(recorded)
             return end.done(k + 1, pn.outputs)
 
         wall0 = time.perf_counter()
@@ -201,7 +199,7 @@ def run_in_virtual_time(
             steps = pn.stats.steps
         finally:
             hub.advance(hub.now_ns + 1_000_000_000)  # the frames still on the wire reach the trace
-            writer.write_recorded(recorded)
+            writer.write_taken(recorded)
             writer.close()
             if isinstance(tn, Node):
                 save_adaptation(tn)

@@ -1,5 +1,5 @@
 /* candump -l in C: the reader's fast path of hil/traces/fast_candump.py in one pass over the text, and the writer's
- * lines of a run's recording (format_recorded, below).
+ * lines of a run's recording (format_recorded and LineRecorder, below).
  *
  * parse(buf) -> (line_no, t, can_id, data, dlc, others), each as bytes (int64, float64, int64, uint8 x 8, int16,
  * int64), to be viewed with numpy. The rules, and every number, are those of fast_candump.parse_reference, the
@@ -12,6 +12,7 @@
 #include <Python.h>
 
 #include <math.h>
+#include <stddef.h>
 #include <stdio.h>
 #include <stdint.h>
 #include <string.h>
@@ -294,11 +295,68 @@ static PyObject *parse(PyObject *self, PyObject *arg) {
     return res;
 }
 
+/* One classic data frame of the hub, (id, extended, data, None) at end_ns, as the fields a line needs: 0 when it is
+ * not one this lays out (a special frame, a payload over 8 bytes, a time that is negative or not a whole
+ * microsecond, a standard ID over 0xFFF, an ID over 32 bits); the caller formats those. */
+static int line_fields(PyObject *ns_obj, PyObject *frame, long long *us, unsigned long long *arb, int *ext,
+                       PyObject **data) {
+    if (!PyTuple_Check(frame) || PyTuple_GET_SIZE(frame) != 4 || PyTuple_GET_ITEM(frame, 3) != Py_None) return 0;
+    *data = PyTuple_GET_ITEM(frame, 2);
+    if (!PyBytes_Check(*data) || PyBytes_GET_SIZE(*data) > 8) return 0;
+    int overflow = 0;
+    long long ns = PyLong_AsLongLongAndOverflow(ns_obj, &overflow);
+    *arb = PyLong_AsUnsignedLongLong(PyTuple_GET_ITEM(frame, 0));
+    if (PyErr_Occurred()) {
+        PyErr_Clear();
+        return 0;
+    }
+    *ext = PyObject_IsTrue(PyTuple_GET_ITEM(frame, 1));
+    if (overflow || ns < 0 || ns % 1000 || *ext < 0 || *arb > 0xFFFFFFFFULL || (!*ext && *arb > 0xFFF)) {
+        PyErr_Clear();
+        return 0;
+    }
+    *us = ns / 1000;
+    return 1;
+}
+
+/* at most: "(" 20 digits "." 6 ") " channel " " 8 "#" 16 "\n" */
+#define LINE_MAX_BESIDE_CHANNEL (1 + 20 + 1 + 6 + 2 + 1 + 8 + 1 + 16 + 1)
+
+/* "(<s>.<us>) <channel> <ID>#<DATA>\n" at w, as printf's "(%lld.%06lld) " and hil.traces.writer.format_frame: the ID
+ * as %03X (standard) or %08X (extended), the data in upper-case hex. Returns the end. */
+static char *format_line(char *w, long long us, unsigned long long arb, int ext, PyObject *data, const char *chan,
+                         Py_ssize_t chan_len) {
+    static const char hex[] = "0123456789ABCDEF";
+    char digits[20];
+    int nd = 0;
+    long long sec = us / 1000000, frac = us % 1000000;
+    do {
+        digits[nd++] = (char)('0' + sec % 10);
+        sec /= 10;
+    } while (sec);
+    *w++ = '(';
+    while (nd) *w++ = digits[--nd];
+    *w++ = '.';
+    for (long long p = 100000; p; p /= 10) *w++ = (char)('0' + (frac / p) % 10);
+    *w++ = ')';
+    *w++ = ' ';
+    memcpy(w, chan, (size_t)chan_len);
+    w += chan_len;
+    *w++ = ' ';
+    for (int d = ext ? 7 : 2; d >= 0; d--) *w++ = hex[(arb >> (4 * d)) & 15];
+    *w++ = '#';
+    const unsigned char *b = (const unsigned char *)PyBytes_AS_STRING(data);
+    for (Py_ssize_t j = 0; j < PyBytes_GET_SIZE(data); j++) {
+        *w++ = hex[b[j] >> 4];
+        *w++ = hex[b[j] & 15];
+    }
+    *w++ = '\n';
+    return w;
+}
+
 /* format_recorded(recorded, channel) -> bytes | None: the candump -l lines of what the hub recorded, [(end_ns,
- * (id, extended, data, special)), ...], as hil.traces.writer.format_frame writes them one by one:
- * "(<s>.<us>) <channel> <ID>#<DATA>\n" with the ID as %03X (standard) or %08X (extended), the data in upper-case hex.
- * None when a frame is not a classic data frame at a whole microsecond this lays out (special frames, a payload over
- * 8 bytes, a negative time, a standard ID over 0xFFF, an ID over 32 bits): the caller formats those. */
+ * (id, extended, data, special)), ...], as hil.traces.writer.format_frame writes them one by one (format_line).
+ * None when a frame is not one line_fields lays out: the caller formats those. */
 static PyObject *format_recorded(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
     if (nargs != 2 || !PyList_Check(args[0]) || !PyUnicode_Check(args[1])) {
@@ -310,52 +368,156 @@ static PyObject *format_recorded(PyObject *self, PyObject *const *args, Py_ssize
     const char *chan = PyUnicode_AsUTF8AndSize(args[1], &chan_len);
     if (chan == NULL) return NULL;
     Py_ssize_t n = PyList_GET_SIZE(list);
-    /* at most: "(" 20 digits "." 6 ") " chan " " 8 "#" 16 "\n" */
-    Py_ssize_t per = 1 + 20 + 1 + 6 + 2 + chan_len + 1 + 8 + 1 + 16 + 1;
-    PyObject *out = PyBytes_FromStringAndSize(NULL, n * per);
+    PyObject *out = PyBytes_FromStringAndSize(NULL, n * (LINE_MAX_BESIDE_CHANNEL + chan_len));
     if (out == NULL) return NULL;
     char *w = PyBytes_AS_STRING(out);
-    static const char hex[] = "0123456789ABCDEF";
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *item = PyList_GET_ITEM(list, i);
-        if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 2) goto not_laid_out;
-        PyObject *frame = PyTuple_GET_ITEM(item, 1);
-        if (!PyTuple_Check(frame) || PyTuple_GET_SIZE(frame) != 4 || PyTuple_GET_ITEM(frame, 3) != Py_None)
-            goto not_laid_out;
-        PyObject *data = PyTuple_GET_ITEM(frame, 2);
-        if (!PyBytes_Check(data) || PyBytes_GET_SIZE(data) > 8) goto not_laid_out;
-        int overflow = 0;
-        long long ns = PyLong_AsLongLongAndOverflow(PyTuple_GET_ITEM(item, 0), &overflow);
-        unsigned long long arb = PyLong_AsUnsignedLongLong(PyTuple_GET_ITEM(frame, 0));
-        if (PyErr_Occurred()) {
-            PyErr_Clear();
-            goto not_laid_out;
+        long long us;
+        unsigned long long arb;
+        int ext;
+        PyObject *data;
+        if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 2 ||
+            !line_fields(PyTuple_GET_ITEM(item, 0), PyTuple_GET_ITEM(item, 1), &us, &arb, &ext, &data)) {
+            Py_DECREF(out);
+            Py_RETURN_NONE;
         }
-        int ext = PyObject_IsTrue(PyTuple_GET_ITEM(frame, 1));
-        if (overflow || ns < 0 || ns % 1000 || ext < 0 || arb > 0xFFFFFFFFULL || (!ext && arb > 0xFFF)) {
-            PyErr_Clear();
-            goto not_laid_out;
-        }
-        long long us = ns / 1000;
-        w += sprintf(w, "(%lld.%06lld) ", us / 1000000, us % 1000000);
-        memcpy(w, chan, (size_t)chan_len);
-        w += chan_len;
-        *w++ = ' ';
-        for (int d = ext ? 7 : 2; d >= 0; d--) *w++ = hex[(arb >> (4 * d)) & 15];
-        *w++ = '#';
-        const unsigned char *b = (const unsigned char *)PyBytes_AS_STRING(data);
-        for (Py_ssize_t j = 0; j < PyBytes_GET_SIZE(data); j++) {
-            *w++ = hex[b[j] >> 4];
-            *w++ = hex[b[j] & 15];
-        }
-        *w++ = '\n';
+        w = format_line(w, us, arb, ext, data, chan, chan_len);
     }
     if (_PyBytes_Resize(&out, w - PyBytes_AS_STRING(out)) < 0) return NULL;
     return out;
-not_laid_out:
-    Py_DECREF(out);
+}
+
+/* LineRecorder(channel, fallback): what a run's hub records (VirtualCanHub.recording), called with (end_ns, frame)
+ * for every frame on the wire and formatting its candump -l line at once into a buffer, so that the frames are not
+ * kept alive until a block is written (a run's recording of tuples grew its working set by ~1 MB between writes).
+ * A frame line_fields does not lay out is formatted by fallback(end_ns, frame) -> bytes. take() -> (bytes, frames)
+ * hands over what is buffered; `pending` is the number of frames in it. */
+typedef struct {
+    PyObject_HEAD vectorcallfunc vectorcall;
+    char *buf;
+    Py_ssize_t len, cap, pending;
+    char *chan;
+    Py_ssize_t chan_len;
+    PyObject *fallback;
+} LineRecorder;
+
+static int recorder_reserve(LineRecorder *r, Py_ssize_t more) {
+    if (r->len + more <= r->cap) return 0;
+    Py_ssize_t cap = r->cap ? r->cap : 1 << 16;
+    while (cap < r->len + more) cap *= 2;
+    char *buf = PyMem_Realloc(r->buf, (size_t)cap);
+    if (buf == NULL) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    r->buf = buf;
+    r->cap = cap;
+    return 0;
+}
+
+static PyObject *recorder_call(PyObject *callable, PyObject *const *args, size_t nargsf, PyObject *kwnames) {
+    LineRecorder *r = (LineRecorder *)callable;
+    if (PyVectorcall_NARGS(nargsf) != 2 || (kwnames != NULL && PyTuple_GET_SIZE(kwnames))) {
+        PyErr_SetString(PyExc_TypeError, "LineRecorder(end_ns, frame)");
+        return NULL;
+    }
+    long long us;
+    unsigned long long arb;
+    int ext;
+    PyObject *data;
+    if (line_fields(args[0], args[1], &us, &arb, &ext, &data)) {
+        if (recorder_reserve(r, LINE_MAX_BESIDE_CHANNEL + r->chan_len) < 0) return NULL;
+        r->len = format_line(r->buf + r->len, us, arb, ext, data, r->chan, r->chan_len) - r->buf;
+    } else {
+        PyObject *line = PyObject_Vectorcall(r->fallback, args, 2, NULL);
+        if (line == NULL) return NULL;
+        if (!PyBytes_Check(line)) {
+            Py_DECREF(line);
+            PyErr_SetString(PyExc_TypeError, "LineRecorder's fallback must return bytes");
+            return NULL;
+        }
+        if (recorder_reserve(r, PyBytes_GET_SIZE(line)) < 0) {
+            Py_DECREF(line);
+            return NULL;
+        }
+        memcpy(r->buf + r->len, PyBytes_AS_STRING(line), (size_t)PyBytes_GET_SIZE(line));
+        r->len += PyBytes_GET_SIZE(line);
+        Py_DECREF(line);
+    }
+    r->pending++;
     Py_RETURN_NONE;
 }
+
+static PyObject *recorder_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
+    static char *kwlist[] = {"channel", "fallback", NULL};
+    const char *chan;
+    Py_ssize_t chan_len;
+    PyObject *fallback;
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "s#O", kwlist, &chan, &chan_len, &fallback)) return NULL;
+    if (!PyCallable_Check(fallback)) {
+        PyErr_SetString(PyExc_TypeError, "LineRecorder's fallback must be callable");
+        return NULL;
+    }
+    LineRecorder *r = (LineRecorder *)type->tp_alloc(type, 0);
+    if (r == NULL) return NULL;
+    r->chan = PyMem_Malloc((size_t)chan_len + 1);
+    if (r->chan == NULL) {
+        Py_DECREF(r);
+        return PyErr_NoMemory();
+    }
+    memcpy(r->chan, chan, (size_t)chan_len + 1);
+    r->chan_len = chan_len;
+    Py_INCREF(fallback);
+    r->fallback = fallback;
+    r->vectorcall = recorder_call;
+    return (PyObject *)r;
+}
+
+static void recorder_dealloc(LineRecorder *r) {
+    PyMem_Free(r->buf);
+    PyMem_Free(r->chan);
+    Py_XDECREF(r->fallback);
+    Py_TYPE(r)->tp_free((PyObject *)r);
+}
+
+static PyObject *recorder_take(LineRecorder *r, PyObject *unused) {
+    (void)unused;
+    PyObject *out = PyBytes_FromStringAndSize(r->buf ? r->buf : "", r->len);
+    if (out == NULL) return NULL;
+    PyObject *res = Py_BuildValue("(Nn)", out, r->pending);
+    r->len = 0;
+    r->pending = 0;
+    return res;
+}
+
+static PyObject *recorder_pending(LineRecorder *r, void *closure) {
+    (void)closure;
+    return PyLong_FromSsize_t(r->pending);
+}
+
+static PyMethodDef RECORDER_METHODS[] = {
+    {"take", (PyCFunction)recorder_take, METH_NOARGS, "take() -> (bytes, frames): the lines buffered, handed over."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyGetSetDef RECORDER_GETSET[] = {
+    {"pending", (getter)recorder_pending, NULL, "frames buffered since the last take()", NULL},
+    {NULL, NULL, NULL, NULL, NULL},
+};
+
+static PyTypeObject LineRecorderType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "hil.traces._candump.LineRecorder",
+    .tp_basicsize = sizeof(LineRecorder),
+    .tp_dealloc = (destructor)recorder_dealloc,
+    .tp_vectorcall_offset = offsetof(LineRecorder, vectorcall),
+    .tp_call = PyVectorcall_Call,
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_VECTORCALL,
+    .tp_doc = "LineRecorder(channel, fallback): a run's hub recording as candump -l lines; see the module.",
+    .tp_methods = RECORDER_METHODS,
+    .tp_getset = RECORDER_GETSET,
+    .tp_new = recorder_new,
+};
 
 static PyMethodDef METHODS[] = {
     {"parse", parse, METH_O, "parse(buf) -> (line_no, t, can_id, data, dlc, others) as bytes; see the module."},
@@ -372,5 +534,14 @@ PyMODINIT_FUNC PyInit__candump(void) {
     memset(DIG, 255, sizeof DIG);
     for (int i = 0; i < 10; i++) HEX['0' + i] = DIG['0' + i] = (uint8_t)i;
     for (int i = 0; i < 6; i++) HEX['a' + i] = HEX['A' + i] = (uint8_t)(10 + i);
-    return PyModule_Create(&MODULE);
+    if (PyType_Ready(&LineRecorderType) < 0) return NULL;
+    PyObject *m = PyModule_Create(&MODULE);
+    if (m == NULL) return NULL;
+    Py_INCREF(&LineRecorderType);
+    if (PyModule_AddObject(m, "LineRecorder", (PyObject *)&LineRecorderType) < 0) {
+        Py_DECREF(&LineRecorderType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
 }

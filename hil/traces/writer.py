@@ -5,9 +5,9 @@ Sample line: `(0.002270) vcan0 110#3A01A00F2800C012`
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Protocol
 
 import can
 import numpy as np
@@ -78,11 +78,41 @@ def format_frame(ts: float, channel: str, msg: can.Message) -> str:
     return f"({ts:.6f}) {channel} {ident}#{body}\n"
 
 
+class Recorder(Protocol):
+    """A run's recording of the hub (CandumpWriter.recorder): called with (end of transmission ns, frame)."""
+
+    def __call__(self, end_ns: int, frame: Frame) -> None: ...
+
+    @property
+    def pending(self) -> int: ...
+
+    def take(self) -> tuple[bytes, int]: ...
+
+
+class _ListRecorder:
+    """The recording where the C module was not built: the frames kept, formatted a block at a time."""
+
+    def __init__(self, format_recorded: Callable[[list[tuple[int, Frame]]], bytes]) -> None:
+        self.frames: list[tuple[int, Frame]] = []
+        self._format = format_recorded
+
+    def __call__(self, end_ns: int, frame: Frame) -> None:
+        self.frames.append((end_ns, frame))
+
+    @property
+    def pending(self) -> int:
+        return len(self.frames)
+
+    def take(self) -> tuple[bytes, int]:
+        frames, self.frames = self.frames, []
+        return (self._format(frames) if frames else b""), len(frames)
+
+
 class CandumpWriter:
     """Writes frames as candump -l lines, in blocks; flushed and closed exactly once.
 
     Called with (ts, frame) it is a tap of the virtual hub (`hil.can.virtual_hub.Tap`), a line per frame; a run
-    gives it what the hub recorded instead (`write_recorded`), formatted a block at a time."""
+    records into its `recorder()` instead, a line formatted per frame in C and written a block at a time."""
 
     def __init__(self, path: str | Path, channel: str = "vcan0") -> None:
         self.path = Path(path)
@@ -104,45 +134,59 @@ class CandumpWriter:
             self._add(format_frame(ts, self.channel, msg))
 
     def __call__(self, ts: float, frame: Frame) -> None:
-        if self._file is None:
-            return
+        if self._file is not None:
+            self._add(self.line(ts, frame))
+
+    def line(self, ts: float, frame: Frame) -> str:
+        """The candump -l line of one frame of the hub at `ts` (s)."""
         arb, ext, data, special = frame
         if special is not None:
-            self._add(format_frame(ts, self.channel, message_of(ts, frame, self.channel, True)))
-            return
+            return format_frame(ts, self.channel, message_of(ts, frame, self.channel, True))
         key = (arb, ext)
         prefix = self._prefix.get(key)
         if prefix is None:
             prefix = self._prefix[key] = f") {self.channel} {arb:08X}#" if ext else f") {self.channel} {arb:03X}#"
-        self._add(f"({ts:.6f}{prefix}{data.hex().upper()}\n")
+        return f"({ts:.6f}{prefix}{data.hex().upper()}\n"
+
+    def recorder(self) -> Recorder:
+        """What a run's hub records into (VirtualCanHub.recording), called for every frame on the wire; its lines
+        reach this file with write_taken(recorder). In C (LineRecorder: each frame's line formatted at once, so
+        that the frames are not kept alive until a block is written), else the frames in a list."""
+        if C_CANDUMP is not None:
+            return C_CANDUMP.LineRecorder(self.channel, lambda end_ns, frame: self.line(end_ns / 1e9, frame).encode())
+        return _ListRecorder(self.format_recorded)
+
+    def write_taken(self, recorder: Recorder) -> None:
+        """What `recorder` (of recorder()) holds, written and handed over."""
+        self._write_block(*recorder.take())
 
     def write_recorded(self, recorded: list[tuple[int, Frame]]) -> None:
-        """Frames as the hub recorded them (VirtualCanHub.recording: end of transmission in ns, frame), in order:
-        formatted as one block where they are classic data frames at whole microseconds, else one by one (the
-        same lines as the tap's)."""
-        if self._file is None or not recorded:
-            return
+        """Frames as the hub recorded them (end of transmission in ns, frame), in order (format_recorded)."""
+        if self._file is not None and recorded:
+            self._write_block(self.format_recorded(recorded), len(recorded))
+
+    def format_recorded(self, recorded: list[tuple[int, Frame]]) -> bytes:
+        """The lines of frames as the hub recorded them: formatted as one block where they are classic data frames
+        at whole microseconds, else one by one (the same lines as the tap's)."""
         if C_CANDUMP is not None:  # in C (hil/traces/_candump.c), the same lines; None: not all laid out there
             lines = C_CANDUMP.format_recorded(recorded, self.channel)
             if lines is not None:
-                self._write_lines()
-                self._file.write(lines)
-                self.frames += len(recorded)
-                return
+                return lines
         # (comprehensions: zip(*recorded) over thousands of frames costs a microsecond a frame)
         ns = np.array([r[0] for r in recorded], dtype=np.int64)
-        block = None
-        if all(r[1][3] is None for r in recorded) and not (ns % 1000).any():
+        if recorded and all(r[1][3] is None for r in recorded) and not (ns % 1000).any():
             arb = np.array([r[1][0] for r in recorded], dtype=np.int64)
             ext = np.array([r[1][1] for r in recorded], dtype=bool)
             block = format_lines(ns // 1000, arb, ext, [r[1][2] for r in recorded], self.channel)
-        if block is None:
-            for end_ns, frame in recorded:
-                self(end_ns / 1e9, frame)
-            return
-        self._write_lines()
-        self._file.write(block)
-        self.frames += len(recorded)
+            if block is not None:
+                return block
+        return "".join([self.line(end_ns / 1e9, frame) for end_ns, frame in recorded]).encode("ascii")
+
+    def _write_block(self, lines: bytes, n: int) -> None:
+        if self._file is not None and n:
+            self._write_lines()
+            self._file.write(lines)
+            self.frames += n
 
     def _write_lines(self) -> None:
         if self._file is not None and self._lines:
