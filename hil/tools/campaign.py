@@ -38,6 +38,7 @@ import json
 import math
 import shutil
 import sys
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -327,6 +328,8 @@ def run_campaign(
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
             client = Client(cluster)
         clock["cases"] = phase()
+        # the summary's libraries imported while the workers run the cases (0.4 s of pyarrow and matplotlib)
+        threading.Thread(target=_import_summary_libraries, daemon=True).start()
         try:
             futures = client.map(run_case, todo, out=str(out.resolve()), limit_s=limit_s, pure=False)
             case_of = dict(zip(futures, todo))
@@ -358,6 +361,11 @@ def run_campaign(
             summary_s=phase() - clock["summary"],
         )
     return ordered
+
+
+def _import_summary_libraries() -> None:
+    import matplotlib.pyplot  # noqa: F401
+    import pyarrow.parquet  # noqa: F401
 
 
 def write_table(rows: list[dict], path: Path) -> None:
