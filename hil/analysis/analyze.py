@@ -130,7 +130,7 @@ def analyze(
         from hil.analysis.plots import signals as plot_signals
 
         out = Path(plots_dir)
-        paths = standard_plots(dec, res["shifts"], out)
+        paths = standard_plots(dec, res["shifts"], out, name)
         paths.append(bus_load_figure(res["bus_load"], out / "bus_load.png"))
         if signals:
             paths.append(plot_signals(dec, signals, out / "signals.png"))

@@ -59,7 +59,7 @@ def _window(dec: Decoded, msg: str, sig: str, t_lo: float, t_hi: float):
     return reduce_to_columns(t[sel], v[sel])
 
 
-def figure9(dec: Decoded, path: Path) -> Path:
+def figure9(dec: Decoded, path: Path, title: str = "Run") -> Path:
     fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
     for sig, lab in ((Sig.AccelPedal, "accelerator [%]"), (Sig.Throttle, "throttle [%]")):
         ax[0].plot(*_get(dec, Msg.ECM_Driver, sig), label=lab)
@@ -84,7 +84,7 @@ def figure9(dec: Decoded, path: Path) -> Path:
     for a in ax:
         a.legend(loc="upper left", fontsize=8)
         a.grid(True, alpha=0.3)
-    fig.suptitle("Up-shift run (cf. paper figure 9)")
+    fig.suptitle(f"{title} (cf. paper figure 9)")
     return _save(fig, path)
 
 
@@ -148,9 +148,11 @@ def clutch_thermal(dec: Decoded, path: Path, limit_degc: float | None = None) ->
     return _save(fig, path)
 
 
-def standard_plots(dec: Decoded, shifts: list[dict], out_dir: Path) -> list[Path]:
+def standard_plots(dec: Decoded, shifts: list[dict], out_dir: Path, scenario: str | None = None) -> list[Path]:
+    """Figure 9 of the run (titled with its scenario's name, if known), the clutches' temperatures, and figure 10 of
+    its 3->4 shift (else of its first)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [figure9(dec, out_dir / "figure9_run.png")]
+    paths = [figure9(dec, out_dir / "figure9_run.png", f"Scenario {scenario}" if scenario else "Run")]
     if Msg.HIL_Thermal in dec:
         paths.append(clutch_thermal(dec, out_dir / "clutch_thermal.png"))
     pick = next((s for s in shifts if s["from_gear"] == "3" and s["to_gear"] == "4"), shifts[0] if shifts else None)

@@ -113,7 +113,7 @@ def write_report(
     if plots:
         from hil.analysis.plots import standard_plots
 
-        report["plots"] = [p.name for p in standard_plots(dec, report["shifts"], out_dir)]
+        report["plots"] = [p.name for p in standard_plots(dec, report["shifts"], out_dir, sc.name)]
     (out_dir / "report.json").write_text(json.dumps(report, indent=2))
     return report
 
