@@ -251,7 +251,10 @@ def test_kernel_drop_counter_and_receive_buffer_on_a_real_socket():
             tx.sendto(b"12345678", rx.getsockname())
         assert kernel_rx_drops(bus) > 0
         assert enlarge_rx_buffer(bus, 1 << 20) >= 200_000  # at least rmem_max without CAP_NET_ADMIN
-    assert kernel_rx_drops(types.SimpleNamespace()) is None  # not a socket bus (virtual, udp_multicast)
+    assert kernel_rx_drops(types.SimpleNamespace()) is None  # not a socket bus (virtual)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:  # python-can's UdpMulticastBus keeps it here
+        udp = types.SimpleNamespace(_multicast=types.SimpleNamespace(_socket=rx))
+        assert kernel_rx_drops(udp) == 0 and enlarge_rx_buffer(udp, 1 << 20) >= 200_000
 
 
 def test_the_plant_declares_its_step_and_the_node_refuses_one_that_is_no_whole_number_of_its_ticks():

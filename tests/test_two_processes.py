@@ -121,9 +121,11 @@ def test_sync_two_processes_over_udp_multicast_equal_virtual_time(tmp_path):
     r = in_netns(
         f"{sys.executable} -P -m hil.cli run {QUICK} --bus udp_multicast:{GROUP} --sync --out {out} --no-plots"
     )
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr
     rep = json.loads((out / "report.json").read_text())
     assert rep["exit_codes"] == {"tcu": 0, "plant": 0}, rep["stderr"]
+    # the recorder's socket (enlarged: synchronised time runs as fast as the nodes can) dropped nothing, and says so
+    assert rep["recorder_rx_drops"] == 0 and rep["kernel_rx_drops"] == 0
     ref = run_in_virtual_time(RunSpec(QUICK, tmp_path / "virtual", plots=False, sync=True))
 
     def frames(path):

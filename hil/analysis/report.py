@@ -46,6 +46,7 @@ class Report(TypedDict, total=False):
     exit_codes: dict[str, int | None]
     stderr: dict[str, str]
     t_start_epoch: float
+    recorder_rx_drops: int | None  # frames the recorder's socket dropped (buffer full); None: not a socket bus
     tcu_cmd: dict[str, Any]
     # the judge's, from the trace (hil.analysis)
     frames: int

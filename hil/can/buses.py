@@ -9,8 +9,9 @@ from pathlib import Path
 
 import can
 
-#: Receive buffer asked for on a SocketCAN socket. The kernel default (rmem_default, ~208 KiB, ~270 CAN
-#: frames) overflows when a burst arrives while the process sleeps between steps at a low --speed.
+#: Receive buffer asked for on a SocketCAN or udp_multicast socket. The kernel default (rmem_default, ~208 KiB, ~270
+#: frames) overflows when a burst arrives while the process sleeps between steps at a low --speed, or while a
+#: recorder waits for the CPU on a loaded machine in synchronised time (which runs as fast as the nodes can).
 RX_BUFFER_BYTES = 4 << 20
 _SO_RCVBUFFORCE = 33  # <asm-generic/socket.h>: like SO_RCVBUF but beyond rmem_max (CAP_NET_ADMIN)
 _SO_MEMINFO = 55  # u32[SK_MEMINFO_VARS]; entry 8 counts frames the kernel dropped for this socket
@@ -77,6 +78,8 @@ def open_bus(interface: str | None, channel: str | None, **kwargs) -> can.BusABC
 
 def _raw_socket(bus: can.BusABC) -> socket.socket | None:
     sock = getattr(bus, "socket", None)  # python-can's SocketcanBus
+    if sock is None:  # its UdpMulticastBus: the datagram socket of its multicast group
+        sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
     return sock if isinstance(sock, socket.socket) else None
 
 

@@ -263,6 +263,7 @@ class _Recorder:
         from hil.can.buses import open_bus
 
         self.watch = watch
+        self.drops: int | None = None
         self.writer = CandumpWriter(trace_path, channel=channel)
         self.bus = open_bus(interface, channel)
         self._stop = threading.Event()
@@ -281,6 +282,9 @@ class _Recorder:
         time.sleep(0.1)  # the last frames in flight
         self._stop.set()
         self._thread.join(timeout=2)
+        from hil.can.buses import kernel_rx_drops
+
+        self.drops = kernel_rx_drops(self.bus)  # frames the trace lacks because its socket's buffer was full
         self.bus.shutdown()
         self.writer.close()
 
@@ -426,7 +430,11 @@ def run_on_bus(spec: RunSpec, bus: BusSpec) -> Report:
         "stderr": {k: v for k, v in errors.items() if v},
         "interrupted": interrupted,
         "t_start_epoch": t_start,
+        "recorder_rx_drops": recorder.drops,  # None where the bus does not say (not a socket)
     }
+    if recorder.drops:  # the trace, and so every KPI from it, is incomplete
+        lost = f"the recorder lost {recorder.drops} frames (its receive buffer was full)"
+        base["run_failures"] = [*base["run_failures"], lost]
     if argv is not None and watch is not None:
         base["tcu_cmd"] = {"argv": argv, "end": tcu_end, "frames": watch.frames, "good_frames": watch.good}
         base["run_failures"] = base["run_failures"] + early
