@@ -491,3 +491,29 @@ def test_bus_load_is_the_same_for_one_length_and_mixed_lengths(contract):
     a, b = bus_load(contract, one, 500_000), bus_load(contract, mixed, 500_000)
     assert a["series"][0] == round(10 * frame_bits(8, False) / (0.1 * 500_000), 4)
     assert b["series"][0] == round((9 * frame_bits(8, False) + frame_bits(7, False)) / (0.1 * 500_000), 4)
+
+
+@pytest.mark.skipif(__import__("hil.traces").traces.C_CANDUMP is None, reason="C writer not built")
+def test_the_c_recorder_refuses_what_it_cannot_write_and_hands_over_once():
+    """LineRecorder: a wrong call or a fallback that does not give bytes is a TypeError, not a line lost or a crash;
+    take() hands over the buffered lines once, with their count."""
+    from hil.traces import C_CANDUMP
+
+    calls = []
+
+    def fallback(end_ns, frame):
+        calls.append(end_ns)
+        return b"(fallback)\n"
+
+    rec = C_CANDUMP.LineRecorder("can1", fallback)
+    rec(2_000_000_000, (0x10, False, b"\xab", None))
+    rec(1, (0x10, False, b"", None))  # 1 ns: not a whole microsecond, the fallback's line
+    assert rec.pending == 2 and calls == [1]
+    assert rec.take() == (b"(2.000000) can1 010#AB\n(fallback)\n", 2)
+    assert rec.take() == (b"", 0) and rec.pending == 0
+    with pytest.raises(TypeError):
+        rec(1000)
+    with pytest.raises(TypeError):
+        C_CANDUMP.LineRecorder("can1", lambda end_ns, frame: "not bytes")(1, (0x10, False, b"", None))
+    with pytest.raises(TypeError):
+        C_CANDUMP.LineRecorder("can1", None)
