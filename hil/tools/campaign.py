@@ -364,6 +364,9 @@ def run_campaign(
 
 
 def _import_summary_libraries() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")  # as the summary does, before pyplot: never a GUI backend, and not from this thread
     import matplotlib.pyplot  # noqa: F401
     import pyarrow.parquet  # noqa: F401
 
