@@ -161,10 +161,16 @@ def test_recorded_frames_are_written_as_the_tap_writes_them(tmp_path, monkeypatc
 
 @pytest.mark.skipif(__import__("hil.traces").traces.C_CANDUMP is None, reason="C writer not built")
 def test_the_c_lines_of_a_recording_are_the_numpy_block_and_the_taps():
-    """hil/traces/_candump.c's format_recorded against format_lines and a line per frame: standard and
-    extended IDs, empty to 8-byte payloads, times from 0 to 10^9 s; None (the caller formats) for what it does not
-    lay out."""
+    """hil/traces/_candump.c's LineRecorder against format_lines and a line per frame: standard and extended IDs,
+    empty to 8-byte payloads, times from 0 to 10^9 s; its fallback (the writer's own line) for what it does not lay
+    out."""
     from hil.traces import C_CANDUMP, writer
+
+    fell_back: list[tuple[int, tuple]] = []
+
+    def fallback(end_ns, frame):
+        fell_back.append((end_ns, frame))
+        return b""
 
     rng = np.random.default_rng(8)
     for n in (1, 7, 4096):
@@ -173,24 +179,30 @@ def test_the_c_lines_of_a_recording_are_the_numpy_block_and_the_taps():
         arb = np.where(ext, rng.integers(0, 1 << 29, n), rng.integers(0, 0x800, n))
         data = [bytes(rng.integers(0, 256, int(rng.integers(0, 9)), np.uint8)) for _ in range(n)]
         rec = [(int(u) * 1000, (int(a), bool(e), d, None)) for u, a, e, d in zip(us, arb, ext, data)]
-        got = C_CANDUMP.format_recorded(rec, "vcan0")
+        recorder = C_CANDUMP.LineRecorder("vcan0", fallback)
+        for end_ns, frame in rec:
+            recorder(end_ns, frame)
+        got, count = recorder.take()
+        assert count == n and not fell_back
         assert got == writer.format_lines(us, arb, ext, data, "vcan0")
         lines = []
         for end_ns, (a, e, d, _) in rec:  # each frame's line (format_frame's layout) from its whole microseconds
             sec, frac = divmod(end_ns // 1000, 10**6)
             lines.append(f"({sec}.{frac:06d}) vcan0 {a:0{8 if e else 3}X}#{d.hex().upper()}\n")
         assert got == "".join(lines).encode()
-    ok = (1000, (0x123, False, b"\x01", None))
-    for bad in [
-        (1001, ok[1]),
-        (-1000, ok[1]),
-        (1 << 63, ok[1]),  # past 64-bit nanoseconds
+    bad = [
+        (1001, (0x123, False, b"\x01", None)),
+        (-1000, (0x123, False, b"\x01", None)),
+        (1 << 63, (0x123, False, b"\x01", None)),  # past 64-bit nanoseconds
         (1000, (0x1000, False, b"", None)),
         (1000, (1 << 32, True, b"", None)),
         (1000, (0x123, False, bytes(9), None)),
         (1000, (0x123, False, b"", "remote")),
-    ]:
-        assert C_CANDUMP.format_recorded([ok, bad], "vcan0") is None
+    ]
+    recorder = C_CANDUMP.LineRecorder("vcan0", fallback)
+    for end_ns, frame in bad:
+        recorder(end_ns, frame)
+    assert fell_back == bad and recorder.take() == (b"", len(bad))
 
 
 def test_python_can_reads_our_trace(tmp_path):

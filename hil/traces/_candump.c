@@ -1,5 +1,5 @@
 /* candump -l in C: the reader's fast path of hil/traces/fast_candump.py in one pass over the text, and the writer's
- * lines of a run's recording (format_recorded and LineRecorder, below).
+ * lines of a run's recording (LineRecorder, below).
  *
  * parse(buf) -> (line_no, t, can_id, data, dlc, others), each as bytes (int64, float64, int64, uint8 x 8, int16,
  * int64), to be viewed with numpy. The rules, and every number, are those of fast_candump.parse_reference, the
@@ -13,7 +13,6 @@
 
 #include <math.h>
 #include <stddef.h>
-#include <stdio.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -322,7 +321,7 @@ static int line_fields(PyObject *ns_obj, PyObject *frame, long long *us, unsigne
 /* at most: "(" 20 digits "." 6 ") " channel " " 8 "#" 16 "\n" */
 #define LINE_MAX_BESIDE_CHANNEL (1 + 20 + 1 + 6 + 2 + 1 + 8 + 1 + 16 + 1)
 
-/* "(<s>.<us>) <channel> <ID>#<DATA>\n" at w, as printf's "(%lld.%06lld) " and hil.traces.writer.format_frame: the ID
+/* "(<s>.<us>) <channel> <ID>#<DATA>\n" at w, as hil.traces.writer.format_frame writes it ("(%.6f) " of whole us): the ID
  * as %03X (standard) or %08X (extended), the data in upper-case hex. Returns the end. */
 static char *format_line(char *w, long long us, unsigned long long arb, int ext, PyObject *data, const char *chan,
                          Py_ssize_t chan_len) {
@@ -352,40 +351,6 @@ static char *format_line(char *w, long long us, unsigned long long arb, int ext,
     }
     *w++ = '\n';
     return w;
-}
-
-/* format_recorded(recorded, channel) -> bytes | None: the candump -l lines of what the hub recorded, [(end_ns,
- * (id, extended, data, special)), ...], as hil.traces.writer.format_frame writes them one by one (format_line).
- * None when a frame is not one line_fields lays out: the caller formats those. */
-static PyObject *format_recorded(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    (void)self;
-    if (nargs != 2 || !PyList_Check(args[0]) || !PyUnicode_Check(args[1])) {
-        PyErr_SetString(PyExc_TypeError, "format_recorded(list, str)");
-        return NULL;
-    }
-    PyObject *list = args[0];
-    Py_ssize_t chan_len;
-    const char *chan = PyUnicode_AsUTF8AndSize(args[1], &chan_len);
-    if (chan == NULL) return NULL;
-    Py_ssize_t n = PyList_GET_SIZE(list);
-    PyObject *out = PyBytes_FromStringAndSize(NULL, n * (LINE_MAX_BESIDE_CHANNEL + chan_len));
-    if (out == NULL) return NULL;
-    char *w = PyBytes_AS_STRING(out);
-    for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *item = PyList_GET_ITEM(list, i);
-        long long us;
-        unsigned long long arb;
-        int ext;
-        PyObject *data;
-        if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 2 ||
-            !line_fields(PyTuple_GET_ITEM(item, 0), PyTuple_GET_ITEM(item, 1), &us, &arb, &ext, &data)) {
-            Py_DECREF(out);
-            Py_RETURN_NONE;
-        }
-        w = format_line(w, us, arb, ext, data, chan, chan_len);
-    }
-    if (_PyBytes_Resize(&out, w - PyBytes_AS_STRING(out)) < 0) return NULL;
-    return out;
 }
 
 /* LineRecorder(channel, fallback): what a run's hub records (VirtualCanHub.recording), called with (end_ns, frame)
@@ -521,8 +486,6 @@ static PyTypeObject LineRecorderType = {
 
 static PyMethodDef METHODS[] = {
     {"parse", parse, METH_O, "parse(buf) -> (line_no, t, can_id, data, dlc, others) as bytes; see the module."},
-    {"format_recorded", (PyCFunction)(void (*)(void))format_recorded, METH_FASTCALL,
-     "format_recorded(recorded, channel) -> bytes | None: candump -l lines of the hub's recording; see the module."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -105,7 +105,7 @@ class _ListRecorder:
 
     def take(self) -> tuple[bytes, int]:
         frames, self.frames = self.frames, []
-        return (self._format(frames) if frames else b""), len(frames)
+        return self._format(frames), len(frames)
 
 
 class CandumpWriter:
@@ -168,10 +168,6 @@ class CandumpWriter:
     def format_recorded(self, recorded: list[tuple[int, Frame]]) -> bytes:
         """The lines of frames as the hub recorded them: formatted as one block where they are classic data frames
         at whole microseconds, else one by one (the same lines as the tap's)."""
-        if C_CANDUMP is not None:  # in C (hil/traces/_candump.c), the same lines; None: not all laid out there
-            lines = C_CANDUMP.format_recorded(recorded, self.channel)
-            if lines is not None:
-                return lines
         # (comprehensions: zip(*recorded) over thousands of frames costs a microsecond a frame)
         ns = np.array([r[0] for r in recorded], dtype=np.int64)
         if recorded and all(r[1][3] is None for r in recorded) and not (ns % 1000).any():
