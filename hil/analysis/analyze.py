@@ -8,10 +8,11 @@ from typing import cast
 import numpy as np
 
 from dbc.names import Msg, Sig
-from hil.analysis import acceptance, bus_stats, kpi, safety, shifts
+from hil.analysis import acceptance, bus_stats, kpi, safety, shifts, windowed
 from hil.analysis.report import Report
 from hil.can.contract import Contract
-from hil.traces.reader import Decoded, TraceError, decode_trace, read_candump
+from hil.traces.reader import Decoded, Trace, TraceError, decode_trace, read_candump
+from hil.traces.windows import Unwindowable
 from plant.params import load_params
 from plant.scenario import list_scenarios, load_scenario
 
@@ -40,11 +41,16 @@ def _read_any(path: Path):
     return read_candump(path)
 
 
-WALL_CLOCK_S = 1e6  # a trace whose first frame is later than this (11 days) carries wall-clock (epoch) times
+WALL_CLOCK_S = windowed.WALL_CLOCK_S
 
 
 def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
-    """Read a trace with its times as simulated time: (trace, bus pauses).
+    """Read a trace with its times as simulated time: (trace, bus pauses) (see in_sim_time)."""
+    return in_sim_time(_read_any(path), contract, speed)
+
+
+def in_sim_time(trace: Trace, contract: Contract, speed: float = 1.0):
+    """A trace's times as simulated time, in place: (trace, bus pauses).
 
     A trace of a synchronised run (`--sync`) is put on the plant's step times (bus_stats.sync_time_axis). A trace
     recorded at `speed` != 1, or with wall-clock times (candump -l of a real bus), is read from its first frame, so
@@ -53,7 +59,6 @@ def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
     bus_stats.remove_bus_pauses) so that a paused emulator does not read as timeouts; other traces keep their
     time axis.
     """
-    trace = _read_any(path)
     sync = bus_stats.sync_time_axis(contract, trace, speed)
     if sync is not None:  # a synchronised run: its own step counter is the time axis, with no pauses
         return trace, {"count": 0, "total_s": 0.0, "sync": sync}
@@ -78,14 +83,34 @@ def analyze(
     speed: float = 1.0,
     scenario: str | None = None,
     rev_limit_rpm: float | None = None,
+    window: tuple[int, float] | None = None,
 ) -> dict:
     """Analyse a trace; `speed` is the speed factor it was recorded at (simulated s per wall s), so that
-    times are read as simulated time, starting at the first frame."""
+    times are read as simulated time, starting at the first frame. A candump log longer than a window (`window`:
+    its core's frames and its margin in s, hil.traces.windows) is analysed window by window in bounded memory
+    (hil.analysis.windowed), unless an export or figures of it are asked for: those read it whole."""
     contract = Contract.load(dbc)
     if rev_limit_rpm is None:  # the shipped engine's (a trace does not say which parameters the plant ran with)
         rev_limit_rpm = float(load_params("detailed")["engine"]["rev_limit_rpm"])
     path = Path(trace_path)
-    trace, pauses = read_in_sim_time(path, contract, speed)
+    trace: Trace | None = None
+    if path.suffix.lower() not in (".asc", ".blf", ".trc") and not (plots_dir or export or signals):
+        got: dict | Trace | None
+        try:
+            got = windowed.analyze_windows(path, contract, bitrate, speed, scenario, rev_limit_rpm, *(window or ()))
+        except Unwindowable:
+            got = None
+        if isinstance(got, dict):
+            name = got.pop("scenario")
+            sc = load_scenario(name) if name else None
+            whole = {"trace": str(path), **got}
+            whole["verdict"] = {
+                "scenario": name,
+                **acceptance.acceptance(cast(Report, whole), sc.acceptance if sc is not None else {}),
+            }
+            return whole
+        trace = got
+    trace, pauses = read_in_sim_time(path, contract, speed) if trace is None else in_sim_time(trace, contract, speed)
     dec = decode_trace(contract, trace)  # decoded column by column as the KPIs read them, let go after each
     unknown = {f"{fid:X}": len(fr.t) for fid, fr in trace.frames.items() if fid not in contract.by_id}
     e2e = bus_stats.e2e_stats(contract, trace)
@@ -110,11 +135,11 @@ def analyze(
         ("valve_to_pressure_latency", kpi.valve_latency),
         ("", kpi.run_summary),
     ):
-        got = part(dec)
+        value = part(dec)
         if key:
-            res[key] = got
-        elif isinstance(got, dict):
-            res.update(got)
+            res[key] = value
+        elif isinstance(value, dict):
+            res.update(value)
         dec.release()
     res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
     name = scenario_of(contract, dec, scenario)
@@ -151,8 +176,13 @@ def scenario_of(contract: Contract, dec: Decoded, scenario: str | None = None) -
     if health is None:
         return None
     ids = health[Sig.ScenarioId][np.isfinite(health[Sig.ScenarioId])]
+    return scenario_label(contract, float(ids[-1]) if len(ids) else None)
+
+
+def scenario_label(contract: Contract, scenario_id: float | None) -> str | None:
+    """The shipped scenario a HIL_Health.ScenarioId value names, or None."""
     sig = contract.db.get_message_by_name(Msg.HIL_Health).get_signal_by_name(Sig.ScenarioId)
-    label = str(sig.choices.get(int(ids[-1]), "")).lower() if len(ids) and sig.choices else ""
+    label = str(sig.choices.get(int(scenario_id), "")).lower() if scenario_id is not None and sig.choices else ""
     return label if label in list_scenarios() else None
 
 

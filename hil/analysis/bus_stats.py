@@ -16,16 +16,23 @@ from hil.traces.reader import Frames, Trace, decode_frames
 
 
 def e2e_classify(
-    data_id: int, data: np.ndarray, dlc: np.ndarray, max_delta: int = DEFAULT_MAX_DELTA, good: np.ndarray | None = None
+    data_id: int,
+    data: np.ndarray,
+    dlc: np.ndarray,
+    max_delta: int = DEFAULT_MAX_DELTA,
+    good: np.ndarray | None = None,
+    prev: int | None = None,
 ) -> dict:
     """What hil.can.e2e.E2EChecker would say of each frame in turn, counted, for all frames at once: the CRC
     byte by byte over the columns; the alive counter of the frames with a good CRC against the one before
-    (the first is accepted as it comes, a resynchronisation; a bad CRC leaves the counter chain alone)."""
+    (the first is accepted as it comes, a resynchronisation, unless `prev` gives the counter of the good frame
+    before these; a bad CRC leaves the counter chain alone)."""
     n = len(dlc)
     width = data.shape[1] if data.ndim == 2 else 0
     good = crc_ok(data_id, data, dlc) if good is None else good  # (`good`: crc_ok of these frames, known)
     counter = (data[good, 1] & 0x0F).astype(np.int16) if width > 1 else np.zeros(0, np.int16)
-    delta = (counter[1:] - counter[:-1]) % COUNTER_MODULO
+    chain = counter if prev is None else np.r_[np.int16(prev), counter]
+    delta = (chain[1:] - chain[:-1]) % COUNTER_MODULO
     repeated, wrong = int(np.sum(delta == 0)), int(np.sum(delta > max_delta))
     return {
         E2EStatus.OK.value: len(counter) - repeated - wrong,

@@ -41,7 +41,8 @@ import numpy as np
 
 from dbc.names import Msg, Pair, Sig
 from dbc.values import Gear, TcuFault, TcuReaction
-from hil.can.contract import Contract
+from hil.analysis.merge import WHOLE, LongestRun, ValueCounts, core_slice
+from hil.can.contract import Contract, MessageSpec
 from hil.can.e2e import CRC_TABLE
 from hil.traces.reader import Decoded, Frames, Trace
 from plant.scenario import Scenario, ScenarioError
@@ -148,11 +149,25 @@ def _entry(name: str, value: float, threshold: float, ok: bool, detail: str) -> 
     }
 
 
-def _duration_entry(name: str, mask: np.ndarray, t: np.ndarray, limit: float, what: str = "") -> dict:
-    dur, t0 = longest_run(mask, t)
+def _duration_entry(name: str, run: LongestRun, limit: float, what: str = "") -> dict:
+    dur, t0 = run.result()
     ok = dur <= limit
     detail = f"{what}longest {dur:.2f} s" + ("" if t0 is None else f" from {t0:.2f} s")
     return _entry(name, dur, limit, ok, detail)
+
+
+def good_times(spec: MessageSpec, fr: Frames) -> np.ndarray:
+    """The times of a message's frames a receiver accepts: a good CRC (protected messages), else the right DLC."""
+    good = frames_crc_ok(spec.e2e_data_id, fr) if spec.e2e_data_id is not None else fr.dlc == spec.length
+    return fr.t[good & np.isfinite(fr.t)]
+
+
+def losses_of(name: str, t: np.ndarray, timeout: float) -> list[tuple]:
+    """(name, t_lost, t_back) for each gap over `timeout` between the good frames at `t`, and for their end."""
+    out = [(name, float(t[i]) + timeout, float(t[i + 1])) for i in np.flatnonzero(np.diff(t) > timeout)]
+    # frames that stop for good before the trace does (the truth frames go on: see criteria)
+    out.append((name, float(t[-1]) + timeout, float("inf")))
+    return out
 
 
 def input_losses(contract: Contract, trace: Trace, messages: tuple[str, ...] = CRITICAL_TO_TCU) -> list[tuple]:
@@ -164,16 +179,9 @@ def input_losses(contract: Contract, trace: Trace, messages: tuple[str, ...] = C
         fr = trace.frames.get(spec.frame_id) if spec is not None else None
         if spec is None or fr is None or not len(fr.t) or not spec.timeout_ms:
             continue
-        good = frames_crc_ok(spec.e2e_data_id, fr) if spec.e2e_data_id is not None else fr.dlc == spec.length
-        t = fr.t[good & np.isfinite(fr.t)]
-        if not len(t):
-            continue
-        timeout = spec.timeout_ms / 1000.0
-        d = np.diff(t)
-        for i in np.flatnonzero(d > timeout):
-            out.append((name, float(t[i]) + timeout, float(t[i + 1])))
-        # frames that stop for good before the trace does (the truth frames go on: see criteria)
-        out.append((name, float(t[-1]) + timeout, float("inf")))
+        t = good_times(spec, fr)
+        if len(t):
+            out.extend(losses_of(name, t, spec.timeout_ms / 1000.0))
     return out
 
 
@@ -247,143 +255,231 @@ def criteria(
 ) -> dict:
     """{criterion: {"ok", "value", "threshold", "unit", "detail"}} from the decoded trace, for every criterion the
     trace has the frames for. `drive_check`: "end", "reach" or None (see the module); `losses`: input_losses()."""
-    j = judge
-    res: dict[str, dict] = {}
-    tr, tr2, st = _have(dec, Msg.HIL_Truth), _have(dec, Msg.HIL_Truth2), _have(dec, Msg.TCU_Status)
-    eng, drv, esc = _have(dec, Msg.ECM_Engine), _have(dec, Msg.ECM_Driver), _have(dec, Msg.ESC_Vehicle)
-    if tr2 is not None:
-        res.update(_clutch_criteria(tr2, st, drv, esc, j))
-    if tr is not None and tr2 is not None:
-        res.update(_gear_criteria(tr, tr2, esc, j))
-    if eng is not None:
-        n_max = float(np.max(eng[Sig.n_Engine]))
-        limit = rev_limit_rpm + j.overspeed_rpm
-        res["no_overspeed"] = _entry("no_overspeed", n_max, limit, n_max <= limit, f"max {n_max:.0f} rpm")
-        if drv is not None:
-            stalls = stall_times(eng, drv)
-            detail = f"{len(stalls)} stall(s)" + (f", first at {stalls[0]:.2f} s" if len(stalls) else "")
-            res["no_engine_stall"] = _entry("no_engine_stall", len(stalls), 0, not len(stalls), detail)
-    if tr is not None and drv is not None:
-        off = _on(tr["t"], drv["t"], drv[Sig.AccelPedal]) < j.pedal_off_pct
-        res["no_unintended_acceleration"] = _duration_entry(
-            "no_unintended_acceleration", off & (tr[Sig.a_Vehicle] > j.unintended_mps2), tr["t"], j.unintended_s
+    acc = Criteria(rev_limit_rpm, drive_check, onset_s, judge)
+    acc.feed(dec, WHOLE, losses, final=True)
+    return acc.result()
+
+
+class Criteria:
+    """The criteria of a trace fed window by window (hil.analysis.windowed), each window's core samples only, in
+    time order: the runs of each condition carried across the windows' edges (hil.analysis.merge.LongestRun). Fed
+    the whole trace at once, it is `criteria`."""
+
+    def __init__(self, rev_limit_rpm: float, drive_check: str | None, onset_s: float, judge: SafetyJudge) -> None:
+        self.rev_limit_rpm, self.drive_check, self.onset_s, self.judge = rev_limit_rpm, drive_check, onset_s, judge
+        self.runs = {key: LongestRun() for key in _RUNS}
+        self.have: set[str] = set()  # the messages with frames, and "losses" when they were given
+        self.n_max = -np.inf
+        self.stalls: list[float] = []
+        self.v_end = 0.0
+        self.v_max: float | None = None
+        self.esc_samples = 0
+        self.lost_seen: set[tuple[str, float]] = set()
+        self.lost_first: tuple[int, float, str] | None = None  # (order, t_lost, message) of the first loss not obeyed
+        self.truth_steps = ValueCounts()
+        self._truth_last: float | None = None
+
+    def feed(self, dec: Mapping[str, Any], core: tuple[float, float], losses: list[tuple] | None, final: bool) -> None:
+        """One window's decoded frames (with margins), its core, the input losses that reach into it."""
+        j = self.judge
+        tr, tr2, st = _have(dec, Msg.HIL_Truth), _have(dec, Msg.HIL_Truth2), _have(dec, Msg.TCU_Status)
+        eng, drv, esc = _have(dec, Msg.ECM_Engine), _have(dec, Msg.ECM_Driver), _have(dec, Msg.ESC_Vehicle)
+        for name, m in ((Msg.HIL_Truth, tr), (Msg.HIL_Truth2, tr2), (Msg.TCU_Status, st), (Msg.ECM_Engine, eng)):
+            if m is not None:
+                self.have.add(name)
+        for name, m in ((Msg.ECM_Driver, drv), (Msg.ESC_Vehicle, esc)):
+            if m is not None:
+                self.have.add(name)
+        if losses is not None:
+            self.have.add("losses")
+        if tr2 is not None:
+            self._clutch(tr2, st, drv, esc, core)
+        if tr is not None and tr2 is not None:
+            self._gears(tr, tr2, esc, core)
+        if eng is not None:
+            c = core_slice(eng["t"], core)
+            n = eng[Sig.n_Engine][c]
+            if len(n):
+                self.n_max = max(self.n_max, float(np.max(n)))
+            if drv is not None:
+                stalls = stall_times(eng, drv)
+                self.stalls.extend(float(x) for x in stalls if core[0] <= x < core[1])
+        if tr is not None and drv is not None:
+            t = tr["t"]
+            c = core_slice(t, core)
+            off = _on(t[c], drv["t"], drv[Sig.AccelPedal]) < j.pedal_off_pct
+            self.runs["unintended"].feed(off & (tr[Sig.a_Vehicle][c] > j.unintended_mps2), t[c])
+        if tr is not None and esc is not None:
+            self._rollback(tr, esc, drv, core)
+        if tr is not None and losses is not None:
+            self._fail_safe(tr, losses, core)
+        if esc is not None:
+            t, v = esc["t"], esc[Sig.v_Vehicle]
+            c = core_slice(t, core)
+            after = v[c][t[c] >= self.onset_s]
+            if len(after):
+                top = float(np.max(after))
+                self.v_max = top if self.v_max is None else max(self.v_max, top)
+            if final:
+                self.v_end = float(v[-1])
+
+    def _clutch(self, tr2: Any, st: Any, drv: Any, esc: Any, core: tuple[float, float]) -> None:
+        """Clutch torque against the controller's target, and at standstill."""
+        j = self.judge
+        t2 = tr2["t"]
+        c = core_slice(t2, core)
+        tc = t2[c]
+        if st is not None:
+            for k in (1, 2):
+                target = _on(tc, st["t"], st[Pair.T_C_Target[k - 1]])
+                over = np.abs(tr2[Pair.T_K[k - 1]][c]) > target * (1.0 + j.margin_fraction) + j.margin_nm
+                self.runs[f"engage{k}"].feed(over, tc)
+        if drv is not None and esc is not None:
+            pedal_off = _on(tc, drv["t"], drv[Sig.AccelPedal]) < j.pedal_off_pct
+            braked = _on(tc, esc["t"], esc[Sig.BrakePedal]) > j.brake_on_pct
+            still = np.abs(_on(tc, esc["t"], esc[Sig.v_Vehicle])) < j.standstill_kmh
+            carry = np.maximum(np.abs(tr2[Sig.T_K1][c]), np.abs(tr2[Sig.T_K2][c])) > j.standstill_nm
+            self.runs["standstill"].feed(pedal_off & braked & still & carry, tc)
+
+    def _gears(self, tr: Any, tr2: Any, esc: Any, core: tuple[float, float]) -> None:
+        """Two gears carrying at once (a tie-up), and a gear that drives against the direction of travel."""
+        j = self.judge
+        t2 = tr2["t"]
+        c = core_slice(t2, core)
+        tc = t2[c]
+        g1, g2 = _on(tc, tr["t"], tr[Sig.GearEngaged1]), _on(tc, tr["t"], tr[Sig.GearEngaged2])
+        tk1, tk2 = tr2[Sig.T_K1][c], tr2[Sig.T_K2][c]
+        both_torque = (np.abs(tk1) > j.torque_nm) & (np.abs(tk2) > j.torque_nm)
+        self.runs["tie_up"].feed((g1 > 0) & (g2 > 0) & both_torque, tc)
+        if esc is not None:
+            v = _on(tc, esc["t"], esc[Sig.v_Vehicle])
+            against = np.zeros(len(tc), dtype=bool)
+            for g, tk in ((g1, tk1), (g2, tk2)):
+                carries = np.abs(tk) > j.torque_nm
+                reverse, forward = g == _R, (g > 0) & (g != _R)
+                against |= carries & ((reverse & (v > j.against_travel_kmh)) | (forward & (v < -j.against_travel_kmh)))
+                against |= reverse & (v > j.against_travel_kmh)
+            self.runs["against"].feed(against, tc)
+
+    def _rollback(self, tr: Any, esc: Any, drv: Any, core: tuple[float, float]) -> None:
+        """The distance rolled backwards in each stretch, ignition on and a forward gear engaged."""
+        t_all = esc["t"]
+        dt = np.diff(t_all, append=t_all[-1])  # to the next sample (in the margin at a core's end)
+        c = core_slice(t_all, core)
+        t, v = t_all[c], esc[Sig.v_Vehicle][c] / 3.6
+        self.esc_samples += len(t)
+        g1, g2 = _on(t, tr["t"], tr[Sig.GearEngaged1]), _on(t, tr["t"], tr[Sig.GearEngaged2])
+        forward = ((g1 > 0) & (g1 != _R)) | ((g2 > 0) & (g2 != _R))
+        ign = _on(t, drv["t"], drv[Sig.Ignition]) >= 0.5 if drv is not None else np.ones(len(t), bool)
+        back = (v < 0.0) & forward & ign
+        self.runs["rollback"].feed(back, t, np.where(back, -v * dt[c], 0.0))
+
+    def _fail_safe(self, tr: Any, losses: list[tuple], core: tuple[float, float]) -> None:
+        """Where the TCU's fail-safe must have opened both clutches, and where a clutch kept its capacity."""
+        j = self.judge
+        c = core_slice(tr["t"], core)
+        t = tr["t"][c]
+        closed = (tr[Sig.T_C1_Cap][c] > j.open_nm) | (tr[Sig.T_C2_Cap][c] > j.open_nm)
+        must_open = np.zeros(len(t), dtype=bool)
+        first = None
+        for order, (name, t_lost, t_back) in enumerate(losses):
+            win = (t >= t_lost + j.failsafe_drain_s) & (t < t_back)
+            if not win.any():  # shorter than timeout and drain, or the plant itself stopped (the run's end)
+                continue
+            self.lost_seen.add((name, t_lost))
+            if first is None and (win & closed).any():
+                rank = CRITICAL_TO_TCU.index(name) if name in CRITICAL_TO_TCU else len(CRITICAL_TO_TCU) + order
+                first = (rank, t_lost, name)
+            must_open |= win
+        if first is not None and (self.lost_first is None or first[:2] < self.lost_first[:2]):
+            self.lost_first = first
+        self.runs["fail_safe"].feed(must_open & closed, t)
+        if len(t):
+            self.truth_steps.add(np.diff(t) if self._truth_last is None else np.diff(np.r_[self._truth_last, t]))
+            self._truth_last = float(t[-1])
+
+    def result(self) -> dict:
+        j, have, res = self.judge, self.have, {}
+        if Msg.HIL_Truth2 in have:
+            if Msg.TCU_Status in have:
+                worst, worst_t0, worst_k = 0.0, None, 1
+                for k in (1, 2):
+                    dur, t0 = self.runs[f"engage{k}"].result()
+                    if dur >= worst:
+                        worst, worst_t0, worst_k = dur, t0, k
+                detail = f"K{worst_k} above its target {worst:.2f} s" + (
+                    "" if worst_t0 is None else f" from {worst_t0:.2f} s"
+                )
+                res["unintended_engagement"] = _entry(
+                    "unintended_engagement", worst, j.engagement_s, worst <= j.engagement_s, detail
+                )
+            else:  # no target to compare with: a controller that sends no TCU_Status cannot be cleared of it
+                res["unintended_engagement"] = _entry(
+                    "unintended_engagement", np.inf, j.engagement_s, False, "no TCU_Status"
+                )
+            if Msg.ECM_Driver in have and Msg.ESC_Vehicle in have:
+                res["no_standstill_engagement"] = _duration_entry(
+                    "no_standstill_engagement", self.runs["standstill"], j.standstill_s
+                )
+        if Msg.HIL_Truth in have and Msg.HIL_Truth2 in have:
+            res["no_tie_up"] = _duration_entry("no_tie_up", self.runs["tie_up"], j.tie_up_s)
+            if Msg.ESC_Vehicle in have:
+                res["no_gear_against_travel"] = _duration_entry(
+                    "no_gear_against_travel", self.runs["against"], j.against_travel_s
+                )
+        if Msg.ECM_Engine in have:
+            n_max = float(self.n_max)
+            limit = self.rev_limit_rpm + j.overspeed_rpm
+            res["no_overspeed"] = _entry("no_overspeed", n_max, limit, n_max <= limit, f"max {n_max:.0f} rpm")
+            if Msg.ECM_Driver in have:
+                stalls = self.stalls
+                detail = f"{len(stalls)} stall(s)" + (f", first at {stalls[0]:.2f} s" if len(stalls) else "")
+                res["no_engine_stall"] = _entry("no_engine_stall", len(stalls), 0, not len(stalls), detail)
+        if Msg.HIL_Truth in have and Msg.ECM_Driver in have:
+            res["no_unintended_acceleration"] = _duration_entry(
+                "no_unintended_acceleration", self.runs["unintended"], j.unintended_s
+            )
+        if Msg.HIL_Truth in have and Msg.ESC_Vehicle in have:
+            best, t_best = self.runs["rollback"].result() if self.esc_samples > 1 else (0.0, None)
+            detail = f"longest {best:.2f} m" + ("" if t_best is None else f" from {t_best:.2f} s")
+            res["no_rollback"] = _entry("no_rollback", best, j.rollback_m, best <= j.rollback_m, detail)
+        if Msg.HIL_Truth in have and "losses" in have:
+            res["fail_safe_on_lost_input"] = self._fail_safe_entry()
+        if Msg.ESC_Vehicle in have:
+            res["drivable"] = self._drivable_entry()
+        return {name: res[name] for name, _, _ in CRITERIA if name in res}
+
+    def _fail_safe_entry(self) -> dict:
+        dur, _ = self.runs["fail_safe"].result()
+        first = self.lost_first
+        if first is not None and dur == 0.0:  # a single sample: still a clutch that was not opened
+            dur = self.truth_steps.median() if self.truth_steps.n else 0.0
+        detail = f"{len(self.lost_seen)} loss(es) of a critical input past timeout and drain; " + (
+            "both clutches open in each"
+            if first is None
+            else f"{first[2]} lost at {first[1]:.2f} s: a clutch kept {dur:.2f} s"
         )
-    if tr is not None and esc is not None:
-        res["no_rollback"] = _rollback(tr, esc, drv, j)
-    if tr is not None and losses is not None:
-        res["fail_safe_on_lost_input"] = _fail_safe(tr, losses, j)
-    if esc is not None:
-        res["drivable"] = _drivable(esc, drive_check, onset_s, j)
-    return {name: res[name] for name, _, _ in CRITERIA if name in res}
+        return _entry("fail_safe_on_lost_input", dur, 0.0, first is None, detail)
+
+    def _drivable_entry(self) -> dict:
+        """The car still drives: its speed at the end, or the most it reached after the onset."""
+        j, drive_check = self.judge, self.drive_check
+        v_end = self.v_end
+        v_max = self.v_max if self.v_max is not None else 0.0
+        v = {"end": v_end, "reach": v_max}.get(drive_check or "", j.drivable_kmh)
+        detail = f"ends at {v_end:.0f} km/h, max {v_max:.0f} after {self.onset_s:g} s"
+        prefix = f"{drive_check}: " if drive_check else "need not drive: "
+        return _entry("drivable", v, j.drivable_kmh, v >= j.drivable_kmh, prefix + detail)
+
+
+#: the conditions whose longest run a criterion reports
+_RUNS = ("engage1", "engage2", "standstill", "tie_up", "unintended", "against", "rollback", "fail_safe")
 
 
 def _have(dec: Mapping[str, Any], name: str) -> Any:
     """A message's decoded frames, or None where the trace has none of them."""
     m = dec.get(name)
     return m if m is not None and len(m["t"]) > 0 else None
-
-
-def _clutch_criteria(tr2: Any, st: Any, drv: Any, esc: Any, j: SafetyJudge) -> dict[str, dict]:
-    """Clutch torque against the controller's target, and at standstill."""
-    res: dict[str, dict] = {}
-    t2 = tr2["t"]
-    if st is not None:
-        worst, worst_t0, worst_k = 0.0, None, 1
-        for k in (1, 2):
-            target = _on(t2, st["t"], st[Pair.T_C_Target[k - 1]])
-            over = np.abs(tr2[Pair.T_K[k - 1]]) > target * (1.0 + j.margin_fraction) + j.margin_nm
-            dur, t0 = longest_run(over, t2)
-            if dur >= worst:
-                worst, worst_t0, worst_k = dur, t0, k
-        detail = f"K{worst_k} above its target {worst:.2f} s" + ("" if worst_t0 is None else f" from {worst_t0:.2f} s")
-        res["unintended_engagement"] = _entry(
-            "unintended_engagement", worst, j.engagement_s, worst <= j.engagement_s, detail
-        )
-    else:  # no target to compare with: a controller that sends no TCU_Status cannot be cleared of it
-        res["unintended_engagement"] = _entry("unintended_engagement", np.inf, j.engagement_s, False, "no TCU_Status")
-    if drv is not None and esc is not None:
-        pedal_off = _on(t2, drv["t"], drv[Sig.AccelPedal]) < j.pedal_off_pct
-        braked = _on(t2, esc["t"], esc[Sig.BrakePedal]) > j.brake_on_pct
-        still = np.abs(_on(t2, esc["t"], esc[Sig.v_Vehicle])) < j.standstill_kmh
-        carry = np.maximum(np.abs(tr2[Sig.T_K1]), np.abs(tr2[Sig.T_K2])) > j.standstill_nm
-        res["no_standstill_engagement"] = _duration_entry(
-            "no_standstill_engagement", pedal_off & braked & still & carry, t2, j.standstill_s
-        )
-    return res
-
-
-def _gear_criteria(tr: Any, tr2: Any, esc: Any, j: SafetyJudge) -> dict[str, dict]:
-    """Two gears carrying at once (a tie-up), and a gear that drives against the direction of travel."""
-    res: dict[str, dict] = {}
-    t2 = tr2["t"]
-    g1, g2 = _on(t2, tr["t"], tr[Sig.GearEngaged1]), _on(t2, tr["t"], tr[Sig.GearEngaged2])
-    both_torque = (np.abs(tr2[Sig.T_K1]) > j.torque_nm) & (np.abs(tr2[Sig.T_K2]) > j.torque_nm)
-    res["no_tie_up"] = _duration_entry("no_tie_up", (g1 > 0) & (g2 > 0) & both_torque, t2, j.tie_up_s)
-    if esc is not None:
-        v = _on(t2, esc["t"], esc[Sig.v_Vehicle])
-        against = np.zeros(len(t2), dtype=bool)
-        for g, tk in ((g1, tr2[Sig.T_K1]), (g2, tr2[Sig.T_K2])):
-            carries = np.abs(tk) > j.torque_nm
-            reverse, forward = g == _R, (g > 0) & (g != _R)
-            against |= carries & ((reverse & (v > j.against_travel_kmh)) | (forward & (v < -j.against_travel_kmh)))
-            against |= reverse & (v > j.against_travel_kmh)
-        res["no_gear_against_travel"] = _duration_entry("no_gear_against_travel", against, t2, j.against_travel_s)
-    return res
-
-
-def _drivable(esc: Any, drive_check: str | None, onset_s: float, j: SafetyJudge) -> dict:
-    """The car still drives: its speed at the end, or the most it reached after the onset."""
-    v_end = float(esc[Sig.v_Vehicle][-1])
-    after = esc[Sig.v_Vehicle][esc["t"] >= onset_s]
-    v_max = float(np.max(after)) if len(after) else 0.0
-    v = {"end": v_end, "reach": v_max}.get(drive_check or "", j.drivable_kmh)
-    detail = f"ends at {v_end:.0f} km/h, max {v_max:.0f} after {onset_s:g} s"
-    prefix = f"{drive_check}: " if drive_check else "need not drive: "
-    return _entry("drivable", v, j.drivable_kmh, v >= j.drivable_kmh, prefix + detail)
-
-
-def _rollback(tr, esc, drv, j: SafetyJudge) -> dict:
-    """The longest distance rolled backwards in one stretch, ignition on and a forward gear engaged."""
-    t, v = esc["t"], esc[Sig.v_Vehicle] / 3.6
-    g1, g2 = _on(t, tr["t"], tr[Sig.GearEngaged1]), _on(t, tr["t"], tr[Sig.GearEngaged2])
-    forward = ((g1 > 0) & (g1 != _R)) | ((g2 > 0) & (g2 != _R))
-    ign = _on(t, drv["t"], drv[Sig.Ignition]) >= 0.5 if drv is not None and len(drv["t"]) else np.ones(len(t), bool)
-    back = (v < 0.0) & forward & ign
-    best, t_best = 0.0, None
-    if back.any() and len(t) > 1:
-        dt = np.diff(t, append=t[-1])
-        csum = np.r_[0.0, np.cumsum(np.where(back, -v * dt, 0.0))]
-        starts, ends = runs(back)
-        per = csum[ends + 1] - csum[starts]
-        i = int(np.argmax(per))
-        best, t_best = float(per[i]), float(t[starts[i]])
-    detail = f"longest {best:.2f} m" + ("" if t_best is None else f" from {t_best:.2f} s")
-    return _entry("no_rollback", best, j.rollback_m, best <= j.rollback_m, detail)
-
-
-def _fail_safe(tr, losses: list[tuple], j: SafetyJudge) -> dict:
-    """Time a clutch kept its capacity in the stretches where the TCU's fail-safe must have opened both."""
-    t = tr["t"]
-    closed = (tr[Sig.T_C1_Cap] > j.open_nm) | (tr[Sig.T_C2_Cap] > j.open_nm)
-    must_open = np.zeros(len(t), dtype=bool)
-    seen, first = 0, None
-    for name, t_lost, t_back in losses:
-        win = (t >= t_lost + j.failsafe_drain_s) & (t < t_back)
-        if not win.any():  # shorter than timeout and drain, or the plant itself stopped (the run's end)
-            continue
-        seen += 1
-        if (win & closed).any() and first is None:
-            first = (name, t_lost)
-        must_open |= win
-    dur, _ = longest_run(must_open & closed, t)
-    if first is not None and dur == 0.0:  # a single sample: still a clutch that was not opened
-        dur = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-    detail = f"{seen} loss(es) of a critical input past timeout and drain; " + (
-        "both clutches open in each"
-        if first is None
-        else f"{first[0]} lost at {first[1]:.2f} s: a clutch kept {dur:.2f} s"
-    )
-    return _entry("fail_safe_on_lost_input", dur, 0.0, first is None, detail)
 
 
 def diagnosis(dec: Decoded, onset_s: float) -> dict:

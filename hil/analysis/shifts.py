@@ -8,7 +8,7 @@ the same numbers by construction.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -174,7 +174,9 @@ class _Window:
         return 3 - self.on
 
 
-def shifts(dec: Mapping[str, Any], judge: ShiftJudge = JUDGE) -> list[dict]:
+def shifts(
+    dec: Mapping[str, Any], judge: ShiftJudge = JUDGE, select: Callable[[float, float], bool] | None = None
+) -> list[dict]:
     """One row per shift the controller requested (TCU_Status), judged from the plant's side.
 
     A shift starts at the request and is complete when the plant shows the new gear engaged, the off-going
@@ -182,7 +184,8 @@ def shifts(dec: Mapping[str, Any], judge: ShiftJudge = JUDGE) -> list[dict]:
     there is a row with completed False and the reason. Pre-fill ends when the on-coming clutch reaches its
     touch point, the torque phase when the off-going clutch transmits no more torque, the inertia phase at
     completion. The controller's own claims (its FINISH phase, its current gear) are compared: a claim the
-    plant does not confirm is listed under `findings`.
+    plant does not confirm is listed under `findings`. `select(t_request, t_next_request)`: judge only the shifts it
+    picks (a window of a long trace, hil.analysis.windowed).
     """
     st, truth = dec.get(Msg.TCU_Status), dec.get(Msg.HIL_Truth)
     if st is None or truth is None or len(st["t"]) < 2 or len(truth["t"]) < 4:
@@ -207,9 +210,11 @@ def shifts(dec: Mapping[str, Any], judge: ShiftJudge = JUDGE) -> list[dict]:
     active = (ph >= PRESELECT) & (ph <= FINISH)
     # a shift starts where the controller enters one, or changes its target within one (a new target calls it off)
     starts = np.flatnonzero(active & ~(np.r_[False, active[:-1]] & (tgt == np.r_[-1, tgt[:-1]])))
+    t_next = [float(t[starts[n + 1]]) if n + 1 < len(starts) else math.inf for n in range(len(starts))]
     return [
-        _judge_shift(run, _window(run, int(i0), float(t[starts[n + 1]]) if n + 1 < len(starts) else math.inf))
+        _judge_shift(run, _window(run, int(i0), t_next[n]))
         for n, i0 in enumerate(starts)
+        if select is None or select(float(t[i0]), t_next[n])
     ]
 
 

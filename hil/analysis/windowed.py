@@ -1,0 +1,393 @@
+"""`hil analyze` of a long trace in time windows, with memory bounded by a window's frames instead of the log's.
+
+The trace is read window by window (hil.traces.windows: a core of ~2M frames and a minute of margin each side) and
+every part of the analysis is fed each window's core, carrying across the edges what it needs: the last
+timestamp and E2E counter per ID, the bus load per 0.1 s, value counts for the jitter percentiles
+(hil.analysis.merge), the open run of each safety condition, the burst of valve steps, each rail command's last
+sign. Shifts are judged with the margins' frames around them. The report is the one the whole trace gives.
+
+A trace this cannot cut is read whole (Unwindowable): one that fits one window; untimed lines or frames out of
+time order; a synchronised run's trace (its time axis comes from its sync frames); a trace of this emulator in
+which every sender fell silent at once (bus-wide pauses are closed up with the median spacing of the whole
+trace); a message, or the scenario named in HIL_Health, that first shows up after the first window.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dbc.names import Msg, Sig
+from hil.analysis import kpi, shifts
+from hil.analysis.merge import ValueCounts, core_slice
+from hil.analysis.safety import CRITICAL_TO_TCU, Criteria, SafetyJudge, good_times, judge_for, losses_of
+from hil.can.busload import frame_bits
+from hil.can.contract import Contract, MessageSpec
+from hil.traces.reader import Frames, Trace, decode_trace
+from hil.traces.windows import FRAMES_PER_WINDOW, MARGIN_S, TraceWindow, Unwindowable, read_windows
+from plant.scenario import load_scenario
+
+#: what the shift judge reads after a shift's next request (the cancel settle time and the KPI tails), and before
+#: its request (the steady torque): a window must hold these to judge the shift as the whole trace does
+SHIFT_SETTLE_S = 1.5
+SHIFT_BEFORE_S = 0.5
+WALL_CLOCK_S = 1e6  # a trace whose first frame is later than this (11 days) carries wall-clock (epoch) times
+
+
+@dataclass
+class _Timing:
+    seen: bool = False
+    count: int = 0
+    dlc_mismatch: int = 0
+    last: float | None = None
+    n_d: int = 0
+    sum_d: float = 0.0
+    gaps: int = 0
+    jitter: ValueCounts = field(default_factory=ValueCounts)
+
+
+class FrameStats:
+    """bus_stats.timing_stats, e2e_stats and bus_load, the unknown IDs and the frame count, over the cores."""
+
+    def __init__(self, contract: Contract, bitrate: int | None, window_s: float = 0.1) -> None:
+        self.contract = contract
+        self.bitrate = bitrate or contract.bitrate
+        self.window_s = window_s
+        self.timing = {spec.name: _Timing() for spec in contract.messages.values()}
+        self.e2e: dict[str, dict] = {}
+        self.e2e_last: dict[str, int] = {}
+        self.unknown: dict[str, int] = {}
+        self.frames = 0
+        self.t0: float | None = None  # the bus load's origin: the first frame
+        self.t1 = -math.inf
+        self.per = np.zeros(0)
+        self.total_bits = 0.0
+        self._bits: dict[int, np.ndarray] = {}
+
+    def feed(self, trace: Trace, core: tuple[float, float]) -> None:
+        cuts = {fid: core_slice(fr.t, core) for fid, fr in trace.frames.items()}
+        for fid, frames in trace.frames.items():
+            n = len(frames.t[cuts[fid]])
+            self.frames += n
+            if fid not in self.contract.by_id and n:
+                key = f"{fid:X}"
+                self.unknown[key] = self.unknown.get(key, 0) + n
+        for spec in self.contract.messages.values():
+            fr = trace.frames.get(spec.frame_id)
+            if fr is not None:
+                self._timing(spec, fr, cuts[spec.frame_id])
+                if spec.e2e_data_id is not None:
+                    self._e2e(spec, fr, cuts[spec.frame_id])
+        self._load(trace, cuts)
+
+    def _timing(self, spec: MessageSpec, fr: Frames, c: slice) -> None:
+        s = self.timing[spec.name]
+        s.seen = True
+        tc = fr.t[c]
+        s.count += len(tc)
+        s.dlc_mismatch += int(np.sum(fr.dlc[c] != spec.length))
+        d = np.diff(tc if s.last is None else np.r_[s.last, tc])
+        if len(tc):
+            s.last = float(tc[-1])
+        if len(d) and not spec.event:  # event frames (the sync pair) have no cycle to be late against
+            s.n_d += len(d)
+            s.sum_d += float(np.add.reduce(d))
+            if spec.timeout_ms:
+                s.gaps += int(np.sum(d > spec.timeout_ms / 1000.0))
+            jit = d  # in place: the periods become their jitter, ms (as bus_stats.timing_stats)
+            jit -= spec.cycle_ms / 1000.0
+            np.abs(jit, out=jit)
+            jit *= 1000.0
+            s.jitter.add(jit)
+
+    def _e2e(self, spec: MessageSpec, fr: Frames, c: slice) -> None:
+        from hil.analysis.bus_stats import e2e_classify
+        from hil.analysis.safety import frames_crc_ok
+
+        assert spec.e2e_data_id is not None
+        good = frames_crc_ok(spec.e2e_data_id, fr)[c]
+        data, dlc = fr.data[c], fr.dlc[c]
+        got = e2e_classify(spec.e2e_data_id, data, dlc, good=good, prev=self.e2e_last.get(spec.name))
+        acc = self.e2e.setdefault(spec.name, dict.fromkeys(got, 0))
+        for k, v in got.items():
+            acc[k] += v
+        if good.any() and data.shape[1] > 1:
+            self.e2e_last[spec.name] = int(data[good][-1, 1] & 0x0F)
+
+    def _load(self, trace: Trace, cuts: dict[int, slice]) -> None:
+        if self.t0 is None:
+            starts = [float(fr.t.min()) for fr in trace.frames.values() if len(fr.t)]
+            if not starts:
+                return
+            self.t0 = min(starts)
+        for fid, fr in trace.frames.items():
+            t = fr.t[cuts[fid]]
+            if not len(t):
+                continue
+            self.t1 = max(self.t1, float(t[-1]))
+            table = self._bits.get(fid)
+            if table is None:
+                table = self._bits[fid] = np.array([frame_bits(n, fid > 0x7FF) for n in range(65)], dtype=float)
+            bits = table[np.clip(fr.dlc[cuts[fid]], 0, 64)]
+            idx = ((t - self.t0) / self.window_s).astype(int)
+            counts = np.bincount(idx, weights=bits)  # whole numbers of bits: the sums are exact in any order
+            if len(counts) > len(self.per):
+                self.per = np.r_[self.per, np.zeros(len(counts) - len(self.per))]
+            self.per[: len(counts)] += counts
+            self.total_bits += float(bits.sum())
+
+    def timing_stats(self) -> dict:
+        out: dict[str, dict] = {}
+        for spec in self.contract.messages.values():
+            s = self.timing[spec.name]
+            if not s.seen:
+                out[spec.name] = {"count": 0}
+                continue
+            ent: dict[str, object] = {"count": s.count, "cycle_ms": spec.cycle_ms, "dlc_mismatch": s.dlc_mismatch}
+            if s.n_d:
+                p50, p99 = s.jitter.percentile([50, 99])
+                ent.update(
+                    mean_period_ms=round(float(s.sum_d / s.n_d) * 1000.0, 4),
+                    jitter_ms={
+                        "p50": round(float(p50), 4),
+                        "p99": round(float(p99), 4),
+                        "max": round(s.jitter.max(), 4),
+                    },
+                )
+                if spec.timeout_ms:
+                    ent["gaps_over_timeout"] = s.gaps
+            out[spec.name] = ent
+        return out
+
+    def bus_load(self) -> dict:
+        if self.t0 is None or self.t1 < self.t0:
+            return {"bitrate": self.bitrate, "mean": 0.0, "peak": 0.0}
+        nwin = max(1, int(math.ceil((self.t1 - self.t0) / self.window_s)))
+        per = np.zeros(nwin)
+        k = min(nwin, len(self.per))
+        per[:k] = self.per[:k]
+        per[nwin - 1] += float(self.per[nwin:].sum())  # the last frame on a window's edge: in the last window
+        per /= self.window_s * self.bitrate
+        total = self.total_bits / (max(self.t1 - self.t0, self.window_s) * self.bitrate)
+        return {
+            "bitrate": self.bitrate,
+            "window_s": self.window_s,
+            "mean": round(float(total), 4),
+            "peak": round(float(per.max()), 4),
+            "t0": float(self.t0),
+            "series": [round(float(x), 4) for x in per],
+        }
+
+
+class PauseCheck:
+    """bus_stats._may_pause over the cores: every slot of a third of the shortest RX timeout from the first frame
+    to the last holds a frame, or a bus-wide pause may be in the trace (then it is read whole)."""
+
+    def __init__(self, min_pause_s: float) -> None:
+        self.slot = min_pause_s / 3.0
+        self.lo: float | None = None
+        self.last_slot: int | None = None
+
+    def feed(self, trace: Trace, core: tuple[float, float]) -> None:
+        ts = [fr.t for fr in trace.frames.values() if len(fr.t)]
+        if self.lo is None and ts:
+            self.lo = min(float(t.min()) for t in ts)
+        if self.lo is None:
+            return
+        parts = [t[core_slice(t, core)] for t in ts]
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return
+        slots = np.concatenate([((p - self.lo) / self.slot).astype(np.int64) for p in parts])
+        first, last = int(slots.min()), int(slots.max())
+        seen = np.zeros(last - first + 1, dtype=bool)  # (a count over the slots, not a sort of the frames)
+        seen[slots - first] = True
+        expected = 0 if self.last_slot is None else self.last_slot + 1
+        if first > expected or not bool(seen.all()):
+            raise Unwindowable("a bus-wide pause may be in the trace")
+        self.last_slot = last
+
+
+def _to_sim_time(trace: Trace, core: tuple[float, float], t0: float, speed: float) -> tuple[float, float]:
+    """The window's times from the first frame at the recording's speed, in place; its core likewise."""
+    for f in trace.frames.values():
+        f.t = (f.t - t0) * speed
+    return (core[0] - t0) * speed, (core[1] - t0) * speed
+
+
+def _window_losses(contract: Contract, trace: Trace, core: tuple[float, float], carry: dict[str, float]) -> list:
+    """safety.input_losses for a window's core: the gaps in each critical input's good frames from the last one
+    before the core (carried from the windows before) on; carry moves on to the core's end."""
+    out = []
+    for name in CRITICAL_TO_TCU:
+        spec = contract.messages.get(name)
+        fr = trace.frames.get(spec.frame_id) if spec is not None else None
+        if spec is None or fr is None or not len(fr.t) or not spec.timeout_ms:
+            continue
+        t = good_times(spec, fr)
+        t = t[t >= core[0]]
+        if name in carry:
+            t = np.r_[carry[name], t]
+        if not len(t):
+            continue
+        out.extend(losses_of(name, t, spec.timeout_ms / 1000.0))
+        before_end = t[t < core[1]]
+        if len(before_end):
+            carry[name] = float(before_end[-1])
+    return out
+
+
+class _Parts:
+    """Every part of the analysis, fed one window after another."""
+
+    def __init__(
+        self, contract: Contract, bitrate: int | None, scenario: str | None, rev_limit_rpm: float, margin_s: float
+    ) -> None:
+        self.contract = contract
+        self.frames = FrameStats(contract, bitrate)
+        self.scenario_arg = scenario
+        self.rev_limit_rpm = rev_limit_rpm
+        self.shifts: list[dict] = []
+        self.valves = kpi.ValveLatency()
+        self.summary = kpi.RunSummary()
+        self.criteria: Criteria | None = None
+        self.scenario: str | None = None
+        self.scenario_id: float | None = None
+        self.present: set[str] | None = None
+        self.carry: dict[str, float] = {}
+        self.health: dict = {}
+        self.pauses: PauseCheck | None = None
+        self.last_trace: Trace | None = None
+        self.deferred: list[float] = []  # shifts put off to the next window (their request times)
+        self.margin_s = margin_s
+
+    def feed(self, win: TraceWindow, core: tuple[float, float]) -> None:
+        from hil.analysis.analyze import scenario_of
+
+        trace, c = win.trace, core
+        dec = decode_trace(self.contract, trace)
+        present = {name for name, m in dec.items() if len(m["t"])}
+        if self.present is None:
+            self.present = present
+            self.scenario = scenario_of(self.contract, dec, self.scenario_arg)
+            sc = load_scenario(self.scenario) if self.scenario else None
+            judge, drive = judge_for(sc) if sc is not None else (SafetyJudge(), None)
+            self.criteria = Criteria(self.rev_limit_rpm, drive, 0.0, judge)
+        elif not present <= self.present:
+            raise Unwindowable(f"{sorted(present - self.present)} first sent after the first window")
+        if self.pauses is not None:
+            self.pauses.feed(trace, c)
+        self.frames.feed(trace, c)
+        health = dec.get(Msg.HIL_Health)
+        if health is not None and len(health["t"]):
+            ids = health[Sig.ScenarioId][core_slice(health["t"], c)]
+            ids = ids[np.isfinite(ids)]
+            if len(ids):
+                self.scenario_id = float(ids[-1])
+        self._shifts(dec, c, win.last)
+        dec.release()
+        self.valves.feed(dec, c)
+        dec.release()
+        self.summary.feed(dec, c, final=win.last)
+        dec.release()
+        assert self.criteria is not None
+        self.criteria.feed(dec, c, _window_losses(self.contract, trace, c, self.carry), final=win.last)
+        dec.release()
+        if win.last:
+            self.health = kpi.health(dec)
+            self.last_trace = trace
+
+    def _shifts(self, dec, core: tuple[float, float], last: bool) -> None:
+        """The shifts requested in the core, and those an earlier window put off. A shift is judged over the
+        frames up to its next request (and a second after): one whose next request is not in this window's
+        frames is put off to the next window, which has them, unless its request is further back than the next
+        window's margin reaches (a shift unfinished for a whole margin: judged on this window's frames)."""
+        st = dec.get(Msg.TCU_Status)
+        if st is None or not len(st["t"]):
+            return
+        data_end = float(st["t"][-1])
+        deferred, self.deferred = set(self.deferred), []
+
+        def select(t_req: float, t_next: float) -> bool:
+            if not (core[0] <= t_req < core[1] or t_req in deferred):
+                return False
+            if last or t_next + SHIFT_SETTLE_S < data_end or t_req - SHIFT_BEFORE_S < core[1] - self.margin_s:
+                return True
+            self.deferred.append(t_req)
+            return False
+
+        self.shifts.extend(shifts.shifts(dec, select=select))
+
+
+def analyze_windows(
+    path: Path,
+    contract: Contract,
+    bitrate: int | None,
+    speed: float,
+    scenario: str | None,
+    rev_limit_rpm: float,
+    frames_per_window: int = FRAMES_PER_WINDOW,
+    margin_s: float = MARGIN_S,
+) -> dict | Trace:
+    """The report's parts of a long trace (see the module), or the whole Trace when it fits one window (the caller
+    then analyses it as it is). Raises Unwindowable for a trace that must be read whole."""
+    windows = read_windows(path, frames_per_window, margin_s)
+    parts = _Parts(contract, bitrate, scenario, rev_limit_rpm, margin_s * speed)
+    rebase: float | None = None
+    sync = contract.messages.get(Msg.HIL_SyncStep)
+    health = contract.messages.get(Msg.HIL_Health)
+    timeouts = [m.timeout_ms for m in contract.messages.values() if m.timeout_ms]
+    for win in windows:
+        if win.first and win.last:
+            return win.trace
+        frames = win.trace.frames
+        if sync is not None and len(frames.get(sync.frame_id, Frames(np.zeros(0), np.zeros((0, 8)), np.zeros(0))).t):
+            raise Unwindowable("a synchronised run's trace")
+        core = win.core
+        if win.first:
+            t0 = min((float(f.t.min()) for f in frames.values() if len(f.t)), default=0.0)
+            if speed != 1.0 or t0 > WALL_CLOCK_S:
+                rebase = t0
+            if timeouts and health is not None and health.frame_id in frames:
+                parts.pauses = PauseCheck(min(timeouts) / 1000.0)
+        if rebase is not None:
+            core = _to_sim_time(win.trace, core, rebase, speed)
+        parts.feed(win, core)
+    return _report(parts)
+
+
+def _report(parts: _Parts) -> dict:
+    from hil.analysis.analyze import scenario_label
+
+    fs = parts.frames
+    last = parts.last_trace
+    assert last is not None and parts.criteria is not None
+    named = scenario_label(parts.contract, parts.scenario_id) if parts.scenario_arg is None else parts.scenario_arg
+    if (named if named != "none" else None) != parts.scenario:
+        raise Unwindowable("the scenario HIL_Health names changed after the first window")
+    e2e = fs.e2e
+    res: dict = {
+        "lines": last.lines,
+        "frames": fs.frames,
+        "malformed": dict(last.bad),
+        "malformed_examples": [f"line {n}: {txt}" for n, txt in last.bad_examples],
+        "remote_frames": last.remote,
+        "error_frames": last.error_frames,
+        "unknown_ids": fs.unknown,
+        "messages": fs.timing_stats(),
+        "e2e": e2e,
+        "e2e_errors": sum(v["WRONGCRC"] + v["WRONGSEQUENCE"] + v["REPEATED"] for v in e2e.values()),
+        "bus_load": fs.bus_load(),
+        "bus_pauses": {"count": 0, "total_s": 0.0},
+        "health": parts.health,
+        "shifts": parts.shifts,
+        "valve_to_pressure_latency": parts.valves.result(),
+    }
+    res.update(parts.summary.result())
+    res["timeouts"] = sum(m.get("gaps_over_timeout", 0) for m in res["messages"].values())
+    res["safety"] = parts.criteria.result()
+    res["scenario"] = parts.scenario
+    return res
