@@ -148,3 +148,19 @@ def test_the_longest_run_across_window_edges_is_the_whole_series_one():
         sums = [float(w[s:e].sum()) for s, e in zip(edges[0::2], edges[1::2])]
         best, _ = weighted.result()
         assert best == pytest.approx(max(sums, default=0.0), abs=1e-9) and not math.isnan(best)
+
+
+def test_figures_of_a_trace_in_windows_are_drawn_from_its_reduced_signals(traces, tmp_path):
+    path = str(traces["upshift"])
+    cut = analyze(path, window=SMALL, plots_dir=str(tmp_path / "cut"), signals=["p_Supply"])
+    whole = analyze(path, plots_dir=str(tmp_path / "whole"), signals=["p_Supply"])
+    names = [Path(p).name for p in cut.pop("plots")]
+    assert names == [Path(p).name for p in whole.pop("plots")]
+    assert "figure10_shift_34.png" in names and "signals.png" in names
+    assert cut == whole
+    import matplotlib.image
+
+    for name in names:  # drawn: lines in the first colour of the cycle (#1f77b4) on every figure
+        img = matplotlib.image.imread(tmp_path / "cut" / name)[..., :3]
+        blue = np.abs(img - np.array([0x1F, 0x77, 0xB4]) / 255.0).max(axis=-1) < 0.05
+        assert int(blue.sum()) > 200, name

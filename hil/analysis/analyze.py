@@ -88,16 +88,21 @@ def analyze(
     """Analyse a trace; `speed` is the speed factor it was recorded at (simulated s per wall s), so that
     times are read as simulated time, starting at the first frame. A candump log longer than a window (`window`:
     its core's frames and its margin in s, hil.traces.windows) is analysed window by window in bounded memory
-    (hil.analysis.windowed), unless an export or figures of it are asked for: those read it whole."""
+    (hil.analysis.windowed; its figures from data reduced window by window), unless an export of its signals is
+    asked for: that reads it whole."""
     contract = Contract.load(dbc)
     if rev_limit_rpm is None:  # the shipped engine's (a trace does not say which parameters the plant ran with)
         rev_limit_rpm = float(load_params("detailed")["engine"]["rev_limit_rpm"])
     path = Path(trace_path)
     trace: Trace | None = None
-    if path.suffix.lower() not in (".asc", ".blf", ".trc") and not (plots_dir or export or signals):
+    if path.suffix.lower() not in (".asc", ".blf", ".trc") and not export:
         got: dict | Trace | None
+        figures = windowed.PlotData(contract, signals) if plots_dir else None
         try:
-            got = windowed.analyze_windows(path, contract, bitrate, speed, scenario, rev_limit_rpm, *(window or ()))
+            per_window, margin = window or (windowed.FRAMES_PER_WINDOW, windowed.MARGIN_S)
+            got = windowed.analyze_windows(
+                path, contract, bitrate, speed, scenario, rev_limit_rpm, per_window, margin, figures
+            )
         except Unwindowable:
             got = None
         if isinstance(got, dict):
@@ -108,6 +113,8 @@ def analyze(
                 "scenario": name,
                 **acceptance.acceptance(cast(Report, whole), sc.acceptance if sc is not None else {}),
             }
+            if figures is not None and plots_dir:
+                whole["plots"] = _figures(figures.decoded(), whole, Path(plots_dir), signals, name, figures.zoom)
             return whole
         trace = got
     trace, pauses = read_in_sim_time(path, contract, speed) if trace is None else in_sim_time(trace, contract, speed)
@@ -151,20 +158,23 @@ def analyze(
         **acceptance.acceptance(cast(Report, res), sc.acceptance if sc is not None else {}),
     }
     if plots_dir:
-        from hil.analysis.plots import bus_load_figure, standard_plots
-        from hil.analysis.plots import signals as plot_signals
-
-        out = Path(plots_dir)
-        paths = standard_plots(dec, res["shifts"], out, name)
-        paths.append(bus_load_figure(res["bus_load"], out / "bus_load.png"))
-        if signals:
-            paths.append(plot_signals(dec, signals, out / "signals.png"))
-        res["plots"] = [str(p) for p in paths]
+        res["plots"] = _figures(dec, res, Path(plots_dir), signals, name)
     if export:
         from hil.traces.export import export as export_signals
 
         res["export"] = export_signals(dec, export)
     return res
+
+
+def _figures(dec: Decoded, res: dict, out: Path, signals: list[str] | None, name: str | None, zoom=None) -> list[str]:
+    from hil.analysis.plots import bus_load_figure, standard_plots
+    from hil.analysis.plots import signals as plot_signals
+
+    paths = standard_plots(dec, res["shifts"], out, name, zoom)
+    paths.append(bus_load_figure(res["bus_load"], out / "bus_load.png"))
+    if signals:
+        paths.append(plot_signals(dec, signals, out / "signals.png"))
+    return [str(p) for p in paths]
 
 
 def scenario_of(contract: Contract, dec: Decoded, scenario: str | None = None) -> str | None:

@@ -32,11 +32,20 @@ def reduce_to_columns(t: np.ndarray, v: np.ndarray, columns: int = COLUMNS) -> t
     return t[idx], v[idx]
 
 
+def series(m, sig: str) -> tuple[np.ndarray, np.ndarray]:
+    """The samples of one signal a figure draws: reduced to its columns (or reduced already, by a long trace's
+    windows: hil.analysis.windowed.PlotData)."""
+    reduced = getattr(m, "reduced", None)
+    if reduced is not None:
+        return reduced(sig)
+    return reduce_to_columns(m["t"], m[sig])
+
+
 def _get(dec: Decoded, msg: str, sig: str):
     m = dec.get(msg)
     if m is None or sig not in m:
         return np.array([]), np.array([])
-    return reduce_to_columns(m["t"], m[sig])
+    return series(m, sig)
 
 
 def _save(fig, path: Path) -> Path:
@@ -117,7 +126,7 @@ def signals(dec: Decoded, names: list[str], path: Path) -> Path:
     for a, name in zip(ax[:, 0], names):
         for _msg, cols in dec.items():
             if name in cols:
-                a.plot(*reduce_to_columns(cols["t"], cols[name]))
+                a.plot(*series(cols, name))
                 break
         a.set_ylabel(name)
         a.grid(True, alpha=0.3)
@@ -148,24 +157,47 @@ def clutch_thermal(dec: Decoded, path: Path, limit_degc: float | None = None) ->
     return _save(fig, path)
 
 
-def standard_plots(dec: Decoded, shifts: list[dict], out_dir: Path, scenario: str | None = None) -> list[Path]:
+#: the messages of figure 9 and the thermal figure
+RUN_FIGURE_MESSAGES = (
+    Msg.ECM_Driver,
+    Msg.ESC_Vehicle,
+    Msg.ECM_Engine,
+    Msg.MECH_Speeds,
+    Msg.HIL_Truth3,
+    Msg.HIL_Truth2,
+    Msg.TCU_Status,
+    Msg.HIL_Truth,
+    Msg.HIL_Thermal,
+    Msg.HIL_Friction,
+    Msg.MECH_Supply,
+)
+#: the messages of figure 10
+SHIFT_FIGURE_MESSAGES = (Msg.TCU_ClutchCmd, Msg.MECH_Clutch, Msg.TCU_Status, Msg.HIL_Truth)
+
+
+def shift_to_plot(shifts: list[dict]) -> dict | None:
+    """The shift figure 10 shows: the run's 3->4 shift, else its first."""
+    return next((s for s in shifts if s["from_gear"] == "3" and s["to_gear"] == "4"), shifts[0] if shifts else None)
+
+
+def shift_span(s: dict) -> tuple[float, float]:
+    """The time span figure 10 shows of a shift: from just before its request to just after its end."""
+    return s["t_request_s"] - 0.2, s["t_request_s"] + (s["duration_s"] or 0.0) + 0.4
+
+
+def standard_plots(
+    dec: Decoded, shifts: list[dict], out_dir: Path, scenario: str | None = None, zoom: Decoded | None = None
+) -> list[Path]:
     """Figure 9 of the run (titled with its scenario's name, if known), the clutches' temperatures, and figure 10 of
-    its 3->4 shift (else of its first)."""
+    its 3->4 shift (else of its first), from `zoom` where given (that shift's frames, when `dec` is reduced)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [figure9(dec, out_dir / "figure9_run.png", f"Scenario {scenario}" if scenario else "Run")]
     if Msg.HIL_Thermal in dec:
         paths.append(clutch_thermal(dec, out_dir / "clutch_thermal.png"))
-    pick = next((s for s in shifts if s["from_gear"] == "3" and s["to_gear"] == "4"), shifts[0] if shifts else None)
+    pick = shift_to_plot(shifts)
     if pick is not None:
-        t0 = pick["t_request_s"]
-        paths.append(
-            figure10(
-                dec,
-                out_dir / f"figure10_shift_{pick['from_gear']}{pick['to_gear']}.png",
-                t0 - 0.2,
-                t0 + pick["duration_s"] + 0.4,
-            )
-        )
+        path = out_dir / f"figure10_shift_{pick['from_gear']}{pick['to_gear']}.png"
+        paths.append(figure10(dec if zoom is None else zoom, path, *shift_span(pick)))
     return paths
 
 

@@ -15,6 +15,7 @@ trace); a message, or the scenario named in HIL_Health, that first shows up afte
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -262,6 +263,7 @@ class _Parts:
         self.pauses: PauseCheck | None = None
         self.last_trace: Trace | None = None
         self.deferred: list[float] = []  # shifts put off to the next window (their request times)
+        self.plots: PlotData | None = None
         self.margin_s = margin_s
 
     def feed(self, win: TraceWindow, core: tuple[float, float]) -> None:
@@ -289,6 +291,9 @@ class _Parts:
                 self.scenario_id = float(ids[-1])
         self._shifts(dec, c, win.last)
         dec.release()
+        if self.plots is not None:
+            self.plots.feed(dec, c, self.shifts)
+            dec.release()
         self.valves.feed(dec, c)
         dec.release()
         self.summary.feed(dec, c, final=win.last)
@@ -331,11 +336,13 @@ def analyze_windows(
     rev_limit_rpm: float,
     frames_per_window: int = FRAMES_PER_WINDOW,
     margin_s: float = MARGIN_S,
+    plots: PlotData | None = None,
 ) -> dict | Trace:
     """The report's parts of a long trace (see the module), or the whole Trace when it fits one window (the caller
     then analyses it as it is). Raises Unwindowable for a trace that must be read whole."""
     windows = read_windows(path, frames_per_window, margin_s)
     parts = _Parts(contract, bitrate, scenario, rev_limit_rpm, margin_s * speed)
+    parts.plots = plots
     rebase: float | None = None
     sync = contract.messages.get(Msg.HIL_SyncStep)
     health = contract.messages.get(Msg.HIL_Health)
@@ -391,3 +398,82 @@ def _report(parts: _Parts) -> dict:
     res["safety"] = parts.criteria.result()
     res["scenario"] = parts.scenario
     return res
+
+
+class PlotData:
+    """What the figures of a long trace draw, gathered window by window: every signal of their messages reduced to
+    the figures' columns in each core (a column's minimum and maximum keep its spikes) and reduced again as it
+    grows, and the frames of the shift figure 10 shows."""
+
+    def __init__(self, contract: Contract, signals: list[str] | None = None) -> None:
+        from hil.analysis.plots import RUN_FIGURE_MESSAGES  # (matplotlib: only when figures are asked for)
+
+        extra = [m.name for m in contract.messages.values() if any(s.name in (signals or ()) for s in m.app_signals)]
+        self.messages = tuple(dict.fromkeys((*RUN_FIGURE_MESSAGES, *extra)))
+        self.parts: dict[str, dict[str, list[tuple[np.ndarray, np.ndarray]]]] = {}
+        self.zoom: dict[str, dict[str, np.ndarray]] = {}
+        self._zoom_of: dict | None = None
+
+    def feed(self, dec, core: tuple[float, float], shifts_so_far: list[dict]) -> None:
+        for name in self.messages:
+            m = dec.get(name)
+            if m is None:
+                continue
+            c = core_slice(m["t"], core)
+            t = m["t"][c]
+            if len(t):
+                store = self.parts.setdefault(name, {})
+                for sig in m:
+                    if sig != "t":
+                        self._add(store.setdefault(sig, []), t, m[sig][c])
+            if hasattr(m, "release"):
+                m.release()
+        from hil.analysis.plots import SHIFT_FIGURE_MESSAGES, shift_span, shift_to_plot
+
+        pick = shift_to_plot(shifts_so_far)
+        if pick is not None and pick is not self._zoom_of:  # a new pick is judged in this window: its frames are here
+            self._zoom_of = pick
+            lo, hi = shift_span(pick)
+            self.zoom = {}
+            for name in SHIFT_FIGURE_MESSAGES:
+                m = dec.get(name)
+                if m is not None:
+                    sel = (m["t"] >= lo) & (m["t"] <= hi)
+                    self.zoom[name] = {sig: np.array(m[sig][sel]) for sig in m}
+
+    @staticmethod
+    def _add(parts: list[tuple[np.ndarray, np.ndarray]], t: np.ndarray, v: np.ndarray) -> None:
+        from hil.analysis.plots import COLUMNS, reduce_to_columns
+
+        rt, rv = reduce_to_columns(t, v)
+        parts.append((np.array(rt), np.array(rv)))
+        if sum(len(p[0]) for p in parts) > 32 * COLUMNS:  # reduced again: a long log keeps ~10^4 samples a signal
+            tt, vv = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+            parts[:] = [reduce_to_columns(tt, vv, 4 * COLUMNS)]
+
+    def decoded(self) -> dict[str, ReducedMessage]:
+        return {name: ReducedMessage(sigs) for name, sigs in self.parts.items()}
+
+
+class ReducedMessage(Mapping):
+    """One message's signals as PlotData reduced them: `reduced(signal)` is what a figure draws (plots.series)."""
+
+    def __init__(self, parts: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> None:
+        from hil.analysis.plots import reduce_to_columns
+
+        self._series = {
+            sig: reduce_to_columns(np.concatenate([p[0] for p in ps]), np.concatenate([p[1] for p in ps]))
+            for sig, ps in parts.items()
+        }
+
+    def reduced(self, sig: str) -> tuple[np.ndarray, np.ndarray]:
+        return self._series[sig]
+
+    def __getitem__(self, sig: str) -> np.ndarray:
+        return self._series[sig][1]
+
+    def __iter__(self):
+        return iter(self._series)
+
+    def __len__(self) -> int:
+        return len(self._series)
