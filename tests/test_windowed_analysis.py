@@ -96,23 +96,34 @@ def _rewrite(src: Path, dst: Path, change) -> Path:
     return dst
 
 
+def _paused(_i: int, line: str) -> str:
+    """Every sender silent for 3 s after 20 s, and for 2.5 s after 31 s (a stalled emulator)."""
+    t = float(line[1 : line.index(")")])
+    t += (3.0 if t > 20.0 else 0.0) + (2.5 if t > 31.0 else 0.0)
+    return f"({t:.6f}{line[line.index(')') :]}"
+
+
+def test_bus_wide_pauses_are_found_over_the_windows_and_closed_as_in_the_whole_trace(traces, contract, tmp_path):
+    path = _rewrite(traces["upshift"], tmp_path / "paused.log", _paused)
+    got = windowed.analyze_windows(path, contract, None, 1.0, None, 6500.0, *SMALL)
+    assert isinstance(got, dict) and got["bus_pauses"]["count"] == 2
+    rep = analyze(str(path), window=SMALL)
+    assert rep == analyze(str(path))
+    assert rep["bus_pauses"] == {"count": 2, "total_s": pytest.approx(5.5, abs=0.01)} and rep["timeouts"] == 0
+
+
 def test_traces_that_cannot_be_cut_are_read_whole(traces, contract, tmp_path):
-    src = traces["upshift"]
-
-    def paused(_i: int, line: str) -> str:  # every sender silent for 3 s after 20 s
-        t = float(line[1 : line.index(")")])
-        return f"({t + 3.0 if t > 20.0 else t:.6f}{line[line.index(')') :]}"
-
     def swapped(i: int, line: str) -> str:  # one frame 30 s late in the file
         t = float(line[1 : line.index(")")])
         return f"({t - 30.0 if i == 60000 else t:.6f}{line[line.index(')') :]}"
 
-    for name, change in (("paused", paused), ("swapped", swapped)):
-        path = _rewrite(src, tmp_path / f"{name}.log", change)
-        with pytest.raises(Unwindowable):
-            windowed.analyze_windows(path, contract, None, 1.0, None, 6500.0, *SMALL)
-        assert analyze(str(path), window=SMALL) == analyze(str(path))
-    assert analyze(str(tmp_path / "paused.log"), window=SMALL)["bus_pauses"]["count"] == 1
+    path = _rewrite(traces["upshift"], tmp_path / "swapped.log", swapped)
+    with pytest.raises(Unwindowable):
+        windowed.analyze_windows(path, contract, None, 1.0, None, 6500.0, *SMALL)
+    assert analyze(str(path), window=SMALL) == analyze(str(path))
+    screen = Path(__file__).parent / "data" / "candump_screen.txt"
+    with pytest.raises(Unwindowable):
+        windowed.analyze_windows(screen, contract, None, 1.0, None, 6500.0, 2, 0.001)
 
 
 def test_value_counts_give_numpys_percentiles_and_median_to_the_bit():

@@ -15,7 +15,7 @@ trace); a message, or the scenario named in HIL_Health, that first shows up afte
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -208,7 +208,7 @@ class PauseCheck:
         seen[slots - first] = True
         expected = 0 if self.last_slot is None else self.last_slot + 1
         if first > expected or not bool(seen.all()):
-            raise Unwindowable("a bus-wide pause may be in the trace")
+            raise _MayPause("a bus-wide pause may be in the trace")
         self.last_slot = last
 
 
@@ -339,31 +339,114 @@ def analyze_windows(
     plots: PlotData | None = None,
 ) -> dict | Trace:
     """The report's parts of a long trace (see the module), or the whole Trace when it fits one window (the caller
-    then analyses it as it is). Raises Unwindowable for a trace that must be read whole."""
-    windows = read_windows(path, frames_per_window, margin_s)
-    parts = _Parts(contract, bitrate, scenario, rev_limit_rpm, margin_s * speed)
+    then analyses it as it is). Raises Unwindowable for a trace that must be read whole.
+
+    A trace of this emulator in which every sender may have fallen silent at once is read three times: until the
+    first such silence shows, then for the silences (bus_stats.remove_bus_pauses: each closed up to the median
+    spacing of the whole trace), then for the analysis on the time axis without them."""
+    windows = _SimTimeWindows(path, contract, speed, frames_per_window, margin_s)
+    try:
+        return _analyze(windows, contract, bitrate, scenario, rev_limit_rpm, plots, check_pauses=True)
+    except _MayPause:
+        windows.pauses = _find_pauses(_SimTimeWindows(path, contract, speed, frames_per_window, margin_s))
+        return _analyze(windows, contract, bitrate, scenario, rev_limit_rpm, plots, check_pauses=False)
+
+
+class _MayPause(Unwindowable):
+    """Every sender may have been silent at once for longer than the shortest RX timeout."""
+
+
+class _SimTimeWindows:
+    """A trace's windows with their times as simulated time (analyze.in_sim_time, window by window): from the first
+    frame at the recording's speed where it has wall-clock stamps or a speed, its bus-wide pauses closed up once
+    they are known (`pauses`)."""
+
+    def __init__(self, path: Path, contract: Contract, speed: float, frames_per_window: int, margin_s: float) -> None:
+        self.path, self.speed = path, speed
+        self.frames_per_window, self.margin_s = frames_per_window, margin_s
+        self.sync = contract.messages.get(Msg.HIL_SyncStep)
+        health = contract.messages.get(Msg.HIL_Health)
+        timeouts = [m.timeout_ms for m in contract.messages.values() if m.timeout_ms]
+        self.health_id = health.frame_id if health is not None and timeouts else None
+        self.min_pause_s = min(timeouts) / 1000.0 if timeouts else 0.0
+        self.pauses: tuple[np.ndarray, np.ndarray, dict] | None = None  # (last frame before each, shift, report)
+        self.emulator = False  # the trace has HIL_Health frames: bus-wide pauses are closed up
+
+    def __iter__(self) -> Iterator[tuple[TraceWindow, tuple[float, float]]]:
+        rebase: float | None = None
+        for win in read_windows(self.path, self.frames_per_window, self.margin_s):
+            frames = win.trace.frames
+            if win.first:
+                t0 = min((float(f.t.min()) for f in frames.values() if len(f.t)), default=0.0)
+                if self.speed != 1.0 or t0 > WALL_CLOCK_S:
+                    rebase = t0
+                self.emulator = self.health_id is not None and self.health_id in frames
+            if self.sync is not None and self.sync.frame_id in frames and len(frames[self.sync.frame_id].t):
+                raise Unwindowable("a synchronised run's trace")
+            core = win.core
+            if rebase is not None:
+                core = _to_sim_time(win.trace, core, rebase, self.speed)
+            if self.pauses is not None:
+                core = _close_pauses(win.trace, core, self.pauses[0], self.pauses[1])
+            yield win, core
+
+
+def _close_pauses(trace: Trace, core: tuple[float, float], starts: np.ndarray, shift: np.ndarray) -> tuple:
+    """Each frame after a bus-wide pause moved back by the pauses before it (bus_stats.remove_bus_pauses)."""
+    for f in trace.frames.values():
+        if len(f.t):
+            f.t = f.t - shift[np.searchsorted(starts, f.t, side="left")]
+    a, b = (np.array(core) - shift[np.searchsorted(starts, np.array(core), side="left")]).tolist()
+    return a, b
+
+
+def _find_pauses(windows: _SimTimeWindows) -> tuple[np.ndarray, np.ndarray, dict]:
+    """bus_stats.remove_bus_pauses over the windows: the last frame before each bus-wide silence longer than the
+    shortest RX timeout, the shift of the frames after it, and the report's entry."""
+    starts_l, gaps_l = [], []
+    spacing = ValueCounts()
+    prev: float | None = None
+    for win, core in windows:
+        parts = [f.t[core_slice(f.t, core)] for f in win.trace.frames.values() if len(f.t)]
+        if not parts:
+            continue
+        t = np.sort(np.concatenate(parts))
+        base = t if prev is None else np.r_[prev, t]
+        d = np.diff(base)
+        idx = np.nonzero(d > windows.min_pause_s)[0]
+        starts_l.append(base[:-1][idx])
+        gaps_l.append(d[idx])
+        spacing.add(d)
+        prev = float(t[-1])
+    starts, gaps = np.concatenate(starts_l or [np.zeros(0)]), np.concatenate(gaps_l or [np.zeros(0)])
+    if not len(starts):
+        return starts, np.zeros(1), {"count": 0, "total_s": 0.0}
+    cut = gaps - spacing.median()  # a typical inter-frame spacing (the median of the whole trace) left in place
+    shift = np.concatenate([[0.0], np.cumsum(cut)])
+    return starts, shift, {"count": int(len(starts)), "total_s": round(float(cut.sum()), 4)}
+
+
+def _analyze(
+    windows: _SimTimeWindows,
+    contract: Contract,
+    bitrate: int | None,
+    scenario: str | None,
+    rev_limit_rpm: float,
+    plots: PlotData | None,
+    check_pauses: bool,
+) -> dict | Trace:
+    parts = _Parts(contract, bitrate, scenario, rev_limit_rpm, windows.margin_s * windows.speed)
     parts.plots = plots
-    rebase: float | None = None
-    sync = contract.messages.get(Msg.HIL_SyncStep)
-    health = contract.messages.get(Msg.HIL_Health)
-    timeouts = [m.timeout_ms for m in contract.messages.values() if m.timeout_ms]
-    for win in windows:
+    for win, core in windows:
         if win.first and win.last:
             return win.trace
-        frames = win.trace.frames
-        if sync is not None and len(frames.get(sync.frame_id, Frames(np.zeros(0), np.zeros((0, 8)), np.zeros(0))).t):
-            raise Unwindowable("a synchronised run's trace")
-        core = win.core
-        if win.first:
-            t0 = min((float(f.t.min()) for f in frames.values() if len(f.t)), default=0.0)
-            if speed != 1.0 or t0 > WALL_CLOCK_S:
-                rebase = t0
-            if timeouts and health is not None and health.frame_id in frames:
-                parts.pauses = PauseCheck(min(timeouts) / 1000.0)
-        if rebase is not None:
-            core = _to_sim_time(win.trace, core, rebase, speed)
+        if win.first and check_pauses and windows.emulator:
+            parts.pauses = PauseCheck(windows.min_pause_s)
         parts.feed(win, core)
-    return _report(parts)
+    res = _report(parts)
+    if windows.pauses is not None:
+        res["bus_pauses"] = windows.pauses[2]
+    return res
 
 
 def _report(parts: _Parts) -> dict:
