@@ -107,8 +107,10 @@ def test_bus_wide_pauses_are_found_over_the_windows_and_closed_as_in_the_whole_t
     path = _rewrite(traces["upshift"], tmp_path / "paused.log", _paused)
     got = windowed.analyze_windows(path, contract, None, 1.0, None, 6500.0, *SMALL)
     assert isinstance(got, dict) and got["bus_pauses"]["count"] == 2
-    rep = analyze(str(path), window=SMALL)
-    assert rep == analyze(str(path))
+    rep = analyze(str(path), window=SMALL, plots_dir=str(tmp_path / "cut"))
+    whole = analyze(str(path), plots_dir=str(tmp_path / "whole"))
+    assert [Path(p).name for p in rep.pop("plots")] == [Path(p).name for p in whole.pop("plots")]
+    assert rep == whole
     assert rep["bus_pauses"] == {"count": 2, "total_s": pytest.approx(5.5, abs=0.01)} and rep["timeouts"] == 0
 
 

@@ -4,12 +4,13 @@ The trace is read window by window (hil.traces.windows: a core of ~2M frames and
 every part of the analysis is fed each window's core, carrying across the edges what it needs: the last
 timestamp and E2E counter per ID, the bus load per 0.1 s, value counts for the jitter percentiles
 (hil.analysis.merge), the open run of each safety condition, the burst of valve steps, each rail command's last
-sign. Shifts are judged with the margins' frames around them. The report is the one the whole trace gives.
+sign, each critical input's last good frame. Shifts are judged with the margins' frames around them, a shift still
+running at a window's end by the next window. Bus-wide pauses of this emulator are found over all windows first
+(their median spacing is the whole trace's) and then closed up. The report is the one the whole trace gives.
 
 A trace this cannot cut is read whole (Unwindowable): one that fits one window; untimed lines or frames out of
-time order; a synchronised run's trace (its time axis comes from its sync frames); a trace of this emulator in
-which every sender fell silent at once (bus-wide pauses are closed up with the median spacing of the whole
-trace); a message, or the scenario named in HIL_Health, that first shows up after the first window.
+time order by more than the margin; a synchronised run's trace (its time axis comes from its sync frames); a
+message, or the scenario named in HIL_Health, that first shows up after the first window.
 """
 
 from __future__ import annotations
@@ -437,6 +438,8 @@ def _analyze(
 ) -> dict | Trace:
     parts = _Parts(contract, bitrate, scenario, rev_limit_rpm, windows.margin_s * windows.speed)
     parts.plots = plots
+    if plots is not None:
+        plots.clear()  # (a pass cut short by a pause fed it already)
     for win, core in windows:
         if win.first and win.last:
             return win.trace
@@ -493,6 +496,9 @@ class PlotData:
 
         extra = [m.name for m in contract.messages.values() if any(s.name in (signals or ()) for s in m.app_signals)]
         self.messages = tuple(dict.fromkeys((*RUN_FIGURE_MESSAGES, *extra)))
+        self.clear()
+
+    def clear(self) -> None:
         self.parts: dict[str, dict[str, list[tuple[np.ndarray, np.ndarray]]]] = {}
         self.zoom: dict[str, dict[str, np.ndarray]] = {}
         self._zoom_of: dict | None = None
