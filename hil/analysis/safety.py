@@ -170,9 +170,17 @@ def losses_of(name: str, t: np.ndarray, timeout: float) -> list[tuple]:
     return out
 
 
-def input_losses(contract: Contract, trace: Trace, messages: tuple[str, ...] = CRITICAL_TO_TCU) -> list[tuple]:
+def input_losses(
+    contract: Contract,
+    trace: Trace,
+    messages: tuple[str, ...] = CRITICAL_TO_TCU,
+    core: tuple[float, float] = WHOLE,
+    carry: dict[str, float] | None = None,
+) -> list[tuple]:
     """(message, t_lost, t_back) for every stretch in which a message delivered no frame with a good CRC for longer
-    than its RxTimeoutMs: lost from the last good frame plus the timeout, back at the next good frame (inf: never)."""
+    than its RxTimeoutMs: lost from the last good frame plus the timeout, back at the next good frame (inf: never).
+    A window of a long trace (hil.analysis.windowed): the stretches from the last good frame before its `core`,
+    which `carry` holds per message from the windows before, and moves on to the core's end."""
     out = []
     for name in messages:
         spec = contract.messages.get(name)
@@ -180,6 +188,13 @@ def input_losses(contract: Contract, trace: Trace, messages: tuple[str, ...] = C
         if spec is None or fr is None or not len(fr.t) or not spec.timeout_ms:
             continue
         t = good_times(spec, fr)
+        if carry is not None:
+            t = t[t >= core[0]]
+            if name in carry:
+                t = np.r_[carry[name], t]
+            before_end = t[t < core[1]]
+            if len(before_end):
+                carry[name] = float(before_end[-1])
         if len(t):
             out.extend(losses_of(name, t, spec.timeout_ms / 1000.0))
     return out

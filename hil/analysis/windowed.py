@@ -25,7 +25,7 @@ import numpy as np
 from dbc.names import Msg, Sig
 from hil.analysis import kpi, shifts
 from hil.analysis.merge import ValueCounts, core_slice
-from hil.analysis.safety import CRITICAL_TO_TCU, Criteria, SafetyJudge, good_times, judge_for, losses_of
+from hil.analysis.safety import CRITICAL_TO_TCU, Criteria, SafetyJudge, input_losses, judge_for
 from hil.can.busload import frame_bits
 from hil.can.contract import Contract, MessageSpec
 from hil.traces.reader import Frames, Trace, decode_trace
@@ -220,28 +220,6 @@ def _to_sim_time(trace: Trace, core: tuple[float, float], t0: float, speed: floa
     return (core[0] - t0) * speed, (core[1] - t0) * speed
 
 
-def _window_losses(contract: Contract, trace: Trace, core: tuple[float, float], carry: dict[str, float]) -> list:
-    """safety.input_losses for a window's core: the gaps in each critical input's good frames from the last one
-    before the core (carried from the windows before) on; carry moves on to the core's end."""
-    out = []
-    for name in CRITICAL_TO_TCU:
-        spec = contract.messages.get(name)
-        fr = trace.frames.get(spec.frame_id) if spec is not None else None
-        if spec is None or fr is None or not len(fr.t) or not spec.timeout_ms:
-            continue
-        t = good_times(spec, fr)
-        t = t[t >= core[0]]
-        if name in carry:
-            t = np.r_[carry[name], t]
-        if not len(t):
-            continue
-        out.extend(losses_of(name, t, spec.timeout_ms / 1000.0))
-        before_end = t[t < core[1]]
-        if len(before_end):
-            carry[name] = float(before_end[-1])
-    return out
-
-
 class _Parts:
     """Every part of the analysis, fed one window after another."""
 
@@ -300,7 +278,7 @@ class _Parts:
         self.summary.feed(dec, c, final=win.last)
         dec.release()
         assert self.criteria is not None
-        self.criteria.feed(dec, c, _window_losses(self.contract, trace, c, self.carry), final=win.last)
+        self.criteria.feed(dec, c, input_losses(self.contract, trace, CRITICAL_TO_TCU, c, self.carry), win.last)
         dec.release()
         if win.last:
             self.health = kpi.health(dec)

@@ -14,7 +14,7 @@ import collections
 import gzip
 import os
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -188,6 +188,7 @@ class _Collector:
         self.frames = 0
         self.size_bytes = size_bytes  # of the whole file (None: not known, a .gz)
         self.read_bytes = 0
+        self.channels: set[str] = set()
 
     def _capacity(self, in_block: int, block_bytes: int) -> int:
         """Frames of an ID in the whole file, from its share of what has been read: 2 % over (an unknown size, a
@@ -270,13 +271,9 @@ def _blocks(f, block_bytes: int):
         yield carry
 
 
-def read_candump(path: str | Path, max_examples: int = 5, block_bytes: int = BLOCK_BYTES) -> Trace:
-    """Read a candump log block by block: the common form vectorised (hil.traces.fast_candump), the rest line by
-    line. Memory holds each ID's frames (time, 8 payload bytes, DLC: 17 bytes a frame) and one block of text."""
-    path = Path(path)
-    if not path.is_file():
-        raise TraceError(f"trace not found: {path}")
-    col = _Collector(max_examples, None if path.suffix == ".gz" else path.stat().st_size)
+def parse_into(path: Path, col: _Collector, block_bytes: int = BLOCK_BYTES) -> Iterator[int]:
+    """Parse a candump log block by block into `col` (two blocks parsed at once on threads, added in file order),
+    yielding the lines read so far after each block; then `col.channels` are the channels the log names."""
     n_lines = 0
     head = tail = b""
     workers = min(2, os.cpu_count() or 1)
@@ -290,14 +287,27 @@ def read_candump(path: str | Path, max_examples: int = 5, block_bytes: int = BLO
                 pending.append(pool.submit(parse_block, block))
                 if len(pending) > workers:
                     n_lines += col.add(pending.popleft().result(), n_lines)
+                    yield n_lines
             while pending:
                 n_lines += col.add(pending.popleft().result(), n_lines)
+                yield n_lines
     except (OSError, EOFError) as exc:
         raise TraceError(f"cannot read {path}: {exc}") from None
     if not col.frames and col.bad:
         raise TraceError(f"{path} is not a CAN trace (no frame in {n_lines} lines; first: {col.examples[0][1]})")
-    channels = _channels(head, tail)
-    return Trace(col.frames_by_id(), n_lines, col.bad, col.examples, col.remote, col.errors, channels)
+    col.channels = _channels(head, tail)
+
+
+def read_candump(path: str | Path, max_examples: int = 5, block_bytes: int = BLOCK_BYTES) -> Trace:
+    """Read a candump log block by block: the common form vectorised (hil.traces.fast_candump), the rest line by
+    line. Memory holds each ID's frames (time, 8 payload bytes, DLC: 17 bytes a frame) and one block of text."""
+    path = Path(path)
+    if not path.is_file():
+        raise TraceError(f"trace not found: {path}")
+    col = _Collector(max_examples, None if path.suffix == ".gz" else path.stat().st_size)
+    read = collections.deque(parse_into(path, col, block_bytes), maxlen=1)  # the lines read, after the last block
+    n_lines = read[0] if read else 0
+    return Trace(col.frames_by_id(), n_lines, col.bad, col.examples, col.remote, col.errors, col.channels)
 
 
 def _channels(head: bytes, tail: bytes, sample: int = 2000) -> set[str]:

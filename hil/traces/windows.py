@@ -9,28 +9,15 @@ lines (the screen format), raises Unwindowable, and the caller reads it whole.
 
 from __future__ import annotations
 
-import collections
 import math
-import os
 from collections import Counter
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from hil.traces.reader import (
-    BLOCK_BYTES,
-    Frames,
-    Trace,
-    TraceError,
-    _blocks,
-    _channels,
-    _Collector,
-    _open,
-    parse_block,
-)
+from hil.traces.reader import BLOCK_BYTES, Frames, Trace, TraceError, _Collector, parse_into
 
 
 class Unwindowable(Exception):
@@ -160,39 +147,19 @@ def read_windows(
         raise TraceError(f"trace not found: {path}")
     col = _Collector(max_examples, None)
     win = _Windower(frames_per_window, margin_s)
-    n_lines = 0
-    head = tail = b""
-    workers = min(2, os.cpu_count() or 1)
     base = Trace({}, 0, Counter(), [], 0, 0, set())
 
-    def counts() -> Trace:
+    def counts(n_lines: int) -> Trace:
         base.lines, base.bad, base.bad_examples = n_lines, col.bad, col.examples
         base.remote, base.error_frames = col.remote, col.errors
         return base
 
-    try:
-        with _open(path) as f, ThreadPoolExecutor(workers) as pool:
-            pending: collections.deque = collections.deque()
-            for block in _blocks(f, block_bytes):
-                if not head:
-                    head = block[:200_000]
-                tail = block[-200_000:] if len(block) >= 200_000 else (tail + block)[-200_000:]
-                pending.append(pool.submit(parse_block, block))
-                if len(pending) > workers:
-                    n_lines += col.add(pending.popleft().result(), n_lines)
-                    win.add(col)
-                    while win.ready():
-                        yield win.window(counts(), last=False)
-            while pending:
-                n_lines += col.add(pending.popleft().result(), n_lines)
-                win.add(col)
-                while win.ready():
-                    yield win.window(counts(), last=False)
-    except (OSError, EOFError) as exc:
-        raise TraceError(f"cannot read {path}: {exc}") from None
-    if not col.frames and col.bad:
-        raise TraceError(f"{path} is not a CAN trace (no frame in {n_lines} lines; first: {col.examples[0][1]})")
-    base.channels = _channels(head, tail)
+    n_lines = 0
+    for n_lines in parse_into(path, col, block_bytes):
+        win.add(col)
+        while win.ready():
+            yield win.window(counts(n_lines), last=False)
+    base.channels = col.channels
     while win.core_end is not None:  # the end of the file: every margin is read
-        yield win.window(counts(), last=False)
-    yield win.window(counts(), last=True)
+        yield win.window(counts(n_lines), last=False)
+    yield win.window(counts(n_lines), last=True)
