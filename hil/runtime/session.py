@@ -32,6 +32,7 @@ from plant.scenario import Scenario
 
 HOLD_AFTER_TARGET_GEAR_S = 3.0
 PLANT_GRACE_S = 5.0  # wall s a plant may take to end by itself after its TCU ended
+TCU_END_GRACE_S = 5.0  # wall s a synchronised TCU may take to end by itself after its plant's END step
 PROGRESS_STEPS = 500  # steps between progress lines and wall-limit checks
 RECORD_BLOCK = 4096  # frames the hub records before they are written (checked every PROGRESS_STEPS at most)
 
@@ -399,6 +400,13 @@ def run_on_bus(spec: RunSpec, bus: BusSpec) -> Report:
             procs[1].wait(timeout=0.0 if early else PLANT_GRACE_S)
         except subprocess.TimeoutExpired:
             pass
+        # the plant ended first: in synchronised time its END step ends the TCU too, which a loaded machine may run
+        # a while later (a SIGTERM then turned a clean end into -15: tests/test_two_processes.py saw it twice)
+        if sync and watch is None and not early and procs[1].poll() is not None:
+            try:
+                procs[0].wait(timeout=TCU_END_GRACE_S)
+            except subprocess.TimeoutExpired:
+                pass
     except (KeyboardInterrupt, Terminated) as exc:
         interrupted = type(exc).__name__
     finally:
