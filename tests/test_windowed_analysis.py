@@ -61,6 +61,16 @@ def test_a_trace_in_small_windows_gives_the_whole_traces_report(traces, contract
     assert analyze(str(path), window=SMALL) == analyze(str(path))
 
 
+@pytest.mark.parametrize("name", ["upshift", "epoch_copies"])
+def test_a_trace_recorded_at_another_speed_is_read_in_simulated_time_once(traces, name):
+    """--speed 0.5: every time from the first frame, halved, whether the trace fits one window or is cut."""
+    path = str(traces[name])
+    whole, cut = analyze(path, speed=0.5), analyze(path, speed=0.5, window=SMALL)
+    assert whole == cut
+    assert whole["messages"]["ECM_Driver"]["mean_period_ms"] == pytest.approx(10.0, abs=0.01)  # its 20 ms cycle
+    assert whole["shifts"][0]["t_request_s"] == pytest.approx(analyze(path)["shifts"][0]["t_request_s"] * 0.5, abs=1e-3)
+
+
 def test_the_lost_input_and_the_shifts_are_judged_across_window_edges(traces):
     rep = analyze(str(traces["lost_input"]), window=SMALL)
     assert "1 loss(es)" in rep["safety"]["fail_safe_on_lost_input"]["detail"]

@@ -355,6 +355,9 @@ class _SimTimeWindows:
         rebase: float | None = None
         for win in read_windows(self.path, self.frames_per_window, self.margin_s):
             frames = win.trace.frames
+            if win.first and win.last:  # the whole trace: as read (analyze.in_sim_time puts it in simulated time)
+                yield win, win.core
+                return
             if win.first:
                 t0 = min((float(f.t.min()) for f in frames.values() if len(f.t)), default=0.0)
                 if self.speed != 1.0 or t0 > WALL_CLOCK_S:
