@@ -41,9 +41,6 @@ def _read_any(path: Path):
     return read_candump(path)
 
 
-WALL_CLOCK_S = windowed.WALL_CLOCK_S
-
-
 def read_in_sim_time(path: Path, contract: Contract, speed: float = 1.0):
     """Read a trace with its times as simulated time: (trace, bus pauses) (see in_sim_time)."""
     return in_sim_time(_read_any(path), contract, speed)
@@ -62,10 +59,9 @@ def in_sim_time(trace: Trace, contract: Contract, speed: float = 1.0):
     sync = bus_stats.sync_time_axis(contract, trace, speed)
     if sync is not None:  # a synchronised run: its own step counter is the time axis, with no pauses
         return trace, {"count": 0, "total_s": 0.0, "sync": sync}
-    t0 = min((float(np.nanmin(f.t)) for f in trace.frames.values() if len(f.t)), default=0.0)
-    if speed != 1.0 or t0 > WALL_CLOCK_S:  # a recording of a real bus: its times from its first frame
-        for f in trace.frames.values():
-            f.t = (f.t - t0) * speed
+    t0 = bus_stats.sim_time_origin(trace, speed)
+    if t0 is not None:  # a recording of a real bus, or at another speed: its times from its first frame
+        bus_stats.to_sim_time(trace, t0, speed)
     timeouts = [m.timeout_ms for m in contract.messages.values() if m.timeout_ms]
     health = contract.messages.get(Msg.HIL_Health)
     if timeouts and health is not None and health.frame_id in trace.frames:

@@ -4,10 +4,12 @@ pauses, and the time axis of a synchronised run."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from dbc.names import Msg, Sig
+from hil.analysis.merge import WHOLE, ValueCounts, core_slice
 from hil.analysis.safety import crc_ok, frames_crc_ok
 from hil.can.busload import frame_bits
 from hil.can.contract import Contract
@@ -44,13 +46,36 @@ def e2e_classify(
 
 def e2e_stats(contract: Contract, trace: Trace) -> dict:
     """Per protected message: how many frames a receiver would classify OK / REPEATED / WRONGSEQUENCE / WRONGCRC."""
-    out = {}
-    for spec in contract.messages.values():
-        fr = trace.frames.get(spec.frame_id)
-        if spec.e2e_data_id is None or fr is None:
-            continue
-        out[spec.name] = e2e_classify(spec.e2e_data_id, fr.data, fr.dlc, good=frames_crc_ok(spec.e2e_data_id, fr))
-    return out
+    acc = E2EStats(contract)
+    acc.feed(trace, WHOLE)
+    return acc.result()
+
+
+class E2EStats:
+    """e2e_stats fed window by window (each window's core, in time order; the counter chain carried over)."""
+
+    def __init__(self, contract: Contract) -> None:
+        self.contract = contract
+        self.counts: dict[str, dict] = {}
+        self.last: dict[str, int] = {}  # each message's last good alive counter so far
+
+    def feed(self, trace: Trace, core: tuple[float, float]) -> None:
+        for spec in self.contract.messages.values():
+            fr = trace.frames.get(spec.frame_id)
+            if spec.e2e_data_id is None or fr is None:
+                continue
+            c = core_slice(fr.t, core)
+            good = frames_crc_ok(spec.e2e_data_id, fr)[c]
+            data = fr.data[c]
+            got = e2e_classify(spec.e2e_data_id, data, fr.dlc[c], good=good, prev=self.last.get(spec.name))
+            acc = self.counts.setdefault(spec.name, dict.fromkeys(got, 0))
+            for k, v in got.items():
+                acc[k] += v
+            if good.any() and data.shape[1] > 1:
+                self.last[spec.name] = int(data[good][-1, 1] & 0x0F)
+
+    def result(self) -> dict:
+        return self.counts
 
 
 def sync_time_axis(contract: Contract, trace: Trace, speed: float = 1.0) -> dict | None:
@@ -88,6 +113,22 @@ def sync_time_axis(contract: Contract, trace: Trace, speed: float = 1.0) -> dict
         t[last] += (f.t[last] - tw[-1]) * speed
         f.t = t
     return {"steps": int(np.sum(v[Sig.SyncState] == 0)), "free_running_stretches": int(jump.sum())}
+
+
+WALL_CLOCK_S = 1e6  # a trace whose first frame is later than this (11 days) carries wall-clock (epoch) times
+
+
+def sim_time_origin(trace: Trace, speed: float = 1.0) -> float | None:
+    """The first frame's time, where a trace's times are read from it (a trace recorded at `speed` != 1, or with
+    wall-clock stamps: candump -l of a real bus); None where they are simulated time already."""
+    t0 = min((float(np.nanmin(f.t)) for f in trace.frames.values() if len(f.t)), default=0.0)
+    return t0 if speed != 1.0 or t0 > WALL_CLOCK_S else None
+
+
+def to_sim_time(trace: Trace, t0: float, speed: float) -> None:
+    """Every time from `t0` at the recording's speed, in place."""
+    for f in trace.frames.values():
+        f.t = (f.t - t0) * speed
 
 
 def _finite_times(f: Frames) -> np.ndarray:
@@ -159,81 +200,171 @@ def remove_bus_pauses(trace: Trace, min_pause_s: float) -> dict:
         gaps_l.append(d[idx])
     if not sum(len(x) for x in starts_l):
         return {"count": 0, "total_s": 0.0}
-    starts, gaps = np.concatenate(starts_l), np.concatenate(gaps_l)  # last frame before each pause, its length
-    # leave a typical inter-frame spacing (the median of the whole trace) in place of the silence
-    cut = gaps - float(np.median(np.concatenate([d for _, d in _spacings(trace)])))
+    starts, shift, info = pause_shifts(
+        starts_l, gaps_l, float(np.median(np.concatenate([d for _, d in _spacings(trace)])))
+    )
+    close_pauses(trace, starts, shift)
+    return info
+
+
+def pause_shifts(starts_l: list[np.ndarray], gaps_l: list[np.ndarray], median_spacing: float) -> tuple:
+    """(the last frame before each pause, the shift of the frames after each, the report's entry) from the pauses
+    found piece by piece: each closed up to a typical inter-frame spacing (the median of the whole trace)."""
+    starts, gaps = np.concatenate(starts_l or [np.zeros(0)]), np.concatenate(gaps_l or [np.zeros(0)])
+    if not len(starts):
+        return starts, np.zeros(1), {"count": 0, "total_s": 0.0}
+    cut = gaps - median_spacing
     shift = np.concatenate([[0.0], np.cumsum(cut)])
+    return starts, shift, {"count": int(len(starts)), "total_s": round(float(cut.sum()), 4)}
+
+
+def close_pauses(trace: Trace, starts: np.ndarray, shift: np.ndarray) -> None:
+    """Each frame after a bus-wide pause moved back by the pauses before it, in place (pause_shifts)."""
     for f in trace.frames.values():
         if len(f.t):
             f.t = f.t - shift[np.searchsorted(starts, f.t, side="left")]
-    return {"count": int(len(starts)), "total_s": round(float(cut.sum()), 4)}
 
 
 def timing_stats(contract: Contract, trace: Trace) -> dict:
     """Per message: count, mean period, period jitter against the DBC cycle time, gaps over the timeout, DLC errors."""
-    out: dict[str, dict] = {}
-    for spec in contract.messages.values():
-        fr = trace.frames.get(spec.frame_id)
-        if fr is None:
-            out[spec.name] = {"count": 0}
-            continue
-        d = np.diff(_finite_times(fr))
-        cyc = spec.cycle_ms / 1000.0
-        ent: dict[str, object] = {
-            "count": int(len(fr.t)),
-            "cycle_ms": spec.cycle_ms,
-            "dlc_mismatch": int(np.sum(fr.dlc != spec.length)),
-        }
-        if len(d) and not spec.event:  # event frames (the sync pair) have no cycle to be late against
-            mean_ms = round(float(d.mean()) * 1000.0, 4)
-            gaps = int(np.sum(d > spec.timeout_ms / 1000.0)) if spec.timeout_ms else None
-            jit = d  # in place from here: the periods become their jitter, ms
-            jit -= cyc
-            np.abs(jit, out=jit)
-            jit *= 1000.0
-            p50, p99 = np.percentile(jit, [50, 99])
-            ent.update(
-                mean_period_ms=mean_ms,
-                jitter_ms={"p50": round(float(p50), 4), "p99": round(float(p99), 4), "max": round(float(jit.max()), 4)},
-            )
-            if gaps is not None:
-                ent["gaps_over_timeout"] = gaps
-        out[spec.name] = ent
-    return out
+    acc = TimingStats(contract)
+    acc.feed(trace, WHOLE)
+    return acc.result()
+
+
+@dataclass
+class _Timing:
+    seen: bool = False
+    count: int = 0
+    dlc_mismatch: int = 0
+    last: float | None = None
+    n_d: int = 0
+    sum_d: float = 0.0
+    gaps: int = 0
+    jitter: ValueCounts = field(default_factory=ValueCounts)
+
+
+class TimingStats:
+    """timing_stats fed window by window (each window's core, in time order; the last timestamp carried over). The
+    jitter's percentiles are exact from value counts (fed the whole trace once: np.percentile of it)."""
+
+    def __init__(self, contract: Contract) -> None:
+        self.contract = contract
+        self.timing = {spec.name: _Timing() for spec in contract.messages.values()}
+
+    def feed(self, trace: Trace, core: tuple[float, float]) -> None:
+        for spec in self.contract.messages.values():
+            fr = trace.frames.get(spec.frame_id)
+            if fr is None:
+                continue
+            s = self.timing[spec.name]
+            s.seen = True
+            c = core_slice(fr.t, core)
+            tc = _finite_times(Frames(fr.t[c], fr.data[c], fr.dlc[c]))
+            s.count += len(fr.t[c])
+            s.dlc_mismatch += int(np.sum(fr.dlc[c] != spec.length))
+            d = np.diff(tc if s.last is None else np.r_[s.last, tc])
+            if len(tc):
+                s.last = float(tc[-1])
+            if len(d) and not spec.event:  # event frames (the sync pair) have no cycle to be late against
+                s.n_d += len(d)
+                s.sum_d += float(np.add.reduce(d))  # (np.mean's own sum: the same mean of one batch)
+                if spec.timeout_ms:
+                    s.gaps += int(np.sum(d > spec.timeout_ms / 1000.0))
+                jit = d  # in place from here: the periods become their jitter, ms
+                jit -= spec.cycle_ms / 1000.0
+                np.abs(jit, out=jit)
+                jit *= 1000.0
+                s.jitter.add(jit)
+
+    def result(self) -> dict:
+        out: dict[str, dict] = {}
+        for spec in self.contract.messages.values():
+            s = self.timing[spec.name]
+            if not s.seen:
+                out[spec.name] = {"count": 0}
+                continue
+            ent: dict[str, object] = {"count": s.count, "cycle_ms": spec.cycle_ms, "dlc_mismatch": s.dlc_mismatch}
+            if s.n_d:
+                p50, p99 = s.jitter.percentile([50, 99])
+                ent.update(
+                    mean_period_ms=round(float(s.sum_d / s.n_d) * 1000.0, 4),
+                    jitter_ms={
+                        "p50": round(float(p50), 4),
+                        "p99": round(float(p99), 4),
+                        "max": round(s.jitter.max(), 4),
+                    },
+                )
+                if spec.timeout_ms:
+                    ent["gaps_over_timeout"] = s.gaps
+            out[spec.name] = ent
+        return out
 
 
 def bus_load(contract: Contract, trace: Trace, bitrate: int | None = None, window_s: float = 0.1) -> dict:
     """Worst-case-stuffing bus load per window and its peak (summed ID by ID: no copy of every frame at once)."""
-    bitrate = bitrate or contract.bitrate
-    lo, hi, total_bits = math.inf, -math.inf, 0.0
-    for t in map(_finite_times, trace.frames.values()):
-        if len(t):
-            lo, hi = min(lo, float(t.min())), max(hi, float(t.max()))
-    if lo > hi:
-        return {"bitrate": bitrate, "mean": 0.0, "peak": 0.0}
-    t0, t1 = lo, hi
-    nwin = max(1, int(math.ceil((t1 - t0) / window_s)))
-    per = np.zeros(nwin)
-    for fid, fr in trace.frames.items():
-        table = np.array([frame_bits(n, fid > 0x7FF) for n in range(65)], dtype=float)
-        t = _finite_times(fr)
-        dlc = fr.dlc if len(t) == len(fr.t) else fr.dlc[np.isfinite(fr.t)]
-        idx = np.minimum(((t - t0) / window_s).astype(int), nwin - 1)
-        if len(dlc) and int(dlc.min()) == int(dlc.max()):  # one length: a count per window times its bits (exact:
-            bits1 = float(table[min(max(int(dlc[0]), 0), 64)])  # whole numbers of bits sum exactly either way)
-            per += np.bincount(idx, minlength=nwin) * bits1
-            total_bits += bits1 * len(dlc)
-            continue
-        bits = table[np.clip(dlc, 0, 64)]
-        per += np.bincount(idx, weights=bits, minlength=nwin)
-        total_bits += float(bits.sum())
-    per /= window_s * bitrate
-    total = total_bits / (max(t1 - t0, window_s) * bitrate)
-    return {
-        "bitrate": bitrate,
-        "window_s": window_s,
-        "mean": round(float(total), 4),
-        "peak": round(float(per.max()), 4),
-        "t0": float(t0),
-        "series": [round(float(x), 4) for x in per],
-    }
+    acc = BusLoad(contract, bitrate, window_s)
+    acc.feed(trace, WHOLE)
+    return acc.result()
+
+
+class BusLoad:
+    """bus_load fed window by window (each window's core, in time order; the first window's first frame is the
+    origin). Whole numbers of bits per 0.1 s: the sums are exact in any order."""
+
+    def __init__(self, contract: Contract, bitrate: int | None = None, window_s: float = 0.1) -> None:
+        self.bitrate = bitrate or contract.bitrate
+        self.window_s = window_s
+        self.t0: float | None = None
+        self.t1 = -math.inf
+        self.per = np.zeros(0)
+        self.total_bits = 0.0
+        self._bits: dict[int, np.ndarray] = {}
+
+    def feed(self, trace: Trace, core: tuple[float, float]) -> None:
+        if self.t0 is None:
+            starts = [float(t.min()) for t in map(_finite_times, trace.frames.values()) if len(t)]
+            if not starts:
+                return
+            self.t0 = min(starts)
+        for fid, fr in trace.frames.items():
+            c = core_slice(fr.t, core)
+            t = _finite_times(Frames(fr.t[c], fr.data[c], fr.dlc[c]))
+            if not len(t):
+                continue
+            dlc = fr.dlc[c] if len(t) == len(fr.t[c]) else fr.dlc[c][np.isfinite(fr.t[c])]
+            self.t1 = max(self.t1, float(t.max()))
+            table = self._bits.get(fid)
+            if table is None:
+                table = self._bits[fid] = np.array([frame_bits(n, fid > 0x7FF) for n in range(65)], dtype=float)
+            idx = ((t - self.t0) / self.window_s).astype(int)
+            if int(dlc.min()) == int(dlc.max()):  # one length: a count per window times its bits
+                bits1 = float(table[min(max(int(dlc[0]), 0), 64)])
+                counts: np.ndarray = np.bincount(idx) * bits1
+                self.total_bits += bits1 * len(dlc)
+            else:
+                bits = table[np.clip(dlc, 0, 64)]
+                counts = np.bincount(idx, weights=bits)
+                self.total_bits += float(bits.sum())
+            if len(counts) > len(self.per):
+                self.per = np.r_[self.per, np.zeros(len(counts) - len(self.per))]
+            self.per[: len(counts)] += counts
+
+    def result(self) -> dict:
+        if self.t0 is None or self.t1 < self.t0:
+            return {"bitrate": self.bitrate, "mean": 0.0, "peak": 0.0}
+        nwin = max(1, int(math.ceil((self.t1 - self.t0) / self.window_s)))
+        per = np.zeros(nwin)
+        k = min(nwin, len(self.per))
+        per[:k] = self.per[:k]
+        per[nwin - 1] += float(self.per[nwin:].sum())  # the last frame on a window's edge: in the last window
+        per /= self.window_s * self.bitrate
+        total = self.total_bits / (max(self.t1 - self.t0, self.window_s) * self.bitrate)
+        return {
+            "bitrate": self.bitrate,
+            "window_s": self.window_s,
+            "mean": round(float(total), 4),
+            "peak": round(float(per.max()), 4),
+            "t0": float(self.t0),
+            "series": [round(float(x), 4) for x in per],
+        }

@@ -15,20 +15,26 @@ message, or the scenario named in HIL_Health, that first shows up after the firs
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from dbc.names import Msg, Sig
 from hil.analysis import kpi, shifts
+from hil.analysis.bus_stats import (
+    BusLoad,
+    E2EStats,
+    TimingStats,
+    close_pauses,
+    pause_shifts,
+    sim_time_origin,
+    to_sim_time,
+)
 from hil.analysis.merge import ValueCounts, core_slice
 from hil.analysis.safety import CRITICAL_TO_TCU, Criteria, SafetyJudge, input_losses, judge_for
-from hil.can.busload import frame_bits
-from hil.can.contract import Contract, MessageSpec
-from hil.traces.reader import Frames, Trace, decode_trace
+from hil.can.contract import Contract
+from hil.traces.reader import Trace, decode_trace
 from hil.traces.windows import FRAMES_PER_WINDOW, MARGIN_S, TraceWindow, Unwindowable, read_windows
 from plant.scenario import load_scenario
 
@@ -36,152 +42,29 @@ from plant.scenario import load_scenario
 #: its request (the steady torque): a window must hold these to judge the shift as the whole trace does
 SHIFT_SETTLE_S = 1.5
 SHIFT_BEFORE_S = 0.5
-WALL_CLOCK_S = 1e6  # a trace whose first frame is later than this (11 days) carries wall-clock (epoch) times
-
-
-@dataclass
-class _Timing:
-    seen: bool = False
-    count: int = 0
-    dlc_mismatch: int = 0
-    last: float | None = None
-    n_d: int = 0
-    sum_d: float = 0.0
-    gaps: int = 0
-    jitter: ValueCounts = field(default_factory=ValueCounts)
 
 
 class FrameStats:
     """bus_stats.timing_stats, e2e_stats and bus_load, the unknown IDs and the frame count, over the cores."""
 
-    def __init__(self, contract: Contract, bitrate: int | None, window_s: float = 0.1) -> None:
+    def __init__(self, contract: Contract, bitrate: int | None) -> None:
         self.contract = contract
-        self.bitrate = bitrate or contract.bitrate
-        self.window_s = window_s
-        self.timing = {spec.name: _Timing() for spec in contract.messages.values()}
-        self.e2e: dict[str, dict] = {}
-        self.e2e_last: dict[str, int] = {}
+        self.timing = TimingStats(contract)
+        self.e2e = E2EStats(contract)
+        self.load = BusLoad(contract, bitrate)
         self.unknown: dict[str, int] = {}
         self.frames = 0
-        self.t0: float | None = None  # the bus load's origin: the first frame
-        self.t1 = -math.inf
-        self.per = np.zeros(0)
-        self.total_bits = 0.0
-        self._bits: dict[int, np.ndarray] = {}
 
     def feed(self, trace: Trace, core: tuple[float, float]) -> None:
-        cuts = {fid: core_slice(fr.t, core) for fid, fr in trace.frames.items()}
         for fid, frames in trace.frames.items():
-            n = len(frames.t[cuts[fid]])
+            n = len(frames.t[core_slice(frames.t, core)])
             self.frames += n
             if fid not in self.contract.by_id and n:
                 key = f"{fid:X}"
                 self.unknown[key] = self.unknown.get(key, 0) + n
-        for spec in self.contract.messages.values():
-            fr = trace.frames.get(spec.frame_id)
-            if fr is not None:
-                self._timing(spec, fr, cuts[spec.frame_id])
-                if spec.e2e_data_id is not None:
-                    self._e2e(spec, fr, cuts[spec.frame_id])
-        self._load(trace, cuts)
-
-    def _timing(self, spec: MessageSpec, fr: Frames, c: slice) -> None:
-        s = self.timing[spec.name]
-        s.seen = True
-        tc = fr.t[c]
-        s.count += len(tc)
-        s.dlc_mismatch += int(np.sum(fr.dlc[c] != spec.length))
-        d = np.diff(tc if s.last is None else np.r_[s.last, tc])
-        if len(tc):
-            s.last = float(tc[-1])
-        if len(d) and not spec.event:  # event frames (the sync pair) have no cycle to be late against
-            s.n_d += len(d)
-            s.sum_d += float(np.add.reduce(d))
-            if spec.timeout_ms:
-                s.gaps += int(np.sum(d > spec.timeout_ms / 1000.0))
-            jit = d  # in place: the periods become their jitter, ms (as bus_stats.timing_stats)
-            jit -= spec.cycle_ms / 1000.0
-            np.abs(jit, out=jit)
-            jit *= 1000.0
-            s.jitter.add(jit)
-
-    def _e2e(self, spec: MessageSpec, fr: Frames, c: slice) -> None:
-        from hil.analysis.bus_stats import e2e_classify
-        from hil.analysis.safety import frames_crc_ok
-
-        assert spec.e2e_data_id is not None
-        good = frames_crc_ok(spec.e2e_data_id, fr)[c]
-        data, dlc = fr.data[c], fr.dlc[c]
-        got = e2e_classify(spec.e2e_data_id, data, dlc, good=good, prev=self.e2e_last.get(spec.name))
-        acc = self.e2e.setdefault(spec.name, dict.fromkeys(got, 0))
-        for k, v in got.items():
-            acc[k] += v
-        if good.any() and data.shape[1] > 1:
-            self.e2e_last[spec.name] = int(data[good][-1, 1] & 0x0F)
-
-    def _load(self, trace: Trace, cuts: dict[int, slice]) -> None:
-        if self.t0 is None:
-            starts = [float(fr.t.min()) for fr in trace.frames.values() if len(fr.t)]
-            if not starts:
-                return
-            self.t0 = min(starts)
-        for fid, fr in trace.frames.items():
-            t = fr.t[cuts[fid]]
-            if not len(t):
-                continue
-            self.t1 = max(self.t1, float(t[-1]))
-            table = self._bits.get(fid)
-            if table is None:
-                table = self._bits[fid] = np.array([frame_bits(n, fid > 0x7FF) for n in range(65)], dtype=float)
-            bits = table[np.clip(fr.dlc[cuts[fid]], 0, 64)]
-            idx = ((t - self.t0) / self.window_s).astype(int)
-            counts = np.bincount(idx, weights=bits)  # whole numbers of bits: the sums are exact in any order
-            if len(counts) > len(self.per):
-                self.per = np.r_[self.per, np.zeros(len(counts) - len(self.per))]
-            self.per[: len(counts)] += counts
-            self.total_bits += float(bits.sum())
-
-    def timing_stats(self) -> dict:
-        out: dict[str, dict] = {}
-        for spec in self.contract.messages.values():
-            s = self.timing[spec.name]
-            if not s.seen:
-                out[spec.name] = {"count": 0}
-                continue
-            ent: dict[str, object] = {"count": s.count, "cycle_ms": spec.cycle_ms, "dlc_mismatch": s.dlc_mismatch}
-            if s.n_d:
-                p50, p99 = s.jitter.percentile([50, 99])
-                ent.update(
-                    mean_period_ms=round(float(s.sum_d / s.n_d) * 1000.0, 4),
-                    jitter_ms={
-                        "p50": round(float(p50), 4),
-                        "p99": round(float(p99), 4),
-                        "max": round(s.jitter.max(), 4),
-                    },
-                )
-                if spec.timeout_ms:
-                    ent["gaps_over_timeout"] = s.gaps
-            out[spec.name] = ent
-        return out
-
-    def bus_load(self) -> dict:
-        if self.t0 is None or self.t1 < self.t0:
-            return {"bitrate": self.bitrate, "mean": 0.0, "peak": 0.0}
-        nwin = max(1, int(math.ceil((self.t1 - self.t0) / self.window_s)))
-        per = np.zeros(nwin)
-        k = min(nwin, len(self.per))
-        per[:k] = self.per[:k]
-        per[nwin - 1] += float(self.per[nwin:].sum())  # the last frame on a window's edge: in the last window
-        per /= self.window_s * self.bitrate
-        total = self.total_bits / (max(self.t1 - self.t0, self.window_s) * self.bitrate)
-        return {
-            "bitrate": self.bitrate,
-            "window_s": self.window_s,
-            "mean": round(float(total), 4),
-            "peak": round(float(per.max()), 4),
-            "t0": float(self.t0),
-            "series": [round(float(x), 4) for x in per],
-        }
+        self.timing.feed(trace, core)
+        self.e2e.feed(trace, core)
+        self.load.feed(trace, core)
 
 
 class PauseCheck:
@@ -214,9 +97,8 @@ class PauseCheck:
 
 
 def _to_sim_time(trace: Trace, core: tuple[float, float], t0: float, speed: float) -> tuple[float, float]:
-    """The window's times from the first frame at the recording's speed, in place; its core likewise."""
-    for f in trace.frames.values():
-        f.t = (f.t - t0) * speed
+    """bus_stats.to_sim_time of a window, and its core likewise."""
+    to_sim_time(trace, t0, speed)
     return (core[0] - t0) * speed, (core[1] - t0) * speed
 
 
@@ -359,9 +241,7 @@ class _SimTimeWindows:
                 yield win, win.core
                 return
             if win.first:
-                t0 = min((float(f.t.min()) for f in frames.values() if len(f.t)), default=0.0)
-                if self.speed != 1.0 or t0 > WALL_CLOCK_S:
-                    rebase = t0
+                rebase = sim_time_origin(win.trace, self.speed)
                 self.emulator = self.health_id is not None and self.health_id in frames
             if self.sync is not None and self.sync.frame_id in frames and len(frames[self.sync.frame_id].t):
                 raise Unwindowable("a synchronised run's trace")
@@ -374,10 +254,8 @@ class _SimTimeWindows:
 
 
 def _close_pauses(trace: Trace, core: tuple[float, float], starts: np.ndarray, shift: np.ndarray) -> tuple:
-    """Each frame after a bus-wide pause moved back by the pauses before it (bus_stats.remove_bus_pauses)."""
-    for f in trace.frames.values():
-        if len(f.t):
-            f.t = f.t - shift[np.searchsorted(starts, f.t, side="left")]
+    """bus_stats.close_pauses of a window, and its core likewise."""
+    close_pauses(trace, starts, shift)
     a, b = (np.array(core) - shift[np.searchsorted(starts, np.array(core), side="left")]).tolist()
     return a, b
 
@@ -400,12 +278,7 @@ def _find_pauses(windows: _SimTimeWindows) -> tuple[np.ndarray, np.ndarray, dict
         gaps_l.append(d[idx])
         spacing.add(d)
         prev = float(t[-1])
-    starts, gaps = np.concatenate(starts_l or [np.zeros(0)]), np.concatenate(gaps_l or [np.zeros(0)])
-    if not len(starts):
-        return starts, np.zeros(1), {"count": 0, "total_s": 0.0}
-    cut = gaps - spacing.median()  # a typical inter-frame spacing (the median of the whole trace) left in place
-    shift = np.concatenate([[0.0], np.cumsum(cut)])
-    return starts, shift, {"count": int(len(starts)), "total_s": round(float(cut.sum()), 4)}
+    return pause_shifts(starts_l, gaps_l, spacing.median() if any(len(x) for x in starts_l) else 0.0)
 
 
 def _analyze(
@@ -442,7 +315,7 @@ def _report(parts: _Parts) -> dict:
     named = scenario_label(parts.contract, parts.scenario_id) if parts.scenario_arg is None else parts.scenario_arg
     if (named if named != "none" else None) != parts.scenario:
         raise Unwindowable("the scenario HIL_Health names changed after the first window")
-    e2e = fs.e2e
+    e2e = fs.e2e.result()
     res: dict = {
         "lines": last.lines,
         "frames": fs.frames,
@@ -451,10 +324,10 @@ def _report(parts: _Parts) -> dict:
         "remote_frames": last.remote,
         "error_frames": last.error_frames,
         "unknown_ids": fs.unknown,
-        "messages": fs.timing_stats(),
+        "messages": fs.timing.result(),
         "e2e": e2e,
         "e2e_errors": sum(v["WRONGCRC"] + v["WRONGSEQUENCE"] + v["REPEATED"] for v in e2e.values()),
-        "bus_load": fs.bus_load(),
+        "bus_load": fs.load.result(),
         "bus_pauses": {"count": 0, "total_s": 0.0},
         "health": parts.health,
         "shifts": parts.shifts,
