@@ -345,8 +345,10 @@ def test_killed_tcu_in_sync_mode_fail_safe_then_rejoin(art, watch):
         watch.until_sim(1.0)  # launching in 1st
         tcu.send_signal(signal.SIGKILL)
         tcu.wait()
-        # lost after the sync timeout; then free-running, the RX timeout (10 ms) and the drain (< 0.3 s)
-        watch.until_sim(watch.sim_s + 0.5, timeout=120)
+        # lost after the sync timeout; then free-running, the RX timeout (10 ms) and the drain (< 0.3 s), and a
+        # stretch with both clutches open before the restart that the checks below read (with 0.5 s, a restarted
+        # TCU that joined within 0.2 s, on a fast machine, left them no sample)
+        watch.until_sim(watch.sim_s + 1.0, timeout=120)
         t_restart = watch.sim_s
         tcu2 = start(c_tcu())
         watch.until(lambda: watch.tcu_last_sim > t_restart, 180, "the restarted TCU on the bus")
